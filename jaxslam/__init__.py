@@ -1,0 +1,1 @@
+"""jaxslam: differentiable, batched SLAM filters in JAX."""

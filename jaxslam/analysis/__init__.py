@@ -1,0 +1,49 @@
+"""Analysis of filter runs: consistency tests (NEES, NIS) and accuracy metrics."""
+
+from jaxslam.analysis.consistency import (
+    Chi2Test,
+    average_over_runs,
+    chi2_average_test,
+    chi2_bounds,
+    consistency_summary,
+    landmark_nees,
+    map_nees,
+    nees,
+    pose_error,
+    pose_nees,
+    position_nees,
+    wrap_angle,
+)
+from jaxslam.analysis.metrics import (
+    GospaResult,
+    OspaResult,
+    gospa,
+    gospa_batch,
+    ospa,
+    ospa_batch,
+    rmse_over_time,
+    rmse_overall,
+)
+
+__all__ = [
+    "Chi2Test",
+    "average_over_runs",
+    "chi2_average_test",
+    "chi2_bounds",
+    "consistency_summary",
+    "landmark_nees",
+    "map_nees",
+    "nees",
+    "pose_error",
+    "pose_nees",
+    "position_nees",
+    "wrap_angle",
+    "GospaResult",
+    "OspaResult",
+    "gospa",
+    "gospa_batch",
+    "ospa",
+    "ospa_batch",
+    "rmse_over_time",
+    "rmse_overall",
+]

@@ -170,6 +170,7 @@ def plot_consistency(
     anis=None,
     anis_bounds=None,
     label="filter",
+    xlabel="time [s]",
     figsize=(7.0, 5.0),
     dpi=120,
 ):
@@ -201,11 +202,13 @@ def plot_consistency(
         _maybe_log(ax, anis, *anis_bounds)
         ax.set_ylabel("ANIS")
         ax.legend(loc="best", fontsize="small")
-    axes[-1].set_xlabel("time")
+    axes[-1].set_xlabel(xlabel)
     return _save(fig, path, dpi)
 
 
-def plot_anees_comparison(path, t, curves, bounds, ylabel="ANEES", figsize=(7.0, 4.0), dpi=120):
+def plot_anees_comparison(
+    path, t, curves, bounds, ylabel="ANEES", xlabel="time [s]", figsize=(7.0, 4.0), dpi=120
+):
     """Several filters' ANEES curves on one axis with shared bounds.
 
     t (T,); curves: dict label -> (T,); bounds (lo, hi) scalars or (T,)
@@ -225,13 +228,15 @@ def plot_anees_comparison(path, t, curves, bounds, ylabel="ANEES", figsize=(7.0,
         values.append(curve)
     _bound_lines(ax, t, bounds, "chi-square")
     _maybe_log(ax, *values, *bounds)
-    ax.set_xlabel("time")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.legend(loc="best", fontsize="small")
     return _save(fig, path, dpi)
 
 
-def plot_rmse(path, t, pos_rmse, heading_rmse_deg, label="filter", figsize=(7.0, 5.0), dpi=120):
+def plot_rmse(
+    path, t, pos_rmse, heading_rmse_deg, label="filter", xlabel="time [s]", figsize=(7.0, 5.0), dpi=120
+):
     """Position RMSE [m] and heading RMSE [deg] over time, two panels.
 
     t (T,), pos_rmse (T,) [m], heading_rmse_deg (T,) [deg]. Returns path.
@@ -247,5 +252,5 @@ def plot_rmse(path, t, pos_rmse, heading_rmse_deg, label="filter", figsize=(7.0,
     ax_pos.legend(loc="best", fontsize="small")
     ax_head.plot(t, heading_rmse_deg, "C0-", lw=1.0, label=label)
     ax_head.set_ylabel("heading RMSE [deg]")
-    ax_head.set_xlabel("time")
+    ax_head.set_xlabel(xlabel)
     return _save(fig, path, dpi)

@@ -156,16 +156,15 @@ def test_adaptive_under_vmap_decides_per_particle_set():
     keys = jax.random.split(jax.random.key(10), batch)
     step = jax.jit(jax.vmap(lambda k, lw: adaptive(systematic, 0.75)(k, lw, num)))
     ancestors, new_log_w, did = step(keys, log_w)
-    ess = np.array([float(effective_sample_size(lw)) for lw in log_w])
+    ess = jax.vmap(effective_sample_size)(log_w)
     np.testing.assert_array_equal(did, ess < 75.0)
     assert 0 < int(did.sum()) < batch
-    for b in range(batch):
-        if did[b]:
-            np.testing.assert_array_equal(ancestors[b], systematic(keys[b], log_w[b], num))
-            np.testing.assert_allclose(new_log_w[b], np.log(1 / num), rtol=1e-15)
-        else:
-            np.testing.assert_array_equal(ancestors[b], np.arange(num))
-            np.testing.assert_array_equal(new_log_w[b], log_w[b])
+    drawn = jax.vmap(systematic, in_axes=(0, 0, None))(keys, log_w, num)
+    did = np.asarray(did)
+    np.testing.assert_array_equal(ancestors[did], drawn[did])
+    np.testing.assert_allclose(new_log_w[did], np.log(1 / num), rtol=1e-15)
+    np.testing.assert_array_equal(ancestors[~did], np.broadcast_to(np.arange(num), (int((~did).sum()), num)))
+    np.testing.assert_array_equal(new_log_w[~did], log_w[~did])
 
 
 def test_adaptive_rejects_bad_arguments():

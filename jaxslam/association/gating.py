@@ -148,17 +148,21 @@ def check_gate_order(gate_accept, gate_new) -> None:
         )
 
 
+def check_mask(name: str, mask, size: int) -> None:
+    """Raise ValueError unless mask is a bool array of shape (size,)."""
+    check_shape(name, mask, (size,))
+    dtype = jnp.result_type(mask)
+    if dtype != jnp.bool_:
+        raise ValueError(f"{name} must be a bool mask, got dtype {dtype}")
+
+
 def check_scan(z, valid, zhat, active) -> tuple[int, int]:
     """Check z (K, 2), valid (K,), zhat (M, 2), active (M,); return (K, M)."""
     check_shape("z", z, (None, 2))
-    K = np.shape(z)[0]
-    check_shape("valid", valid, (K,))
     check_shape("zhat", zhat, (None, 2))
-    M = np.shape(zhat)[0]
-    check_shape("active", active, (M,))
+    K, M = np.shape(z)[0], np.shape(zhat)[0]
     if K < 1 or M < 1:
         raise ValueError(f"need at least one observation slot and one map slot, got K={K}, M={M}")
-    for name, mask in (("valid", valid), ("active", active)):
-        if jnp.asarray(mask).dtype != jnp.bool_:
-            raise ValueError(f"{name} must be a bool mask, got dtype {jnp.asarray(mask).dtype}")
+    check_mask("valid", valid, K)
+    check_mask("active", active, M)
     return K, M

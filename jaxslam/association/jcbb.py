@@ -39,7 +39,6 @@ from scipy import stats
 
 from jaxslam.association.gating import (
     BAILEY_GATE_AUGMENT,
-    NEW,
     check_gate,
     check_gate_order,
     check_scan,
@@ -113,7 +112,8 @@ def jcbb(
     (2,). `confidence` sets the joint gates chi2.ppf(confidence, 2n);
     `gate_accept` (default chi2.ppf(confidence, 2)) the individual gate;
     `gate_new` decides NEW versus REJECT for unpaired observations, as in
-    `nearest_neighbour`. `max_nodes` bounds the tree nodes generated.
+    `nearest_neighbour`. `max_nodes` bounds the tree nodes generated (a
+    Python int as a rule; a traced integer also works, e.g. under vmap).
     """
     K, M = check_scan(z, valid, zhat, active)
     check_shape("C", C, (M, M, 2, 2))
@@ -121,8 +121,7 @@ def jcbb(
     _check_noise(R)
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
-    if isinstance(max_nodes, bool) or int(max_nodes) != max_nodes or max_nodes < 1:
-        raise ValueError(f"max_nodes must be a positive integer, got {max_nodes}")
+    _check_max_nodes(max_nodes)
     if gate_accept is None:
         gate_accept = chi2_gate(confidence, 2)
     check_gate("gate_accept", gate_accept)
@@ -148,7 +147,7 @@ def jcbb(
     def children(chol, white, n, d2, pair_lm, used, k):
         """Joint distances (M+1,) of the children of a node deciding observation k."""
         candidate = compatible[k] & ~used
-        w = _whitened_extension(chol, white, n, C[pair_lm], S_diag, nu[k], candidate)
+        w, _, _ = _extension_terms(chol, white, n, C[pair_lm], S_diag, nu[k], candidate)
         child = d2 + jnp.sum(w * w, axis=-1)
         ok = candidate & (child < joint_gate[n + 1])
         return jnp.concatenate([jnp.where(ok, child, jnp.inf), d2[None]])
@@ -189,7 +188,7 @@ def jcbb(
         c_lm = jnp.minimum(c, M - 1)
         w_c, row = _factor_row(s.chol, s.white, n, C[s.pair_lm, c_lm][:, None], S_diag[c_lm][None], nu[d, c_lm][None])
         grow = descend & is_pair
-        chol = jnp.where(grow, jax.lax.dynamic_update_slice(s.chol, row, (2 * n, 0)), s.chol)
+        chol = jnp.where(grow, jax.lax.dynamic_update_slice(s.chol, row, (2 * n, jnp.zeros_like(n))), s.chol)
         white = jnp.where(grow, jax.lax.dynamic_update_slice(s.white, w_c, (2 * n,)), s.white)
         pair_lm = jnp.where(grow, s.pair_lm.at[n].set(c_lm), s.pair_lm)
 
@@ -260,27 +259,23 @@ def jcbb(
     return JCBBResult(assoc.astype(jnp.int32), s.best_n, s.best_d2, truncated)
 
 
-def _whitened_extension(chol, white, n, cross, S_new, nu_new, candidate):
-    """Whitened innovations w_c (J, 2) of J candidate pairings appended to H.
-
-    chol (2K, 2K), white (2K,): factor and whitened innovation of H with n
-    pairings (rows past 2n are ignored); cross (K, J, 2, 2): blocks C[i_a, j]
-    for the pairings a of H; S_new (J, 2, 2) = C[j, j] + R; nu_new (J, 2);
-    candidate (J,) bool (others get an identity Schur complement).
-    """
-    w, _, _ = _extension_terms(chol, white, n, cross, S_new, nu_new, candidate)
-    return w
-
-
 def _factor_row(chol, white, n, cross, S_new, nu_new):
     """Whitened innovation (2,) and new block row (2, 2K) of one appended pairing."""
     w, x, lc = _extension_terms(chol, white, n, cross, S_new, nu_new, jnp.ones((1,), bool))
-    row = jax.lax.dynamic_update_slice(x[:, 0, :].T, lc[0], (0, 2 * n))
+    row = jax.lax.dynamic_update_slice(x[:, 0, :].T, lc[0], (jnp.zeros_like(n), 2 * n))
     return w[0], row
 
 
 def _extension_terms(chol, white, n, cross, S_new, nu_new, candidate):
-    """(w (J, 2), X (2K, J, 2), L_c (J, 2, 2)) of appending J candidate pairings."""
+    """Terms of appending each of J candidate pairings to the hypothesis H.
+
+    chol (2K, 2K), white (2K,): factor and whitened innovation of H with n
+    pairings (rows from 2n on are ignored); cross (K, J, 2, 2): blocks
+    C[i_a, j] for the pairings a of H; S_new (J, 2, 2) = C[j, j] + R;
+    nu_new (J, 2); candidate (J,) bool (the others get an identity Schur
+    complement, keeping padding finite). Returns the whitened innovations
+    w (J, 2), X = L^{-1} B (2K, J, 2) and the new diagonal factors (J, 2, 2).
+    """
     two_k = chol.shape[0]
     J = S_new.shape[0]
     in_h = jnp.arange(two_k) < 2 * n
@@ -296,6 +291,16 @@ def _extension_terms(chol, white, n, cross, S_new, nu_new, candidate):
     return w, X, lc
 
 
+def _check_max_nodes(max_nodes) -> None:
+    """Raise ValueError unless a concrete max_nodes is a positive integer scalar."""
+    if np.ndim(max_nodes) != 0:
+        raise ValueError(f"max_nodes must be a scalar, got shape {np.shape(max_nodes)}")
+    if isinstance(max_nodes, jax.core.Tracer):
+        return
+    if isinstance(max_nodes, bool) or int(max_nodes) != max_nodes or max_nodes < 1:
+        raise ValueError(f"max_nodes must be a positive integer, got {max_nodes}")
+
+
 def _check_noise(R) -> None:
     """Raise ValueError unless a concrete R is symmetric positive definite."""
     if isinstance(R, jax.core.Tracer):
@@ -308,5 +313,3 @@ def _check_noise(R) -> None:
     if np.linalg.eigvalsh(r).min() <= 0.0:
         raise ValueError("R must be positive definite")
 
-
-__all__ = ["JCBBResult", "jcbb", "DEFAULT_MAX_NODES", "NEW"]

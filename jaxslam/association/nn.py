@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxslam.association.gating import REJECT, check_gate, check_gate_order, check_shape, unpaired_labels
+from jaxslam.association.gating import REJECT, check_gate, check_gate_order, check_mask, check_shape, unpaired_labels
 
 
 def nearest_neighbour(D2, valid, gate_accept, gate_new):
@@ -19,12 +19,12 @@ def nearest_neighbour(D2, valid, gate_accept, gate_new):
     """
     check_shape("D2", D2, (None, None))
     K, M = D2.shape
-    check_shape("valid", valid, (K,))
+    check_mask("valid", valid, K)
     check_gate("gate_accept", gate_accept)
     check_gate("gate_new", gate_new)
     check_gate_order(gate_accept, gate_new)
     D2 = jnp.asarray(D2)
-    valid = jnp.asarray(valid, dtype=bool)
+    valid = jnp.asarray(valid)
     compatible = valid[:, None] & (D2 < gate_accept)
 
     def take_closest(_, carry):

@@ -28,6 +28,7 @@ floating dtype of `log_weights`.
 
 from __future__ import annotations
 
+import math
 from typing import Callable, Protocol
 
 import jax
@@ -76,7 +77,7 @@ def _check_count(n) -> int:
 
 def _uniform_log_weights(n: int, dtype) -> jax.Array:
     """log(1/n) repeated n times, in `dtype`."""
-    return jnp.full((n,), -np.log(n), dtype=dtype)
+    return jnp.full((n,), -math.log(n), dtype=dtype)
 
 
 def normalize_log_weights(log_weights: jax.Array) -> jax.Array:
@@ -99,7 +100,7 @@ def log_mean_weight(log_weights: jax.Array) -> jax.Array:
     log p(y_t | y_{1:t-1}).
     """
     log_weights = _check_log_weights(log_weights)
-    return logsumexp(log_weights) - np.log(log_weights.shape[0])
+    return logsumexp(log_weights) - math.log(log_weights.shape[0])
 
 
 def _inverse_cdf(uniforms: jax.Array, log_weights: jax.Array) -> jax.Array:
@@ -139,7 +140,7 @@ def systematic(key: jax.Array, log_weights: jax.Array, n: int) -> jax.Array:
     Parent i gets floor(n w_i) or ceil(n w_i) copies.
     """
     log_weights, n = _check_log_weights(log_weights), _check_count(n)
-    offset = jax.random.uniform(key, (), dtype=log_weights.dtype)
+    offset = jax.random.uniform(key, (n,), dtype=log_weights.dtype) * 0.5
     u = (jnp.arange(n, dtype=log_weights.dtype) + offset) / n
     return _inverse_cdf(u, log_weights)
 

@@ -1,0 +1,6 @@
+"""Simulation: named scenarios and the batched simulator."""
+
+from jaxslam.sim.scenarios import SCENARIOS, Scenario, get_scenario
+from jaxslam.sim.simulate import SimData, simulate, slots_needed
+
+__all__ = ["SCENARIOS", "Scenario", "SimData", "get_scenario", "simulate", "slots_needed"]

@@ -1,0 +1,136 @@
+"""Batched simulation: noisy controls and padded observation slots for R runs.
+
+Run r draws all its noise from `jax.random.fold_in(key, r)`, so a run's data
+do not depend on how the runs are chunked: simulating runs 0-99 at once or
+as ten chunks of ten gives the same arrays.
+
+Step t applies controls[:, t] (the noise-free control plus control noise)
+and then observes at truth_pose[:, t] when t is an observation step
+((t + 1) % obs_every == 0). Each landmark in the field of view is detected
+with probability `detection_prob` and measured with noise N(0, meas_cov);
+Poisson clutter (mean `clutter_rate`, uniform over the field of view, label
+-1) is added; detections fill the slots nearest first, then clutter.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import stats
+
+from jaxslam.models.sensors import sample_clutter
+from jaxslam.sim.scenarios import Scenario
+from jaxslam.types import Observations
+
+
+class SimData(NamedTuple):
+    """Simulated (or loaded) runs; the data-file arrays of jaxslam.
+
+    controls (R, T, m), z (R, T, K, 2), valid (R, T, K), label (R, T, K),
+    initial_pose (R, 3), truth_pose (R, T, 3), landmarks (R, L, 2), dt [s].
+    """
+
+    controls: np.ndarray
+    z: np.ndarray
+    valid: np.ndarray
+    label: np.ndarray
+    initial_pose: np.ndarray
+    truth_pose: np.ndarray | None
+    landmarks: np.ndarray | None
+    dt: float
+
+    @property
+    def observations(self) -> Observations:
+        return Observations(self.z, self.valid, self.label)
+
+    @property
+    def runs(self) -> int:
+        return int(self.controls.shape[0])
+
+    @property
+    def steps(self) -> int:
+        return int(self.controls.shape[1])
+
+    def select(self, runs) -> "SimData":
+        """The runs at the given indices (a slice or an index array)."""
+        pick = lambda a: None if a is None else a[runs]  # noqa: E731
+        return SimData(*(pick(a) for a in self[:-1]), self.dt)
+
+
+def clutter_slots(rate: float, tail: float = 1e-9) -> int:
+    """Slots that hold Poisson(rate) clutter except with probability < tail."""
+    return 0 if rate <= 0 else int(stats.poisson.isf(tail, rate)) + 1
+
+
+def slots_needed(scenario: Scenario) -> int:
+    """Slots a scan needs for every visible landmark plus the clutter tail."""
+    sensor = scenario.sensor
+    vis = jax.vmap(lambda x: jax.vmap(lambda m: sensor.in_view(x, m))(jnp.asarray(scenario.landmarks)))(jnp.asarray(scenario.truth_pose))
+    return int(np.asarray(vis).sum(1).max()) + clutter_slots(scenario.clutter_rate)
+
+
+def _simulate_run(key, scenario: Scenario, k_slots: int, c_slots: int):
+    sensor = scenario.sensor
+    truth = jnp.asarray(scenario.truth_pose)
+    lms = jnp.asarray(scenario.landmarks)
+    t_steps, n_lm = truth.shape[0], lms.shape[0]
+    k_u, k_z, k_d, k_c = jax.random.split(key, 4)
+    u_noise = jax.random.normal(k_u, scenario.controls.shape) * jnp.sqrt(jnp.diag(jnp.asarray(scenario.control_cov)))
+    controls = jnp.asarray(scenario.controls) + u_noise
+
+    zs = jax.vmap(lambda x: jax.vmap(lambda m: sensor.h(x, m))(lms))(truth)  # (T, L, 2)
+    seen = jax.vmap(lambda x: jax.vmap(lambda m: sensor.in_view(x, m))(lms))(truth)
+    seen = seen & (jax.random.uniform(k_d, (t_steps, n_lm)) < scenario.detection_prob)
+    z_noise = jax.random.normal(k_z, zs.shape) * jnp.sqrt(jnp.diag(jnp.asarray(scenario.meas_cov)))
+    zs = zs + z_noise
+    zs = zs.at[..., 1].set(jnp.mod(zs[..., 1] + jnp.pi, 2 * jnp.pi) - jnp.pi)
+    labels = jnp.broadcast_to(jnp.arange(n_lm, dtype=jnp.int32), (t_steps, n_lm))
+
+    if c_slots:
+        cz, cvalid = jax.vmap(lambda k: sample_clutter(k, sensor, scenario.clutter_rate, c_slots))(jax.random.split(k_c, t_steps))
+        zs = jnp.concatenate([zs, cz], axis=1)
+        seen = jnp.concatenate([seen, cvalid], axis=1)
+        labels = jnp.concatenate([labels, jnp.full((t_steps, c_slots), -1, jnp.int32)], axis=1)
+    # detections nearest first, then clutter, then empty slots
+    rank = jnp.where(seen, zs[..., 0] + jnp.where(labels < 0, 1e9, 0.0), jnp.inf)
+    order = jnp.argsort(rank, axis=1)[:, :k_slots]
+    take = lambda a: jnp.take_along_axis(a, order if a.ndim == 2 else order[..., None], axis=1)  # noqa: E731
+    z, valid, label = take(zs), take(seen), take(labels)
+    obs_step = (jnp.arange(t_steps) + 1) % scenario.obs_every == 0
+    valid = valid & obs_step[:, None]
+    z = jnp.where(valid[..., None], z, 0.0)
+    label = jnp.where(valid, label, -1)
+    return controls, z, valid, label
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _simulate_batch(keys, scenario: Scenario, k_slots: int, c_slots: int):
+    return jax.vmap(lambda k: _simulate_run(k, scenario, k_slots, c_slots))(keys)
+
+
+def simulate(scenario: Scenario, runs: int, key, first_run: int = 0, max_obs: int | None = None) -> SimData:
+    """Simulate runs first_run .. first_run + runs - 1 of `scenario`.
+
+    max_obs overrides the scenario's K. Unless the scenario keeps the nearest
+    K by design, K must hold every visible landmark (and the clutter tail): a
+    smaller K is a ValueError.
+    """
+    if runs < 1:
+        raise ValueError(f"runs must be positive, got {runs}")
+    k_slots = scenario.max_obs if max_obs is None else int(max_obs)
+    if k_slots < 1:
+        raise ValueError(f"max_obs must be positive, got {k_slots}")
+    if not scenario.truncate_nearest:
+        need = slots_needed(scenario)
+        if k_slots < need:
+            raise ValueError(f"max_obs={k_slots} is smaller than needed for scenario {scenario.name!r}: up to {need} observations per scan")
+    c_slots = clutter_slots(scenario.clutter_rate)
+    keys = jax.vmap(lambda r: jax.random.fold_in(key, r))(jnp.arange(first_run, first_run + runs))
+    controls, z, valid, label = (np.asarray(a) for a in _simulate_batch(keys, scenario, k_slots, c_slots))
+    rep = lambda a: np.broadcast_to(np.asarray(a, float), (runs,) + np.shape(a)).copy()  # noqa: E731
+    return SimData(controls, z, valid, label, rep(scenario.initial_pose), rep(scenario.truth_pose), rep(scenario.landmarks), float(scenario.dt))
+

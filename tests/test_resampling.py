@@ -163,7 +163,8 @@ def test_adaptive_under_vmap_decides_per_particle_set():
     did = np.asarray(did)
     np.testing.assert_array_equal(ancestors[did], drawn[did])
     np.testing.assert_allclose(new_log_w[did], np.log(1 / num), rtol=1e-15)
-    np.testing.assert_array_equal(ancestors[~did], np.broadcast_to(np.arange(num), (int((~did).sum()), num)))
+    kept = np.broadcast_to(np.arange(num), (int((~did).sum()), num))
+    np.testing.assert_array_equal(ancestors[~did], kept)
     np.testing.assert_array_equal(new_log_w[~did], log_w[~did])
 
 

@@ -21,8 +21,9 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.linalg import solve_triangular
 from scipy.stats import chi2
+
+from jaxslam.linalg import cholesky, mahalanobis_sq, wrap_angle
 
 __all__ = [
     "wrap_angle",
@@ -38,12 +39,6 @@ __all__ = [
     "chi2_average_test",
     "consistency_summary",
 ]
-
-
-def wrap_angle(a):
-    """Wrap angles [rad] to the interval (-pi, pi]; any shape, gradient 1."""
-    a = jnp.asarray(a)
-    return a - 2.0 * jnp.pi * jnp.ceil((a - jnp.pi) / (2.0 * jnp.pi))
 
 
 def _check_last_dim(name, x, size):
@@ -68,8 +63,9 @@ def nees(error, cov):
     """Normalised error squared e^T P^{-1} e.
 
     error (..., d), cov (..., d, d) symmetric positive definite; leading axes
-    broadcast. Computed with a Cholesky factor and a triangular solve, never
-    an inverse. A covariance that is not positive definite gives NaN.
+    broadcast. Computed with a Cholesky factor of the symmetrised cov and a
+    triangular solve, never an inverse. A covariance that is not positive
+    definite gives NaN.
     Returns (...).
     """
     error = jnp.asarray(error)
@@ -84,9 +80,7 @@ def nees(error, cov):
     batch = jnp.broadcast_shapes(error.shape[:-1], cov.shape[:-2])
     error = jnp.broadcast_to(error, batch + (d,))
     cov = jnp.broadcast_to(cov, batch + (d, d))
-    chol = jnp.linalg.cholesky(cov)
-    white = solve_triangular(chol, error[..., None], lower=True)[..., 0]
-    return jnp.sum(white**2, axis=-1)
+    return mahalanobis_sq(cholesky(cov), error)
 
 
 def pose_nees(mean, cov, truth):

@@ -47,8 +47,10 @@ class Resampler(Protocol):
 WeightedResampler = Callable[[jax.Array, jax.Array, int], tuple[jax.Array, jax.Array]]
 """`(key, log_weights (N,), n static) -> (ancestors (n,) int32, new_log_weights (n,))`."""
 
-AdaptiveResampler = Callable[[jax.Array, jax.Array, int], tuple[jax.Array, jax.Array, jax.Array]]
-"""`(key, log_weights (N,), n static) -> (ancestors (n,), new_log_weights (n,), did_resample ())`."""
+AdaptiveResampler = Callable[
+    [jax.Array, jax.Array, int], tuple[jax.Array, jax.Array, jax.Array]
+]
+"""`(key, log_weights (N,), n) -> (ancestors (n,), new_log_weights (n,), did_resample ())`."""
 
 
 def _check_log_weights(log_weights) -> jax.Array:
@@ -140,7 +142,7 @@ def systematic(key: jax.Array, log_weights: jax.Array, n: int) -> jax.Array:
     Parent i gets floor(n w_i) or ceil(n w_i) copies.
     """
     log_weights, n = _check_log_weights(log_weights), _check_count(n)
-    offset = jax.random.uniform(key, (n,), dtype=log_weights.dtype) * 0.5
+    offset = jax.random.uniform(key, (), dtype=log_weights.dtype)
     u = (jnp.arange(n, dtype=log_weights.dtype) + offset) / n
     return _inverse_cdf(u, log_weights)
 
@@ -221,10 +223,15 @@ def adaptive(
     the weights are exactly uniform. Branches through `lax.cond` (a select
     under vmap), so it is jit/vmap/grad-safe.
     """
-    if isinstance(threshold, bool) or not isinstance(threshold, (int, float, np.floating, np.integer)):
-        raise ValueError(f"threshold must be a Python float in [0, 1], got {type(threshold).__name__}")
+    if isinstance(threshold, bool) or not isinstance(threshold, (int, float, np.number)):
+        raise ValueError(
+            f"threshold must be a Python float in [0, 1], got {type(threshold).__name__}"
+        )
     if not 0.0 <= float(threshold) <= 1.0:
-        raise ValueError(f"threshold is a fraction of the particle count and must lie in [0, 1], got {threshold}")
+        raise ValueError(
+            "threshold is a fraction of the particle count and must lie in [0, 1], "
+            f"got {threshold}"
+        )
     threshold = float(threshold)
     weighted = stop_gradient_resample(resampler) if stop_gradient else _uniform_resample(resampler)
 
@@ -233,7 +240,8 @@ def adaptive(
         num_particles = log_weights.shape[0]
         if n != num_particles:
             raise ValueError(
-                f"adaptive resampling keeps the particle count: n must equal N = {num_particles}, got {n}"
+                "adaptive resampling keeps the particle count: "
+                f"n must equal N = {num_particles}, got {n}"
             )
         ess = effective_sample_size(lax.stop_gradient(log_weights))
         did_resample = ess < threshold * num_particles
@@ -260,14 +268,20 @@ def resample(tree, ancestors: jax.Array):
     ancestors = jnp.asarray(ancestors)
     if ancestors.ndim != 1 or not jnp.issubdtype(ancestors.dtype, jnp.integer):
         raise ValueError(
-            f"ancestors must be a 1-D integer array, got shape {ancestors.shape} and dtype {ancestors.dtype}"
+            "ancestors must be a 1-D integer array, "
+            f"got shape {ancestors.shape} and dtype {ancestors.dtype}"
         )
     leaves = jax.tree.leaves(tree)
     sizes = {jnp.shape(leaf)[0] if jnp.ndim(leaf) >= 1 else None for leaf in leaves}
     if None in sizes:
-        raise ValueError("every leaf of the particle pytree needs a leading particle axis; found a scalar leaf")
+        raise ValueError(
+            "every leaf of the particle pytree needs a leading particle axis; found a scalar leaf"
+        )
     if len(sizes) > 1:
-        raise ValueError(f"particle pytree leaves disagree on the particle count: leading sizes {sorted(sizes)}")
+        raise ValueError(
+            "particle pytree leaves disagree on the particle count: "
+            f"leading sizes {sorted(sizes)}"
+        )
     return jax.tree.map(lambda leaf: jnp.take(jnp.asarray(leaf), ancestors, axis=0), tree)
 
 
@@ -283,4 +297,5 @@ def get_resampler(name: str) -> Resampler:
     """The resampling scheme registered under `name` (see `RESAMPLERS`)."""
     if isinstance(name, str) and name in RESAMPLERS:
         return RESAMPLERS[name]
-    raise ValueError(f"unknown resampling scheme {name!r}; known schemes: {', '.join(sorted(RESAMPLERS))}")
+    known = ", ".join(sorted(RESAMPLERS))
+    raise ValueError(f"unknown resampling scheme {name!r}; known schemes: {known}")

@@ -12,8 +12,9 @@ def symmetrize(a):
 
 
 def wrap_angle(a):
-    """Wrap angles [rad] to [-pi, pi); smooth (gradient 1) away from the cut."""
-    return (a + jnp.pi) % (2.0 * jnp.pi) - jnp.pi
+    """Wrap angles [rad] to (-pi, pi]; any shape, gradient 1."""
+    a = jnp.asarray(a)
+    return a - 2.0 * jnp.pi * jnp.ceil((a - jnp.pi) / (2.0 * jnp.pi))
 
 
 def cholesky(a):

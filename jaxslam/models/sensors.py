@@ -72,7 +72,7 @@ class RangeBearing(SensorModel):
     `offset` = (forward, left) [m] in the vehicle frame, looking forward.
 
     Visible when min_range <= r <= max_range and |bearing| <= fov_half_angle.
-    Bearings lie in [-pi, pi); the residual wraps the bearing difference.
+    Bearings lie in (-pi, pi]; the residual wraps the bearing difference.
     """
 
     max_range: float = math.inf

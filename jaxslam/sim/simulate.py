@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
+from jaxslam.linalg import wrap_angle
 from jaxslam.models.sensors import sample_clutter
 from jaxslam.sim.scenarios import Scenario
 from jaxslam.types import Observations
@@ -87,7 +88,7 @@ def _simulate_run(key, scenario: Scenario, k_slots: int, c_slots: int):
     seen = seen & (jax.random.uniform(k_d, (t_steps, n_lm)) < scenario.detection_prob)
     z_noise = jax.random.normal(k_z, zs.shape) * jnp.sqrt(jnp.diag(jnp.asarray(scenario.meas_cov)))
     zs = zs + z_noise
-    zs = zs.at[..., 1].set(jnp.mod(zs[..., 1] + jnp.pi, 2 * jnp.pi) - jnp.pi)
+    zs = zs.at[..., 1].set(wrap_angle(zs[..., 1]))
     labels = jnp.broadcast_to(jnp.arange(n_lm, dtype=jnp.int32), (t_steps, n_lm))
 
     if c_slots:

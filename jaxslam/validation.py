@@ -38,3 +38,44 @@ def check_covariance(name: str, cov, dim: int | None = None, allow_semidefinite:
     elif np.any(eig <= 0.0):
         raise ValueError(f"{name} is not positive definite (min eigenvalue {eig.min():.3g})")
     return c
+
+
+def is_concrete(x) -> bool:
+    """True when `x` holds values (not a tracer inside jit/vmap/grad)."""
+    import jax
+
+    return not isinstance(x, jax.core.Tracer)
+
+
+def check_filter_inputs(*, state_dim: int, control_dim: int, covariances: dict, prior, controls, observations) -> None:
+    """Shape checks (always) and value checks (when the inputs are concrete) for a
+    filter's `run`: controls (T, m), observations with leading axis T and K
+    slots, prior mean (D,) and cov (D, D), named noise covariances."""
+    t_steps = np.shape(controls)[0] if np.ndim(controls) == 2 else None
+    if np.ndim(controls) != 2 or np.shape(controls)[1] != control_dim:
+        raise ValueError(f"controls must have shape (T, {control_dim}), got {np.shape(controls)}")
+    z, valid, label = observations
+    if np.ndim(z) != 3 or np.shape(z)[0] != t_steps or np.shape(z)[2] != 2:
+        raise ValueError(f"observations.z must have shape ({t_steps}, K, 2), got {np.shape(z)}")
+    k = np.shape(z)[1]
+    for name, a in (("valid", valid), ("label", label)):
+        if np.shape(a) != (t_steps, k):
+            raise ValueError(f"observations.{name} must have shape ({t_steps}, {k}), got {np.shape(a)}")
+    if np.shape(prior.mean) != (state_dim,) or np.shape(prior.cov) != (state_dim, state_dim):
+        raise ValueError(f"prior must have mean ({state_dim},) and cov ({state_dim}, {state_dim}), got {np.shape(prior.mean)} and {np.shape(prior.cov)}")
+    for name, (cov, dim) in covariances.items():
+        if np.shape(cov) != (dim, dim):
+            raise ValueError(f"{name} must be {dim}x{dim}, got shape {np.shape(cov)}")
+    if is_concrete(controls):
+        as_finite_array("controls", controls)
+    if is_concrete(z) and is_concrete(valid):
+        zz, vv = np.asarray(z), np.asarray(valid, bool)
+        if not np.all(np.isfinite(zz[vv])):
+            raise ValueError("observations.z contains NaN or infinite values in valid slots")
+    if is_concrete(prior.mean):
+        as_finite_array("prior mean", prior.mean)
+    if is_concrete(prior.cov):
+        check_covariance("prior cov", prior.cov, allow_semidefinite=True)
+    for name, (cov, dim) in covariances.items():
+        if is_concrete(cov):
+            check_covariance(name, cov, allow_semidefinite=name == "control_cov")

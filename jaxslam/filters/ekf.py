@@ -36,6 +36,7 @@ from jaxslam.linalg import cholesky, joseph_update, symmetrize
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 from jaxslam.types import Gaussian, Observations
+from jaxslam.validation import check_filter_inputs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -234,8 +235,18 @@ def landmark_marginals(cov, d: int, num_landmarks: int):
 def run(params: EKFParams, prior: Gaussian, controls, observations: Observations, key=None, *, config: EKFConfig):
     """Filter a whole sequence: controls (T, m), observations with leading axis T.
 
-    Returns (final state, EKFOutput stacked over T).
+    Returns (final state, EKFOutput stacked over T). Invalid slots of z are
+    ignored (they may hold any finite value). Shapes are checked always,
+    values (NaN, positive-definite noise) whenever the inputs are concrete.
     """
+    check_filter_inputs(
+        state_dim=config.motion.dim,
+        control_dim=config.motion.control_dim,
+        covariances={"control_cov": (params.control_cov, config.motion.control_dim), "meas_cov": (params.meas_cov, 2)},
+        prior=prior,
+        controls=controls,
+        observations=observations,
+    )
     state = init(params, prior, config)
 
     def body(state, inputs):
@@ -243,3 +254,9 @@ def run(params: EKFParams, prior: Gaussian, controls, observations: Observations
         return step(params, state, u, obs, config=config)
 
     return jax.lax.scan(body, state, (controls, observations))
+
+
+def final_map(state: EKFState, config: EKFConfig):
+    """(means (L, 2), marginal covs (L, 2, 2), active (L,), joint map cov (2L, 2L)) of a state."""
+    d, L = config.motion.dim, config.num_landmarks
+    return state.mean[d:].reshape(L, 2), landmark_marginals(state.cov, d, L), state.active, state.cov[d:, d:]

@@ -1,0 +1,256 @@
+"""The `jaxslam` command: demo, simulate, run, consistency, bench.
+
+Every command prints a short summary; studies write `summary.json`,
+`estimates.npz` and PNG figures into --out, chunk by chunk (an interrupted
+study resumes from its finished chunks when run again with the same options).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import jax
+import numpy as np
+
+NOISE_OPTIONS = {
+    "sigma_v": "first control std (speed) [m/s]",
+    "sigma_w": "second control std (turn rate [rad/s], or steering angle [rad] for the bicycle)",
+    "sigma_r": "range std [m]",
+    "sigma_b": "bearing std [rad]",
+}
+
+
+def _add_filter_options(p: argparse.ArgumentParser) -> None:
+    from jaxslam.filters.registry import FILTERS
+
+    p.add_argument("--filter", default="ekf", choices=sorted(FILTERS), help="filter to run (default: ekf)")
+    p.add_argument("--joseph", action="store_true", help="EKF: Joseph-form covariance update")
+    p.add_argument("--chunk", type=int, default=50, help="runs filtered together (cache-sized batch, default 50)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    for name, doc in NOISE_OPTIONS.items():
+        p.add_argument("--" + name.replace("_", "-"), type=float, default=None, help=f"override {doc}")
+
+
+def _noise(base: dict, args) -> tuple[dict, dict]:
+    noise, source = dict(base), {k: "data" for k in base}
+    for name in NOISE_OPTIONS:
+        value = getattr(args, name)
+        if value is not None:
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
+            noise[name], source[name] = value, "option"
+    missing = [k for k in NOISE_OPTIONS if k not in noise]
+    if missing:
+        raise ValueError(f"noise parameters {missing} are not in the data; give them as options")
+    return noise, source
+
+
+def _covs(noise: dict):
+    return np.diag([noise["sigma_v"] ** 2, noise["sigma_w"] ** 2]), np.diag([noise["sigma_r"] ** 2, noise["sigma_b"] ** 2])
+
+
+def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_cov, num_landmarks, dt, scenario, fingerprint):
+    """Run a Monte-Carlo study and write its results; returns the summary."""
+    from jaxslam import mc
+    from jaxslam.filters.registry import make_filter
+
+    control_cov, meas_cov = _covs(noise)
+    options = {"joseph": True} if args.joseph else {}
+    spec = make_filter(args.filter, motion, sensor, num_landmarks, dt, control_cov, meas_cov, **options)
+    os.makedirs(args.out, exist_ok=True)
+    t0 = time.perf_counter()
+    result = mc.run_monte_carlo(
+        spec,
+        source,
+        runs,
+        initial_cov=initial_cov,
+        key=jax.random.PRNGKey(getattr(args, "seed", 0) + 1),
+        chunk=args.chunk,
+        out_dir=args.out,
+        fingerprint={**fingerprint, "filter": args.filter, "joseph": args.joseph, "noise": noise},
+        progress=not args.no_progress,
+        num_landmarks=num_landmarks,
+    )
+    wall = time.perf_counter() - t0
+    summary = mc.summarize(result, filter_name=args.filter, scenario=scenario, wall_s=wall)
+    summary.update(noise=noise, noise_source=noise_source, motion_model=motion.to_dict(), sensor_model=sensor.to_dict())
+    np.savez(os.path.join(args.out, "estimates.npz"), pose_mean=result.pose_mean, pose_cov=result.pose_cov, nis=result.nis, nis_dof=result.nis_dof, map_means=result.map_means, map_active=result.map_active)
+    if result.truth_pose is not None or getattr(args, "always_summary", False):
+        with open(os.path.join(args.out, "summary.json"), "w") as f:
+            json.dump(summary, f, indent=2)
+    if not args.no_figures:
+        summary["figures"] = mc.write_figures(result, args.out, dt=dt, label=args.filter)
+    if summary.get("overflow_observations"):
+        print(f"warning: {summary['overflow_observations']} observations did not fit the map capacity", file=sys.stderr)
+    _print_summary(summary)
+    return summary
+
+
+def _print_summary(s: dict) -> None:
+    rows = [("filter", s["filter"]), ("scenario", s["scenario"]), ("runs x steps", f"{s['runs']} x {s['steps']}")]
+    if "pos_rmse_m" in s:
+        lo, hi = s["anees_pose_bounds"]
+        rows += [
+            ("position RMSE [m]", f"{s['pos_rmse_m']:.4f}"),
+            ("heading RMSE [deg]", f"{s['heading_rmse_deg']:.4f}"),
+            ("pose ANEES (dof 3)", f"{s['anees_pose']:.3f}  95% bounds [{lo:.3f}, {hi:.3f}]"),
+            ("steps inside bounds", f"{100 * s['frac_inside_pose']:.1f} %"),
+        ]
+    rows += [("ANIS / dof", f"{s['anis']:.3f}"), ("NIS steps inside bounds", f"{100 * s['frac_inside_nis']:.1f} %"), ("wall time [s]", f"{s['wall_s']:.2f}")]
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"  {k:<{width}}  {v}")
+
+
+def _scenario_study(args):
+    from jaxslam import mc
+    from jaxslam.sim import get_scenario
+
+    scenario = get_scenario(args.scenario, steps=args.steps)
+    noise, source = _noise(scenario.noise(), args)
+    fingerprint = {"scenario": scenario.name, "steps": scenario.steps, "seed": args.seed, "runs": args.runs}
+    return _study(
+        args,
+        source=mc.scenario_source(scenario, jax.random.PRNGKey(args.seed)),
+        runs=args.runs,
+        motion=scenario.motion,
+        sensor=scenario.sensor,
+        noise=noise,
+        noise_source={k: ("scenario" if v == "data" else v) for k, v in source.items()},
+        initial_cov=scenario.initial_cov,
+        num_landmarks=len(scenario.landmarks),
+        dt=scenario.dt,
+        scenario=scenario.name,
+        fingerprint=fingerprint,
+    )
+
+
+def cmd_demo(args):
+    print(f"jaxslam demo: {args.runs}-run EKF-SLAM consistency study on 'bench' -> {args.out}")
+    args.filter, args.scenario, args.joseph = "ekf", "bench", False
+    for name in NOISE_OPTIONS:
+        setattr(args, name, None)
+    summary = _scenario_study(args)
+    print(f"wrote {os.path.join(args.out, 'summary.json')} and {len(summary.get('figures', []))} figures")
+
+
+def cmd_consistency(args):
+    _scenario_study(args)
+
+
+def cmd_simulate(args):
+    from jaxslam.datafile import DataMeta, save_data
+    from jaxslam.sim import get_scenario, simulate
+
+    scenario = get_scenario(args.scenario, steps=args.steps)
+    data = simulate(scenario, args.runs, jax.random.PRNGKey(args.seed), max_obs=args.max_obs)
+    meta = DataMeta(scenario.motion, scenario.sensor, scenario.noise(), scenario.initial_cov, scenario.name, {"seed": args.seed})
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    save_data(args.out, data, meta)
+    print(f"wrote {args.out}: {data.runs} runs x {data.steps} steps of '{scenario.name}', {data.z.shape[2]} slots, {int(data.valid.sum())} observations")
+
+
+def cmd_run(args):
+    from jaxslam import mc
+    from jaxslam.datafile import load_data
+
+    data, meta = load_data(args.data)
+    noise, source = _noise(meta.noise, args)
+    if data.landmarks is not None:
+        num_landmarks = data.landmarks.shape[1]
+    else:
+        num_landmarks = int(data.label[data.valid].max(initial=-1)) + 1
+        if num_landmarks < 1:
+            raise ValueError(f"{args.data}: no labelled observations; known association needs landmark labels")
+    _study(
+        args,
+        source=mc.data_source(data),
+        runs=data.runs,
+        motion=meta.motion,
+        sensor=meta.sensor,
+        noise=noise,
+        noise_source=source,
+        initial_cov=meta.initial_cov,
+        num_landmarks=num_landmarks,
+        dt=data.dt,
+        scenario=meta.scenario,
+        fingerprint={"data": os.path.abspath(args.data), "mtime": os.path.getmtime(args.data)},
+    )
+
+
+def cmd_bench(args):
+    from jaxslam.bench import run_bench_command
+
+    run_bench_command(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from jaxslam.sim import SCENARIOS
+
+    parser = argparse.ArgumentParser(prog="jaxslam", description="Batched, differentiable SLAM filters in JAX.")
+    parser.add_argument("--f32", action="store_true", help="compute in float32 (default float64)")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("demo", help="100-run EKF-SLAM consistency study on 'bench'")
+    p.add_argument("--runs", type=int, default=100)
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--chunk", type=int, default=50)
+    p.add_argument("--out", default="jaxslam_demo")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-figures", action="store_true")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("simulate", help="simulate a scenario into an .npz data file")
+    p.add_argument("--scenario", required=True, help=f"one of: {', '.join(sorted(SCENARIOS))}")
+    p.add_argument("--runs", type=int, required=True)
+    p.add_argument("--steps", type=int, default=None, help="number of steps (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-obs", type=int, default=None, help="observation slots K (default: the scenario's)")
+    p.add_argument("--out", required=True, help="output .npz file")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("run", help="filter a data file; writes estimates.npz (and summary.json with truth)")
+    p.add_argument("--data", required=True, help="input .npz file (see the README for the format)")
+    _add_filter_options(p)
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("consistency", help="Monte-Carlo consistency study on a scenario")
+    p.add_argument("--scenario", required=True, help=f"one of: {', '.join(sorted(SCENARIOS))}")
+    p.add_argument("--runs", type=int, default=100)
+    p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    _add_filter_options(p)
+    p.set_defaults(func=cmd_consistency)
+
+    try:
+        from jaxslam.bench import add_bench_arguments
+    except ImportError:
+        add_bench_arguments = None
+    if add_bench_arguments is not None:
+        p = sub.add_parser("bench", help="time a filter against its NumPy reference")
+        add_bench_arguments(p)
+        p.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    jax.config.update("jax_enable_x64", not args.f32)
+    try:
+        args.func(args)
+    except ValueError as err:
+        print(f"jaxslam {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,266 @@
+"""Monte-Carlo runner: simulate (or load) and filter R runs in cache-sized
+chunks, with a progress bar, writing each finished chunk to disk so that an
+interrupted study keeps its finished work and resumes where it stopped.
+
+Within a chunk the filter is vmapped over runs (one compilation for all
+chunks: a short last chunk is padded). Run r is simulated from
+`fold_in(key, r)` and filtered with `fold_in(filter_key, r)`, so results do
+not depend on the chunk size.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from jaxslam.analysis import consistency_summary, map_nees, pose_nees, rmse_overall, rmse_over_time
+from jaxslam.filters.registry import FilterSpec
+from jaxslam.sim.scenarios import Scenario
+from jaxslam.sim.simulate import SimData, simulate
+from jaxslam.types import Gaussian, Observations
+
+RunSource = Callable[[int, int], SimData]
+"""(first_run, count) -> SimData of those runs."""
+
+
+class StudyResult(NamedTuple):
+    """Per-run results (NumPy), R runs, T steps, L landmarks.
+
+    pose_mean (R, T, 3), pose_cov (R, T, 3, 3), nis, nis_dof, log_likelihood
+    (R, T), map_means (R, L, 2), map_covs (R, L, 2, 2), map_active (R, L),
+    overflow (R,) dropped observations, nees_pose (R, T) and nees_map_final
+    (R,) (NaN without truth), truth_pose (R, T, 3) or None, landmarks (R, L, 2) or None.
+    """
+
+    pose_mean: np.ndarray
+    pose_cov: np.ndarray
+    nis: np.ndarray
+    nis_dof: np.ndarray
+    log_likelihood: np.ndarray
+    map_means: np.ndarray
+    map_covs: np.ndarray
+    map_active: np.ndarray
+    overflow: np.ndarray
+    nees_pose: np.ndarray
+    nees_map_final: np.ndarray
+    truth_pose: np.ndarray | None
+    landmarks: np.ndarray | None
+
+
+def scenario_source(scenario: Scenario, key, max_obs: int | None = None) -> RunSource:
+    """Runs simulated on demand from `scenario` with the study's key."""
+    return lambda first, count: simulate(scenario, count, key, first_run=first, max_obs=max_obs)
+
+
+def data_source(data: SimData) -> RunSource:
+    """Runs taken from loaded data."""
+    return lambda first, count: data.select(slice(first, first + count))
+
+
+def _pad(data: SimData, size: int) -> SimData:
+    """Repeat the last run so the chunk has `size` runs (one compiled shape)."""
+    extra = size - data.runs
+    if extra == 0:
+        return data
+    grow = lambda a: None if a is None else np.concatenate([a, np.repeat(a[-1:], extra, axis=0)])  # noqa: E731
+    return SimData(*(grow(a) for a in data[:-1]), data.dt)
+
+
+def _chunk_filter(spec: FilterSpec, initial_cov):
+    """jit(vmap(run)) over runs, params passed in (no recompilation when they change)."""
+    p0 = jnp.asarray(initial_cov)
+
+    def one(params, x0, controls, obs, key, truth_pose, landmarks, has_truth):
+        final, out = spec.run(params, Gaussian(x0, p0.astype(x0.dtype)), controls, obs, key)
+        means, covs, active, joint = spec.final_map(final)
+        nees_p = jnp.where(has_truth & _full_rank(out.pose_cov[:, :3, :3]), pose_nees(out.pose_mean, out.pose_cov, truth_pose), jnp.nan)
+        nees_m = jnp.nan if joint is None else jnp.where(has_truth, map_nees(means, joint, landmarks, active)[0], jnp.nan)
+        overflow = getattr(final, "overflow", jnp.zeros((), jnp.int32))
+        return dict(
+            pose_mean=out.pose_mean[:, :3],
+            pose_cov=out.pose_cov[:, :3, :3],
+            nis=out.nis,
+            nis_dof=out.nis_dof,
+            log_likelihood=out.log_likelihood,
+            map_means=means,
+            map_covs=covs,
+            map_active=active,
+            overflow=overflow,
+            nees_pose=nees_p,
+            nees_map_final=nees_m,
+        )
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, None)))
+
+
+def _full_rank(cov, rcond=1e-10):
+    """(T,) True where the pose covariance (T, 3, 3) is numerically positive definite.
+
+    The NEES of a singular covariance is undefined (e.g. the first step from an
+    exactly known pose, where two control noises span a 3-D pose): such steps
+    get NaN and are left out of the averages.
+    """
+    eig = jnp.linalg.eigvalsh(cov)
+    return eig[..., 0] > rcond * jnp.maximum(eig[..., -1], jnp.finfo(cov.dtype).tiny)
+
+
+def run_monte_carlo(
+    spec: FilterSpec,
+    source: RunSource,
+    runs: int,
+    *,
+    initial_cov,
+    key=None,
+    chunk: int = 50,
+    out_dir: str | None = None,
+    fingerprint: dict | None = None,
+    progress: bool = True,
+    num_landmarks: int | None = None,
+) -> StudyResult:
+    """Filter `runs` runs from `source` with `spec`, `chunk` runs at a time.
+
+    With `out_dir`, every finished chunk is saved to out_dir/chunks/ together
+    with a manifest holding `fingerprint` (a JSON-able description of the
+    study); a later call with the same fingerprint reuses the saved chunks.
+    """
+    if runs < 1:
+        raise ValueError(f"runs must be positive, got {runs}")
+    if chunk < 1:
+        raise ValueError(f"chunk must be positive, got {chunk}")
+    chunk = min(chunk, runs)
+    filter_key = jax.random.PRNGKey(0) if key is None else key
+    fn = _chunk_filter(spec, initial_cov)
+    chunk_dir = _prepare_chunk_dir(out_dir, fingerprint, chunk) if out_dir else None
+    parts, truths, lms = [], [], []
+    starts = range(0, runs, chunk)
+    for start in tqdm(starts, desc="runs", unit="chunk", disable=not progress, leave=False):
+        count = min(chunk, runs - start)
+        data = source(start, count)
+        truths.append(data.truth_pose)
+        lms.append(data.landmarks)
+        path = None if chunk_dir is None else os.path.join(chunk_dir, f"chunk_{start:07d}.npz")
+        if path and os.path.exists(path):
+            with np.load(path) as f:
+                parts.append({k: f[k] for k in f.files})
+            continue
+        part = _filter_chunk(fn, spec, _pad(data, chunk), filter_key, start, num_landmarks)
+        part = {k: v[:count] for k, v in part.items()}
+        if path:
+            tmp = path + ".tmp.npz"
+            np.savez(tmp, **part)
+            os.replace(tmp, path)
+        parts.append(part)
+    merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    truth = None if truths[0] is None else np.concatenate(truths)
+    landmarks = None if lms[0] is None else np.concatenate(lms)
+    return StudyResult(**merged, truth_pose=truth, landmarks=landmarks)
+
+
+def _filter_chunk(fn, spec: FilterSpec, data: SimData, filter_key, start: int, num_landmarks):
+    r = data.runs
+    keys = jax.vmap(lambda i: jax.random.fold_in(filter_key, i))(jnp.arange(start, start + r))
+    has_truth = data.truth_pose is not None
+    truth = data.truth_pose if has_truth else np.zeros(data.controls.shape[:2] + (3,))
+    n_lm = num_landmarks if num_landmarks is not None else (data.landmarks.shape[1] if data.landmarks is not None else 1)
+    lms = data.landmarks if data.landmarks is not None and has_truth else np.zeros((r, n_lm, 2))
+    obs = Observations(jnp.asarray(data.z), jnp.asarray(data.valid), jnp.asarray(data.label, dtype=jnp.int32))
+    out = fn(spec.params, jnp.asarray(data.initial_pose), jnp.asarray(data.controls), obs, keys, jnp.asarray(truth), jnp.asarray(lms), has_truth and data.landmarks is not None)
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def _prepare_chunk_dir(out_dir: str, fingerprint: dict | None, chunk: int) -> str:
+    chunk_dir = os.path.join(out_dir, "chunks")
+    os.makedirs(chunk_dir, exist_ok=True)
+    manifest = os.path.join(chunk_dir, "manifest.json")
+    want = {"fingerprint": fingerprint, "chunk": chunk}
+    if os.path.exists(manifest):
+        with open(manifest) as f:
+            have = json.load(f)
+        if have != json.loads(json.dumps(want)):
+            for name in os.listdir(chunk_dir):
+                if name.startswith("chunk_"):
+                    os.remove(os.path.join(chunk_dir, name))
+    with open(manifest, "w") as f:
+        json.dump(want, f, indent=1)
+    return chunk_dir
+
+
+def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: float, confidence: float = 0.95) -> dict:
+    """The study's summary.json content (accuracy and consistency need truth)."""
+    runs, steps = result.pose_mean.shape[:2]
+    summary = {"filter": filter_name, "scenario": scenario, "runs": int(runs), "steps": int(steps), "wall_s": float(wall_s)}
+    summary["overflow_observations"] = int(result.overflow.sum())
+    summary["landmarks_active_final_mean"] = float(result.map_active.sum(-1).mean())
+    if result.truth_pose is not None:
+        acc = rmse_overall(result.pose_mean, result.truth_pose)
+        cons = consistency_summary(result.nees_pose, result.nis, result.nis_dof, confidence=confidence)
+        summary.update(
+            pos_rmse_m=float(acc["pos_rmse_m"]),
+            heading_rmse_deg=float(acc["heading_rmse_deg"]),
+            anees_pose=cons["anees_pose"],
+            anees_pose_bounds=[float(b) for b in cons["anees_pose_bounds"]],
+            frac_inside_pose=cons["frac_inside_pose"],
+            anis=cons["anis"],
+            frac_inside_nis=cons["frac_inside_nis"],
+        )
+        if np.any(np.isfinite(result.nees_map_final)):
+            summary["anees_map_final"] = float(np.nanmean(result.nees_map_final / np.maximum(2 * result.map_active.sum(-1), 1)))
+    else:
+        cons = consistency_summary(np.full(result.nis.shape, np.nan), result.nis, result.nis_dof, confidence=confidence)
+        summary.update(anis=cons["anis"], frac_inside_nis=cons["frac_inside_nis"])
+    summary["log_likelihood_per_run"] = float(result.log_likelihood.sum(-1).mean())
+    return summary
+
+
+def write_figures(result: StudyResult, out_dir: str, *, dt: float, label: str, confidence: float = 0.95) -> list[str]:
+    """Trajectory-and-map of run 0, ANEES/ANIS over time, RMSE over time (PNG paths)."""
+    from jaxslam import plotting
+
+    t = dt * np.arange(1, result.pose_mean.shape[1] + 1)
+    paths = []
+    if result.truth_pose is not None and result.landmarks is not None:
+        paths.append(
+            plotting.plot_trajectory_map(
+                os.path.join(out_dir, "trajectory.png"),
+                result.truth_pose[0],
+                result.pose_mean[0],
+                result.landmarks[0],
+                result.map_means[0],
+                result.map_covs[0],
+                result.map_active[0],
+                pose_covs=result.pose_cov[0],
+                title=f"{label}: run 0",
+            )
+        )
+    nees = result.nees_pose if result.truth_pose is not None else np.full(result.nis.shape, np.nan)
+    cons = consistency_summary(nees, result.nis, result.nis_dof, confidence=confidence)
+    pose_test, nis_test = cons["pose_test"], cons["nis_test"]
+    if result.truth_pose is not None:
+        paths.append(
+            plotting.plot_consistency(
+                os.path.join(out_dir, "consistency.png"),
+                t,
+                pose_test.average,
+                (pose_test.lower, pose_test.upper),
+                anis=nis_test.normalised,
+                anis_bounds=(nis_test.normalised_lower, nis_test.normalised_upper),
+                label=label,
+            )
+        )
+        rm = rmse_over_time(result.pose_mean, result.truth_pose)
+        paths.append(plotting.plot_rmse(os.path.join(out_dir, "rmse.png"), t, np.asarray(rm["pos_rmse"]), np.rad2deg(np.asarray(rm["heading_rmse"]))))
+    return paths
+
+
+def timed(fn, *args, **kwargs):
+    """(result, wall seconds) of fn(*args, **kwargs)."""
+    t0 = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - t0

@@ -22,17 +22,25 @@ Mahalanobis distance `D2[k, i]` of observation k to landmark i:
 - observation left unpaired otherwise (near some landmark, but not paired):
   it is ambiguous and REJECTed, so that no duplicate landmark is created.
 
+Bailey's defaults for his `webmap` world are BAILEY_GATE_REJECT = 4.0 (the
+accept gate) and BAILEY_GATE_AUGMENT = 25.0 (the new-landmark gate): pair
+below 4, start a landmark above 25 to every landmark, ignore in between.
+`chi2_gate(confidence)` gives gates by confidence level instead.
+
 Assignments are int32 arrays `assoc (K,)`: a landmark index >= 0, `NEW`, or
 `REJECT` (also used for invalid slots).
 """
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 from scipy import stats
+
+from jaxslam.linalg import wrap_angle
 
 NEW = -1
 REJECT = -2
@@ -55,8 +63,7 @@ def wrap_bearing_residual(z, zhat):
     Returns (range difference [m], bearing difference wrapped to (-pi, pi]).
     """
     d = z - zhat
-    bearing = jnp.pi - jnp.mod(jnp.pi - d[1], 2.0 * jnp.pi)
-    return jnp.stack([d[0], bearing])
+    return jnp.stack([d[0], wrap_angle(d[1])])
 
 
 def chi2_gate(confidence: float, dof: int = 2) -> float:
@@ -71,8 +78,8 @@ def chi2_gate(confidence: float, dof: int = 2) -> float:
 def innovation_covariances(C, R):
     """Individual innovation covariances S_i = C[i, i] + R; C (M, M, 2, 2) -> (M, 2, 2)."""
     check_shape("C", C, (None, None, 2, 2))
-    if C.shape[0] != C.shape[1]:
-        raise ValueError(f"C must have shape (M, M, 2, 2), got {C.shape}")
+    if np.shape(C)[0] != np.shape(C)[1]:
+        raise ValueError(f"C must have shape (M, M, 2, 2), got {np.shape(C)}")
     check_shape("R", R, (2, 2))
     blocks = jnp.moveaxis(jnp.diagonal(C, axis1=0, axis2=1), -1, 0)
     return blocks + R
@@ -97,16 +104,38 @@ def mahalanobis_sq(z, valid, zhat, S_diag, active, residual=difference_residual)
     (C[i, i] + R), active (M,). D2 is +inf where the slot is invalid or the
     landmark inactive. One 2x2 Cholesky factor per landmark, triangular solves.
     """
-    K, M = check_scan(z, valid, zhat, active)
+    _, M = check_scan(z, valid, zhat, active)
     check_shape("S_diag", S_diag, (M, 2, 2))
+    return _mahalanobis_sq(z, valid, zhat, S_diag, active, residual)
+
+
+@functools.partial(jax.jit, static_argnames="residual")
+def _mahalanobis_sq(z, valid, zhat, S_diag, active, residual):
     nu = pairwise_residuals(z, valid, zhat, active, residual)
     eye = jnp.eye(2, dtype=nu.dtype)
     S = jnp.where(active[:, None, None], S_diag, eye)
-    chol = jnp.linalg.cholesky(0.5 * (S + jnp.swapaxes(S, -1, -2)))
-    chol = jnp.broadcast_to(chol, (K, M, 2, 2))
-    w = jsl.solve_triangular(chol, nu[..., None], lower=True)[..., 0]
+    w = solve_lower_2x2(cholesky_2x2(S), nu)
     d2 = jnp.sum(w * w, axis=-1)
     return jnp.where(valid[:, None] & active[None, :], d2, jnp.inf)
+
+
+def cholesky_2x2(S):
+    """Lower Cholesky factors (..., 2, 2) of symmetric 2x2 matrices, in closed form.
+
+    Uses the lower triangle of S; NaN where S is not positive definite.
+    """
+    l00 = jnp.sqrt(S[..., 0, 0])
+    l10 = S[..., 1, 0] / l00
+    l11 = jnp.sqrt(S[..., 1, 1] - l10 * l10)
+    zero = jnp.zeros_like(l00)
+    return jnp.stack([jnp.stack([l00, zero], -1), jnp.stack([l10, l11], -1)], -2)
+
+
+def solve_lower_2x2(L, r):
+    """Forward substitution L w = r for lower 2x2 L (..., 2, 2), r (..., 2)."""
+    w0 = r[..., 0] / L[..., 0, 0]
+    w1 = (r[..., 1] - L[..., 1, 0] * w0) / L[..., 1, 1]
+    return jnp.stack([w0, w1], -1)
 
 
 def unpaired_labels(D2, valid, gate_new):

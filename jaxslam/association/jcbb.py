@@ -8,14 +8,16 @@ compatible when its joint innovation nu_H and covariance S_H (blocks
 C[i_a, i_b] + delta_ab R) give nu_H^T S_H^{-1} nu_H < chi2.ppf(confidence,
 2 * pairings).
 
-S_H is never refactorised: the search keeps its lower Cholesky factor L and the
-whitened innovation w = L^{-1} nu_H. Appending the pairing (k, i) adds the
-block row [X^T, L_c], with L X = B (B = cross-covariance of H with i) and
-L_c L_c^T = C[i, i] + R - X^T X, and the whitened entries
-w_c = L_c^{-1} (nu_ki - X^T w); the joint distance grows by |w_c|^2. Because
-the factor of a hypothesis is the leading block of the factor of any
-extension, one (2K, 2K) matrix serves the whole depth-first search: going back
-up the tree only moves the depth cursor.
+S_H is never refactorised. With S_H = L L^T (L lower), the search keeps
+G = L^{-1} and the whitened innovation w = G nu_H. Appending the pairing
+(k, i), with B the cross-covariance of H with landmark i, gives
+X = G B, L_c L_c^T = C[i, i] + R - X^T X (a 2x2 Cholesky factor), the new
+block row of G, L_c^{-1} [-X^T G, I], and w_c = L_c^{-1} (nu_ki - X^T w); the
+joint distance grows by |w_c|^2 >= 0. Each extension costs O(pairs^2) (padded
+to O(K^2)); a node entered evaluates all its M children at once. Because G of
+a hypothesis is the leading block of G of any extension, one (2K, 2K) matrix
+serves the whole depth-first search: going back up the tree only moves the
+depth cursor.
 
 Best hypothesis: most pairings, ties broken by the smallest joint distance
 (exact ties keep the first one found). A branch is pruned when its pairings
@@ -23,17 +25,20 @@ plus the remaining observations that have a compatible landmark cannot exceed
 the best pairings, or can only equal them with a joint distance (which never
 decreases down the tree) already no smaller than the best one. This refines
 the classical bound "pairings + remaining <= best" so that the tie-break is
-honoured; the result is the exact optimum whenever the search completes.
-Children are tried in increasing joint distance, then the star branch.
+honoured; the result is the exact optimum over the interpretation tree
+whenever the search completes. Children are tried in increasing joint
+distance, then the star branch. The search effort `max_nodes` counts tree
+nodes generated (a child entered, or a complete hypothesis evaluated at the
+last level).
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 from scipy import stats
 
@@ -44,10 +49,12 @@ from jaxslam.association.gating import (
     check_scan,
     check_shape,
     chi2_gate,
+    cholesky_2x2,
     difference_residual,
     innovation_covariances,
     mahalanobis_sq,
     pairwise_residuals,
+    solve_lower_2x2,
     unpaired_labels,
 )
 
@@ -80,8 +87,8 @@ class _Search(NamedTuple):
     npair: jax.Array  # (K,) int32 pairings of the hypothesis at each depth
     d2: jax.Array  # (K,) joint distance of the hypothesis at each depth
     pair_lm: jax.Array  # (K,) int32 landmark of each pairing, in pairing order
-    chol: jax.Array  # (2K, 2K) Cholesky factor of S_H (leading 2 * npair block)
-    white: jax.Array  # (2K,) L^{-1} nu_H (leading 2 * npair entries)
+    inv_chol: jax.Array  # (2K, 2K) G = L^{-1}, S_H = L L^T (leading 2 * npair block)
+    white: jax.Array  # (2K,) G nu_H (leading 2 * npair entries)
     used: jax.Array  # (M,) bool landmarks paired in the current hypothesis
     best_path: jax.Array  # (K,) int32
     best_n: jax.Array  # () int32
@@ -119,15 +126,21 @@ def jcbb(
     check_shape("C", C, (M, M, 2, 2))
     check_shape("R", R, (2, 2))
     _check_noise(R)
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+    default_gate = chi2_gate(confidence, 2)
     _check_max_nodes(max_nodes)
     if gate_accept is None:
-        gate_accept = chi2_gate(confidence, 2)
+        gate_accept = default_gate
     check_gate("gate_accept", gate_accept)
     check_gate("gate_new", gate_new)
     check_gate_order(gate_accept, gate_new)
+    return _jcbb(
+        z, valid, zhat, active, C, R, gate_accept, gate_new, max_nodes, residual=residual, confidence=float(confidence)
+    )
 
+
+@functools.partial(jax.jit, static_argnames=("residual", "confidence"))
+def _jcbb(z, valid, zhat, active, C, R, gate_accept, gate_new, max_nodes, *, residual, confidence) -> JCBBResult:
+    K, M = z.shape[0], zhat.shape[0]
     dtype = jnp.result_type(z, zhat, C, R, jnp.float32)
     z, zhat, C, R = (jnp.asarray(a, dtype) for a in (z, zhat, C, R))
     valid = jnp.asarray(valid)
@@ -144,10 +157,10 @@ def jcbb(
         [np.inf] + [stats.chi2.ppf(confidence, 2 * n) for n in range(1, K + 1)], dtype
     )
 
-    def children(chol, white, n, d2, pair_lm, used, k):
+    def children(inv_chol, white, n, d2, pair_lm, used, k):
         """Joint distances (M+1,) of the children of a node deciding observation k."""
         candidate = compatible[k] & ~used
-        w, _, _ = _extension_terms(chol, white, n, C[pair_lm], S_diag, nu[k], candidate)
+        w, _, _ = _extension_terms(inv_chol, white, n, C[pair_lm], S_diag, nu[k], candidate)
         child = d2 + jnp.sum(w * w, axis=-1)
         ok = candidate & (child < joint_gate[n + 1])
         return jnp.concatenate([jnp.where(ok, child, jnp.inf), d2[None]])
@@ -184,11 +197,13 @@ def jcbb(
         best_n = jnp.where(better, child_n, s.best_n)
         best_d2 = jnp.where(better, child_d2, s.best_d2)
 
-        # descend: append the pairing (d, c) to the factor
+        # descend: append the pairing (d, c) to the inverse factor
         c_lm = jnp.minimum(c, M - 1)
-        w_c, row = _factor_row(s.chol, s.white, n, C[s.pair_lm, c_lm][:, None], S_diag[c_lm][None], nu[d, c_lm][None])
+        cross = C[s.pair_lm, c_lm][:, None]
+        w_c, row = _inverse_factor_row(s.inv_chol, s.white, n, cross, S_diag[c_lm][None], nu[d, c_lm][None])
         grow = descend & is_pair
-        chol = jnp.where(grow, jax.lax.dynamic_update_slice(s.chol, row, (2 * n, jnp.zeros_like(n))), s.chol)
+        grown = jax.lax.dynamic_update_slice(s.inv_chol, row, (2 * n, jnp.zeros_like(n)))
+        inv_chol = jnp.where(grow, grown, s.inv_chol)
         white = jnp.where(grow, jax.lax.dynamic_update_slice(s.white, w_c, (2 * n,)), s.white)
         pair_lm = jnp.where(grow, s.pair_lm.at[n].set(c_lm), s.pair_lm)
 
@@ -199,7 +214,7 @@ def jcbb(
         used = s.used.at[slot].set(jnp.where(grow, True, jnp.where(release, False, s.used[slot])))
 
         nxt = jnp.minimum(d + 1, K - 1)
-        row_d2 = children(chol, white, child_n, child_d2, pair_lm, used, nxt)
+        row_d2 = children(inv_chol, white, child_n, child_d2, pair_lm, used, nxt)
         remaining = s.remaining.at[d, c].set(s.remaining[d, c] & ~expand)
         remaining = jnp.where(descend, remaining.at[nxt].set(jnp.isfinite(row_d2)), remaining)
         child_table = jnp.where(descend, s.child_d2.at[nxt].set(row_d2), s.child_d2)
@@ -212,7 +227,7 @@ def jcbb(
             npair=jnp.where(descend, s.npair.at[nxt].set(child_n), s.npair),
             d2=jnp.where(descend, s.d2.at[nxt].set(child_d2), s.d2),
             pair_lm=pair_lm,
-            chol=chol,
+            inv_chol=inv_chol,
             white=white,
             used=used,
             best_path=best_path,
@@ -224,11 +239,11 @@ def jcbb(
 
     zero_i = jnp.zeros((), jnp.int32)
     zero_f = jnp.zeros((), dtype)
-    chol0 = jnp.eye(2 * K, dtype=dtype)
+    inv_chol0 = jnp.eye(2 * K, dtype=dtype)
     white0 = jnp.zeros((2 * K,), dtype)
     pair_lm0 = jnp.zeros((K,), jnp.int32)
     used0 = jnp.zeros((M,), bool)
-    row0 = children(chol0, white0, zero_i, zero_f, pair_lm0, used0, 0)
+    row0 = children(inv_chol0, white0, zero_i, zero_f, pair_lm0, used0, 0)
     init = _Search(
         depth=zero_i,
         remaining=jnp.zeros((K, M + 1), bool).at[0].set(jnp.isfinite(row0)),
@@ -237,7 +252,7 @@ def jcbb(
         npair=jnp.zeros((K,), jnp.int32),
         d2=jnp.zeros((K,), dtype),
         pair_lm=pair_lm0,
-        chol=chol0,
+        inv_chol=inv_chol0,
         white=white0,
         used=used0,
         best_path=jnp.full((K,), -1, jnp.int32),
@@ -259,36 +274,43 @@ def jcbb(
     return JCBBResult(assoc.astype(jnp.int32), s.best_n, s.best_d2, truncated)
 
 
-def _factor_row(chol, white, n, cross, S_new, nu_new):
-    """Whitened innovation (2,) and new block row (2, 2K) of one appended pairing."""
-    w, x, lc = _extension_terms(chol, white, n, cross, S_new, nu_new, jnp.ones((1,), bool))
-    row = jax.lax.dynamic_update_slice(x[:, 0, :].T, lc[0], (jnp.zeros_like(n), 2 * n))
+def _inverse_factor_row(inv_chol, white, n, cross, S_new, nu_new):
+    """Whitened innovation (2,) and new block row (2, 2K) of G for one appended pairing."""
+    w, x, lc = _extension_terms(inv_chol, white, n, cross, S_new, nu_new, jnp.ones((1,), bool))
+    lc_inv = _inverse_lower_2x2(lc[0])
+    row = -lc_inv @ (x[:, 0, :].T @ inv_chol)
+    row = jax.lax.dynamic_update_slice(row, lc_inv, (jnp.zeros_like(n), 2 * n))
     return w[0], row
 
 
-def _extension_terms(chol, white, n, cross, S_new, nu_new, candidate):
+def _extension_terms(inv_chol, white, n, cross, S_new, nu_new, candidate):
     """Terms of appending each of J candidate pairings to the hypothesis H.
 
-    chol (2K, 2K), white (2K,): factor and whitened innovation of H with n
+    inv_chol (2K, 2K), white (2K,): G and whitened innovation of H with n
     pairings (rows from 2n on are ignored); cross (K, J, 2, 2): blocks
     C[i_a, j] for the pairings a of H; S_new (J, 2, 2) = C[j, j] + R;
     nu_new (J, 2); candidate (J,) bool (the others get an identity Schur
     complement, keeping padding finite). Returns the whitened innovations
-    w (J, 2), X = L^{-1} B (2K, J, 2) and the new diagonal factors (J, 2, 2).
+    w (J, 2), X = G B (2K, J, 2) and the new diagonal factors L_c (J, 2, 2).
     """
-    two_k = chol.shape[0]
+    two_k = inv_chol.shape[0]
     J = S_new.shape[0]
     in_h = jnp.arange(two_k) < 2 * n
     B = jnp.swapaxes(cross, 1, 2).reshape(two_k, 2 * J)
     B = jnp.where(in_h[:, None], B, 0.0)
-    X = jsl.solve_triangular(chol, B, lower=True)
-    X = jnp.where(in_h[:, None], X, 0.0).reshape(two_k, J, 2)
+    X = jnp.where(in_h[:, None], inv_chol @ B, 0.0).reshape(two_k, J, 2)
     schur = S_new - jnp.einsum("rja,rjb->jab", X, X)
-    schur = jnp.where(candidate[:, None, None], 0.5 * (schur + jnp.swapaxes(schur, -1, -2)), jnp.eye(2, dtype=schur.dtype))
-    lc = jnp.linalg.cholesky(schur)
+    schur = jnp.where(candidate[:, None, None], schur, jnp.eye(2, dtype=schur.dtype))
+    lc = cholesky_2x2(schur)
     r = nu_new - jnp.einsum("rja,r->ja", X, jnp.where(in_h, white, 0.0))
-    w = jsl.solve_triangular(lc, r[..., None], lower=True)[..., 0]
+    w = solve_lower_2x2(lc, r)
     return w, X, lc
+
+
+def _inverse_lower_2x2(L):
+    """Inverse of a lower-triangular 2x2 matrix."""
+    l00, l10, l11 = L[0, 0], L[1, 0], L[1, 1]
+    return jnp.array([[1.0 / l00, 0.0], [-l10 / (l00 * l11), 1.0 / l11]], dtype=L.dtype)
 
 
 def _check_max_nodes(max_nodes) -> None:

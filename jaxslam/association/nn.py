@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxslam.association.gating import REJECT, check_gate, check_gate_order, check_mask, check_shape, unpaired_labels
 
@@ -18,13 +19,17 @@ def nearest_neighbour(D2, valid, gate_accept, gate_new):
     invalid slots are REJECT. Returns assoc (K,) int32.
     """
     check_shape("D2", D2, (None, None))
-    K, M = D2.shape
+    K = np.shape(D2)[0]
     check_mask("valid", valid, K)
     check_gate("gate_accept", gate_accept)
     check_gate("gate_new", gate_new)
     check_gate_order(gate_accept, gate_new)
-    D2 = jnp.asarray(D2)
-    valid = jnp.asarray(valid)
+    return _nearest_neighbour(D2, valid, gate_accept, gate_new)
+
+
+@jax.jit
+def _nearest_neighbour(D2, valid, gate_accept, gate_new):
+    K, M = D2.shape
     compatible = valid[:, None] & (D2 < gate_accept)
 
     def take_closest(_, carry):

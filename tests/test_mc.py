@@ -1,0 +1,66 @@
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxslam import mc
+from jaxslam.filters import ekf
+from jaxslam.filters.registry import make_filter
+from jaxslam.sim import get_scenario, simulate
+from jaxslam.types import Gaussian, Observations
+
+
+def _spec(s):
+    return make_filter("ekf", s.motion, s.sensor, len(s.landmarks), s.dt, s.control_cov, s.meas_cov)
+
+
+def test_ekf_is_consistent_on_bench_with_small_heading_noise():
+    """100 runs, 400 steps; with 0.2 deg/s turn-rate noise the linearisation errors
+    are negligible and the pose ANEES stays inside its 95 % bounds (seen: 96 %)."""
+    s = dataclasses.replace(get_scenario("bench", steps=400), sigma_w=math.radians(0.2))
+    res = mc.run_monte_carlo(_spec(s), mc.scenario_source(s, jax.random.PRNGKey(7)), 100, initial_cov=s.initial_cov, chunk=50, progress=False)
+    summary = mc.summarize(res, filter_name="ekf", scenario="bench", wall_s=0.0)
+    lo, hi = summary["anees_pose_bounds"]
+    assert lo < summary["anees_pose"] < hi
+    assert summary["frac_inside_pose"] > 0.85
+    assert 0.9 < summary["anis"] < 1.1 and summary["frac_inside_nis"] > 0.85
+    assert 0.8 < summary["anees_map_final"] < 1.25
+
+
+def test_runner_is_chunk_independent_and_equals_single_runs():
+    s = get_scenario("bench", steps=50)
+    spec = _spec(s)
+    source = mc.scenario_source(s, jax.random.PRNGKey(1))
+    a = mc.run_monte_carlo(spec, source, 5, initial_cov=s.initial_cov, chunk=2, progress=False)
+    b = mc.run_monte_carlo(spec, source, 5, initial_cov=s.initial_cov, chunk=5, progress=False)
+    np.testing.assert_allclose(a.pose_mean, b.pose_mean, atol=1e-12)
+    np.testing.assert_allclose(a.nees_pose, b.nees_pose, atol=1e-9)
+    data = simulate(s, 5, jax.random.PRNGKey(1))
+    _, out = ekf.run(spec.params, Gaussian(jnp.asarray(data.initial_pose[3]), jnp.asarray(s.initial_cov)), jnp.asarray(data.controls[3]), Observations(*(jnp.asarray(x[3]) for x in (data.z, data.valid, data.label))), config=spec.config)
+    np.testing.assert_allclose(a.pose_mean[3], out.pose_mean, atol=1e-12)
+
+
+def test_bad_filter_inputs_are_clear_errors():
+    s = get_scenario("bench", steps=10)
+    spec = _spec(s)
+    data = simulate(s, 1, jax.random.PRNGKey(0))
+    u = jnp.asarray(data.controls[0])
+    obs = Observations(jnp.asarray(data.z[0]), jnp.asarray(data.valid[0]), jnp.asarray(data.label[0]))
+    prior = Gaussian(jnp.zeros(3), jnp.zeros((3, 3)))
+    run = lambda params=spec.params, prior=prior, u=u, obs=obs: ekf.run(params, prior, u, obs, config=spec.config)  # noqa: E731
+    with pytest.raises(ValueError, match=r"controls must have shape \(T, 2\)"):
+        run(u=u[:, :1])
+    with pytest.raises(ValueError, match="observations.z must have shape"):
+        run(obs=obs._replace(z=obs.z[:5]))
+    with pytest.raises(ValueError, match="NaN"):
+        run(u=u.at[3, 0].set(jnp.nan))
+    bad_r = spec.params._replace(meas_cov=jnp.array([[1.0, 2.0], [2.0, 1.0]]))
+    with pytest.raises(ValueError, match="meas_cov is not positive definite"):
+        run(params=bad_r)
+    with pytest.raises(ValueError, match="meas_cov must be 2x2"):
+        run(params=spec.params._replace(meas_cov=jnp.eye(3)))
+    with pytest.raises(ValueError, match="prior must have"):
+        run(prior=Gaussian(jnp.zeros(2), jnp.zeros((2, 2))))

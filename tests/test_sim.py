@@ -1,0 +1,81 @@
+import jax
+import numpy as np
+import pytest
+
+from jaxslam.sim import get_scenario, simulate, slots_needed
+from jaxslam.sim.scenarios import _read_csv, bench, huang_circle, webmap
+
+
+def test_bench_layout_matches_its_definition():
+    s = bench(steps=50)
+    r = np.linalg.norm(s.landmarks - [0.0, 20.0], axis=1)
+    np.testing.assert_allclose(np.sort(r), [15.0] * 10 + [25.0] * 10)
+    np.testing.assert_allclose(s.truth_pose[-1, 2], 50 * 0.1 * 0.1)
+    # a circle of radius 20 about (0, 20)
+    np.testing.assert_allclose(np.linalg.norm(s.truth_pose[:, :2] - [0.0, 20.0], axis=1), 20.0, atol=1e-9)
+    assert s.max_obs == 8 and s.sensor.max_range == 10.0
+    assert s.sigma_b == pytest.approx(np.deg2rad(1.0))
+
+
+def test_huang_circle_and_webmap_set_ups():
+    h = huang_circle(steps=100)
+    d = np.abs(np.linalg.norm(h.landmarks - [0.0, 10.0], axis=1) - 10.0)
+    assert len(h.landmarks) == 20 and d.min() >= 0.5 and d.max() <= 5.0
+    assert h.sigma_v == pytest.approx(0.05 * 0.25 / np.sqrt(2)) and h.sigma_w == pytest.approx(2 * np.sqrt(2) * 0.05 * 0.25)
+    w = webmap()
+    assert len(w.landmarks) == 35 and w.obs_every == 8 and w.dt == 0.025
+    steer = w.controls[:, 1]
+    assert np.abs(steer).max() <= np.deg2rad(30) + 1e-12
+    assert np.abs(np.diff(steer)).max() <= np.deg2rad(20) * 0.025 + 1e-12
+    last_waypoint = _read_csv("webmap_waypoints.csv")[-1]
+    assert np.linalg.norm(w.truth_pose[-1, :2] - last_waypoint) < 1.0
+    assert w.max_obs == slots_needed(w)
+
+
+def test_simulation_is_deterministic_chunk_independent_and_respects_the_sensor():
+    s = get_scenario("bench", steps=100)
+    key = jax.random.PRNGKey(3)
+    a = simulate(s, 6, key)
+    b = simulate(s, 6, key)
+    c = simulate(s, 3, key, first_run=3)
+    np.testing.assert_array_equal(a.z, b.z)
+    np.testing.assert_array_equal(a.z[3:], c.z)
+    np.testing.assert_array_equal(a.controls[3:], c.controls)
+    assert a.z.shape == (6, 100, 8, 2) and a.controls.shape == (6, 100, 2)
+    # observed landmarks are within range, labels point to them
+    t_idx, k_idx = np.nonzero(a.valid[0])
+    lm = s.landmarks[a.label[0][t_idx, k_idx]]
+    dist = np.linalg.norm(lm - s.truth_pose[t_idx, :2], axis=1)
+    assert dist.max() <= 10.0
+    np.testing.assert_allclose(a.z[0][t_idx, k_idx, 0], dist, atol=0.6)  # 6 sigma_r
+    # control noise has the scenario's standard deviations
+    noise = a.controls - s.controls
+    np.testing.assert_allclose(noise.std(axis=(0, 1)), [s.sigma_v, s.sigma_w], rtol=0.05)
+
+
+def test_observation_rate_detection_and_clutter():
+    w = webmap(steps=400)
+    d = simulate(w, 2, jax.random.PRNGKey(0))
+    obs_steps = np.nonzero(d.valid[0].any(-1))[0]
+    assert np.all((obs_steps + 1) % 8 == 0)
+    import dataclasses
+
+    noisy = dataclasses.replace(get_scenario("bench", steps=300), detection_prob=0.5, clutter_rate=2.0, truncate_nearest=False)
+    k = slots_needed(noisy)
+    e = simulate(noisy, 20, jax.random.PRNGKey(1), max_obs=k)
+    clutter = (e.valid & (e.label < 0)).sum(-1)
+    assert abs(clutter.mean() - 2.0) < 0.1
+    full = simulate(dataclasses.replace(noisy, detection_prob=1.0, clutter_rate=0.0), 20, jax.random.PRNGKey(1), max_obs=k)
+    ratio = (e.valid & (e.label >= 0)).sum() / full.valid.sum()
+    assert abs(ratio - 0.5) < 0.03
+
+
+def test_bad_scenario_requests_are_clear_errors():
+    with pytest.raises(ValueError, match="unknown scenario 'nope'; known scenarios: bench, huang_circle, webmap"):
+        get_scenario("nope")
+    with pytest.raises(ValueError, match="smaller than needed"):
+        simulate(webmap(steps=200), 1, jax.random.PRNGKey(0), max_obs=2)
+    with pytest.raises(ValueError, match="runs must be positive"):
+        simulate(bench(steps=10), 0, jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="cannot run"):
+        webmap(steps=10**7)

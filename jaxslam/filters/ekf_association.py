@@ -1,0 +1,135 @@
+"""EKF-SLAM with unknown data association: from the filter's state to labels.
+
+After the prediction, every active landmark's predicted observation zhat_i,
+its Jacobians and the cross-covariance C[i, j] = H_i P H_j^T of all predicted
+observations are formed from the EKF state; nearest neighbour or JCBB
+(`jaxslam.association`) assigns the scan; the assignment becomes the labels
+that EKF-SLAM's known-association update and augmentation consume:
+a paired observation gets its landmark's slot, a NEW one the next free slot
+(counted as overflow when the map is full), a rejected one -1.
+
+Landmark management for non-static scenes (SLAM lecture notes, "Non-static
+environment": delete landmarks that have a measurement prediction but are not
+matched for a while), both rules optional:
+- a landmark predicted inside the field of view on a scan (a step with at
+  least one observation) but not matched counts a miss; a match resets the
+  count; after `max_misses` consecutive misses it is deleted;
+- a landmark is tentative until it has been matched `confirm_after` times;
+  a tentative landmark is deleted at its first miss.
+Deleted landmarks free their slot (zero mean, zero covariance rows).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from jaxslam.association import BAILEY_GATE_AUGMENT, BAILEY_GATE_REJECT, NEW, jcbb, mahalanobis_sq, nearest_neighbour
+
+
+@dataclasses.dataclass(frozen=True)
+class AssociationConfig:
+    """Static choices of the association step.
+
+    method: "nn" (nearest neighbour with mutual exclusion) or "jcbb";
+    gate_accept: squared Mahalanobis gate for pairing (Bailey: 4.0);
+    gate_new: an unpaired observation farther than this from every landmark
+    creates one (Bailey: 25.0), otherwise it is ignored;
+    jcbb_confidence: joint-compatibility chi-square confidence; jcbb_max_nodes:
+    search effort bound per scan; max_misses (0 = never delete) and
+    confirm_after (0 = no tentative stage): landmark management, see module doc.
+    """
+
+    method: str = "nn"
+    gate_accept: float = BAILEY_GATE_REJECT
+    gate_new: float = BAILEY_GATE_AUGMENT
+    jcbb_confidence: float = 0.99
+    jcbb_max_nodes: int = 5000
+    max_misses: int = 0
+    confirm_after: int = 0
+
+    def __post_init__(self):
+        if self.method not in ("nn", "jcbb"):
+            raise ValueError(f"association method must be 'nn' or 'jcbb', got {self.method!r}")
+        if not 0 < self.gate_accept <= self.gate_new:
+            raise ValueError(f"gates must satisfy 0 < gate_accept <= gate_new, got {self.gate_accept}, {self.gate_new}")
+        if self.max_misses < 0 or self.confirm_after < 0 or self.jcbb_max_nodes < 1:
+            raise ValueError("max_misses and confirm_after must be >= 0, jcbb_max_nodes >= 1")
+
+
+def map_predictions(mean, cov, active, sensor, d: int, num_landmarks: int):
+    """Predicted observations of all map slots and their cross-covariance.
+
+    Returns zhat (L, 2) and C (L, L, 2, 2) = H_i P H_j^T (zero for inactive slots).
+    """
+    x = mean[:d]
+    m = mean[d:].reshape(num_landmarks, 2)
+    zhat = jax.vmap(sensor.h, (None, 0))(x, m)
+    hx, hm = jax.vmap(sensor.jacobians, (None, 0))(x, m)  # (L, 2, D), (L, 2, 2)
+    w = active.astype(cov.dtype)[:, None, None]
+    hx, hm = hx * w, hm * w
+    n = cov.shape[0]
+    # rows H_i P (L, 2, n), then C_ij = (H_i P)_vehicle Hx_j^T + (H_i P)_landmark j Hm_j^T
+    hp = jnp.einsum("iad,dn->ian", hx, cov[:d]) + jnp.einsum("iab,ibn->ian", hm, cov[d:].reshape(num_landmarks, 2, n))
+    c = jnp.einsum("iad,jcd->iajc", hp[:, :, :d], hx)
+    c = c + jnp.einsum("iajb,jcb->iajc", hp[:, :, d:].reshape(num_landmarks, 2, num_landmarks, 2), hm)
+    return zhat, c.transpose(0, 2, 1, 3)
+
+
+def associate(params, mean, cov, active, obs, sensor, d: int, num_landmarks: int, acfg: AssociationConfig):
+    """Labels (K,) for the scan `obs` (labels ignored), and (overflow (), truncated ()).
+
+    Paired -> landmark slot, NEW -> next free slot, rejected or no room -> -1.
+    """
+    zhat, c = map_predictions(mean, cov, active, sensor, d, num_landmarks)
+    r = params.meas_cov
+    if acfg.method == "nn":
+        s_diag = c[jnp.arange(num_landmarks), jnp.arange(num_landmarks)] + r
+        d2 = mahalanobis_sq(obs.z, obs.valid, zhat, s_diag, active, sensor.residual)
+        assoc = nearest_neighbour(d2, obs.valid, acfg.gate_accept, acfg.gate_new)
+        truncated = jnp.zeros((), bool)
+    else:
+        res = jcbb(
+            obs.z,
+            obs.valid,
+            zhat,
+            active,
+            c,
+            r,
+            residual=sensor.residual,
+            confidence=acfg.jcbb_confidence,
+            gate_accept=acfg.gate_accept,
+            gate_new=acfg.gate_new,
+            max_nodes=acfg.jcbb_max_nodes,
+        )
+        assoc, truncated = res.assoc, res.truncated
+    return _labels_from_assignment(assoc, active) + (truncated,)
+
+
+def _labels_from_assignment(assoc, active):
+    """Map NN/JCBB output to slots: NEW observations take free slots in order."""
+    is_new = assoc == NEW
+    free = jnp.nonzero(~active, size=active.shape[0], fill_value=active.shape[0])[0]  # free slots, ascending
+    rank = jnp.cumsum(is_new) - 1
+    slot = free[jnp.clip(rank, 0, active.shape[0] - 1)]
+    fits = is_new & (rank < jnp.sum(~active))
+    labels = jnp.where(assoc >= 0, assoc, jnp.where(fits, slot, -1)).astype(jnp.int32)
+    overflow = jnp.sum(is_new & ~fits).astype(jnp.int32)
+    return labels, overflow
+
+
+def landmark_bookkeeping(matches, misses, active, predicted_in_view, matched, scan, acfg: AssociationConfig):
+    """Update the per-landmark counters; returns (matches, misses, delete (L,) bool)."""
+    missed = scan & active & predicted_in_view & ~matched
+    matches = jnp.where(matched, matches + 1, matches)
+    misses = jnp.where(matched, 0, jnp.where(missed, misses + 1, misses))
+    delete = jnp.zeros_like(active)
+    if acfg.max_misses > 0:
+        delete = delete | (active & (misses >= acfg.max_misses))
+    if acfg.confirm_after > 0:
+        delete = delete | (missed & (matches < acfg.confirm_after))
+    matches = jnp.where(delete, 0, matches)
+    misses = jnp.where(delete, 0, misses)
+    return matches, misses, delete

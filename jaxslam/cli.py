@@ -185,6 +185,65 @@ def cmd_run(args):
     )
 
 
+def cmd_tune(args):
+    import functools
+
+    from jaxslam import plotting
+    from jaxslam.datafile import load_data
+    from jaxslam.filters.registry import make_filter
+    from jaxslam.sim import get_scenario, simulate
+    from jaxslam.tuning import NOISE_NAMES, fit, get_objective, noise_parameterisation
+
+    if (args.scenario is None) == (args.data is None):
+        raise ValueError("give exactly one of --scenario and --data")
+    if args.scenario is not None:
+        scenario = get_scenario(args.scenario, steps=args.data_steps)
+        data = simulate(scenario, args.runs, jax.random.PRNGKey(args.seed))
+        motion, sensor, base, initial_cov, name = scenario.motion, scenario.sensor, scenario.noise(), scenario.initial_cov, scenario.name
+        num_landmarks = len(scenario.landmarks)
+    else:
+        data, meta = load_data(args.data)
+        motion, sensor, base, initial_cov, name = meta.motion, meta.sensor, meta.noise, meta.initial_cov, meta.scenario
+        num_landmarks = data.landmarks.shape[1] if data.landmarks is not None else int(data.label[data.valid].max(initial=-1)) + 1
+    trainable = tuple(p.strip() for p in args.params.split(",") if p.strip())
+    initial = dict(base)
+    for item in filter(None, (args.init or "").split(",")):
+        key, _, value = item.partition("=")
+        if key.strip() not in NOISE_NAMES or not value:
+            raise ValueError(f"--init takes name=value pairs with names from {NOISE_NAMES}, got {item!r}")
+        initial[key.strip()] = float(value)
+    for k in trainable:
+        initial[k] = initial[k] * args.init_scale
+    missing = [k for k in NOISE_NAMES if k not in initial]
+    if missing:
+        raise ValueError(f"no starting values for {missing}: give --init")
+    control_cov, meas_cov = _covs(initial)
+    spec = make_filter(args.filter, motion, sensor, num_landmarks, data.dt, control_cov, meas_cov)
+    objective = functools.partial(get_objective(args.objective), spec, initial_cov=initial_cov)
+    t0 = time.perf_counter()
+    result = fit(
+        lambda p, b: objective(p, b),
+        noise_parameterisation(trainable),
+        initial,
+        data,
+        key=jax.random.PRNGKey(args.seed + 2),
+        steps=args.steps,
+        batch_runs=args.batch_runs,
+        holdout=args.holdout,
+        learning_rate=args.learning_rate,
+        progress=not args.no_progress,
+    )
+    wall = time.perf_counter() - t0
+    os.makedirs(args.out, exist_ok=True)
+    out = {"filter": args.filter, "data": name, "objective": args.objective, "trainable": list(trainable), "initial": initial, "tuned": result.params, "loss_history": result.history, "validation_history": result.val_history, "wall_s": wall}
+    with open(os.path.join(args.out, "tuned.json"), "w") as f:
+        json.dump(out, f, indent=2)
+    plotting.plot_tuning(os.path.join(args.out, "tuning.png"), result.history, result.trajectory, truth=base if args.scenario else None)
+    for k in trainable:
+        print(f"  {k}: {initial[k]:.5g} -> {result.params[k]:.5g}")
+    print(f"  loss {result.history[0]:.6g} -> {result.history[-1]:.6g} in {len(result.history)} steps, {wall:.1f} s")
+
+
 def cmd_bench(args):
     from jaxslam.bench import run_bench_command
 
@@ -229,6 +288,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     _add_filter_options(p)
     p.set_defaults(func=cmd_consistency)
+
+    p = sub.add_parser("tune", help="fit noise parameters by gradient descent (optax)")
+    p.add_argument("--filter", default="ekf")
+    p.add_argument("--scenario", default=None, help="simulate runs of this scenario")
+    p.add_argument("--data", default=None, help="or tune on this .npz data file")
+    p.add_argument("--runs", type=int, default=20, help="runs to simulate with --scenario")
+    p.add_argument("--data-steps", type=int, default=None, help="steps per simulated run")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--objective", default="nll", help="nll | nis | nees | rmse")
+    p.add_argument("--params", default="sigma_v,sigma_w,sigma_r,sigma_b", help="comma-separated trainable parameters")
+    p.add_argument("--init", default=None, help="starting values name=value,... (default: the data's)")
+    p.add_argument("--init-scale", type=float, default=1.0, help="multiply the trainable starting values")
+    p.add_argument("--steps", type=int, default=100, help="optimisation steps")
+    p.add_argument("--batch-runs", type=int, default=None)
+    p.add_argument("--holdout", type=float, default=0.0)
+    p.add_argument("--learning-rate", type=float, default=0.05)
+    p.add_argument("--out", required=True)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_tune)
 
     try:
         from jaxslam.bench import add_bench_arguments

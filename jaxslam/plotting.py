@@ -254,3 +254,29 @@ def plot_rmse(
     ax_head.set_ylabel("heading RMSE [deg]")
     ax_head.set_xlabel(xlabel)
     return _save(fig, path, dpi)
+
+
+def plot_tuning(path, history, trajectory: list, truth: dict | None = None, figsize=(7.0, 6.0), dpi=120):
+    """Loss per optimisation step and the trainable parameters' trajectories.
+
+    history (S,) losses; trajectory: S dicts name -> value (natural units);
+    truth: optional reference values drawn as dotted lines. Returns path.
+    """
+    history = np.asarray(history, dtype=float)
+    if history.ndim != 1 or len(trajectory) != history.shape[0]:
+        raise ValueError("history must be (S,) with one trajectory entry per step")
+    fig, (ax_loss, ax_par) = _figure(figsize, nrows=2)
+    ax_loss.plot(np.arange(history.shape[0]), history, "C0-", lw=1.0)
+    ax_loss.set_ylabel("loss")
+    names = sorted(trajectory[0]) if trajectory else []
+    for i, name in enumerate(names):
+        values = np.array([float(step[name]) for step in trajectory])
+        ax_par.plot(values, f"C{i}-", lw=1.0, label=name)
+        if truth and name in truth:
+            ax_par.axhline(truth[name], color=f"C{i}", ls=":", lw=1.0)
+    ax_par.set_yscale("log")
+    ax_par.set_xlabel("optimisation step")
+    ax_par.set_ylabel("value (natural units)")
+    if names:
+        ax_par.legend(loc="best", fontsize="small")
+    return _save(fig, path, dpi)

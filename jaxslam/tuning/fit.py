@@ -1,0 +1,106 @@
+"""Gradient-based noise tuning with optax.
+
+`fit` minimises an objective (`jaxslam.tuning.objectives`) over the trainable
+parameters of a `Parameterisation`, in unconstrained coordinates, with
+mini-batches of runs, a progress bar and early stopping on held-out runs.
+Deterministic given the key.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import numpy as np
+import optax
+from tqdm.auto import tqdm
+
+from jaxslam.sim.simulate import SimData
+from jaxslam.tuning.objectives import make_batch
+from jaxslam.tuning.parameters import Parameterisation, to_floats
+
+
+class FitResult(NamedTuple):
+    """params: tuned natural values (best held-out loss, or last without hold-out);
+    history: training loss per step; val_history: (step, held-out loss) pairs;
+    trajectory: natural values of the trainable parameters per step."""
+
+    params: dict
+    history: list
+    val_history: list
+    trajectory: list
+
+
+def fit(
+    objective: Callable,
+    parameterisation: Parameterisation,
+    initial: dict,
+    data: SimData,
+    *,
+    key,
+    steps: int = 100,
+    batch_runs: int | None = None,
+    holdout: float = 0.0,
+    optimizer: optax.GradientTransformation | None = None,
+    learning_rate: float = 0.05,
+    patience: int = 20,
+    eval_every: int = 5,
+    progress: bool = True,
+) -> FitResult:
+    """Minimise objective(natural_params, batch) from `initial` (natural values).
+
+    batch_runs: runs per step (None: all training runs); holdout: fraction of
+    runs kept out for early stopping (0: none); patience: stop after this many
+    evaluations without improvement of the held-out loss.
+    """
+    if steps < 1:
+        raise ValueError(f"steps must be positive, got {steps}")
+    if not 0.0 <= holdout < 1.0:
+        raise ValueError(f"holdout must lie in [0, 1), got {holdout}")
+    free, frozen = parameterisation.unconstrain(initial)
+    k_split, k_batch, k_filter = jax.random.split(key, 3)
+    order = np.asarray(jax.random.permutation(k_split, data.runs))
+    n_val = int(round(holdout * data.runs))
+    if holdout > 0 and (n_val < 1 or n_val >= data.runs):
+        raise ValueError(f"holdout {holdout} of {data.runs} runs leaves no training or no held-out runs")
+    val_idx, train_idx = np.sort(order[:n_val]), np.sort(order[n_val:])
+    batch_runs = len(train_idx) if batch_runs is None else min(batch_runs, len(train_idx))
+    opt = optimizer if optimizer is not None else optax.adam(learning_rate)
+    opt_state = opt.init(free)
+
+    def loss(free, batch):
+        return objective(parameterisation.constrain(free, frozen), batch)
+
+    @jax.jit
+    def update(free, opt_state, batch):
+        value, grads = jax.value_and_grad(loss)(free, batch)
+        updates, opt_state = opt.update(grads, opt_state, free)
+        return optax.apply_updates(free, updates), opt_state, value
+
+    evaluate = jax.jit(loss)
+    val_batch = make_batch(data, val_idx, k_filter) if n_val else None
+    best = (np.inf, free)
+    history, val_history, trajectory = [], [], []
+    since_best = 0
+    bar = tqdm(range(steps), desc="tune", disable=not progress, leave=False)
+    for i in bar:
+        pick = train_idx if batch_runs == len(train_idx) else np.sort(np.asarray(jax.random.choice(jax.random.fold_in(k_batch, i), train_idx, (batch_runs,), replace=False)))
+        free, opt_state, value = update(free, opt_state, make_batch(data, pick, k_filter))
+        value = float(value)
+        if not np.isfinite(value):
+            raise FloatingPointError(f"the objective became {value} at step {i}; lower the learning rate")
+        history.append(value)
+        trajectory.append(to_floats({k: parameterisation.transforms[k].forward(u) for k, u in free.items()}))
+        bar.set_postfix(loss=f"{value:.4g}")
+        if val_batch is not None and (i % eval_every == eval_every - 1 or i == steps - 1):
+            v = float(evaluate(free, val_batch))
+            val_history.append((i, v))
+            if v < best[0]:
+                best, since_best = (v, free), 0
+            else:
+                since_best += 1
+                if since_best >= patience:
+                    break
+    final = best[1] if val_batch is not None else free
+    return FitResult(to_floats(parameterisation.constrain(final, frozen)), history, val_history, trajectory)
+

@@ -1,0 +1,105 @@
+"""Tuning objectives: pure functions of (natural noise params, batch of runs).
+
+Each objective runs a filter over a batch of runs (vmapped) with the noise
+covariances built from the parameters and reduces its outputs to a scalar:
+- `nll`: negative log marginal likelihood of the observations, the sum over
+  steps of the filter's innovation log-likelihoods, averaged over runs. Exact
+  for linear-Gaussian models; for EKF-SLAM it is the EKF's approximation,
+  conditional on the first sighting of each landmark (whose initialisation
+  carries no likelihood). For particle filters the filter's log_likelihood is
+  the log of the particle estimate of p(z_t | z_1:t-1); with stop-gradient
+  resampling its gradient is the Fisher-identity score estimate.
+- `nis`: calibration of the normalised innovation squared,
+  log(sum NIS / sum dof)^2 (zero when the NIS matches its degrees of freedom;
+  needs no ground truth);
+- `nees`: log(ANEES / 3)^2 of the pose (needs truth);
+- `rmse`: position RMSE [m] (needs truth).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxslam.analysis import pose_error, pose_nees
+from jaxslam.sim.simulate import SimData
+from jaxslam.tuning.parameters import noise_covariances
+from jaxslam.types import Gaussian, Observations
+
+
+class Batch(NamedTuple):
+    """A batch of B runs as jnp arrays (see jaxslam.datafile for the fields)."""
+
+    controls: jax.Array
+    observations: Observations
+    initial_pose: jax.Array
+    truth_pose: jax.Array | None
+    keys: jax.Array
+
+
+def make_batch(data: SimData, runs, key) -> Batch:
+    """The runs `runs` (indices) of `data`, with one PRNG key each (for particle filters)."""
+    idx = np.asarray(runs)
+    sel = data.select(idx)
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.asarray(idx))
+    obs = Observations(jnp.asarray(sel.z), jnp.asarray(sel.valid), jnp.asarray(sel.label, dtype=jnp.int32))
+    truth = None if sel.truth_pose is None else jnp.asarray(sel.truth_pose)
+    return Batch(jnp.asarray(sel.controls), obs, jnp.asarray(sel.initial_pose), truth, keys)
+
+
+def filter_outputs(spec, natural: dict, batch: Batch, initial_cov):
+    """Per-step outputs of `spec`'s filter on every run of the batch (leading axis B)."""
+    q, r = noise_covariances(natural)
+    params = spec.params._replace(control_cov=q, meas_cov=r)
+    p0 = jnp.asarray(initial_cov, float)
+
+    def one(x0, u, obs, key):
+        return spec.run(params, Gaussian(x0, p0), u, obs, key)[1]
+
+    return jax.vmap(one)(batch.initial_pose, batch.controls, batch.observations, batch.keys)
+
+
+def nll(spec, natural, batch, initial_cov):
+    out = filter_outputs(spec, natural, batch, initial_cov)
+    return -jnp.mean(jnp.sum(out.log_likelihood, axis=-1))
+
+
+def nis(spec, natural, batch, initial_cov):
+    out = filter_outputs(spec, natural, batch, initial_cov)
+    return jnp.log(jnp.sum(out.nis) / jnp.maximum(jnp.sum(out.nis_dof), 1.0)) ** 2
+
+
+def _require_truth(batch: Batch, name: str):
+    if batch.truth_pose is None:
+        raise ValueError(f"the {name} objective needs ground truth (truth_pose) in the data")
+
+
+def nees(spec, natural, batch, initial_cov):
+    _require_truth(batch, "nees")
+    out = filter_outputs(spec, natural, batch, initial_cov)
+    cov = out.pose_cov[..., :3, :3]
+    eig = jax.lax.stop_gradient(jnp.linalg.eigvalsh(cov))
+    usable = eig[..., 0] > 1e-10 * eig[..., -1]  # NEES undefined for a singular covariance
+    safe_cov = jnp.where(usable[..., None, None], cov, jnp.eye(3))
+    e = pose_nees(out.pose_mean[..., :3], safe_cov, batch.truth_pose)
+    anees = jnp.sum(jnp.where(usable, e, 0.0)) / jnp.maximum(jnp.sum(usable), 1)
+    return jnp.log(anees / 3.0) ** 2
+
+
+def rmse(spec, natural, batch, initial_cov):
+    _require_truth(batch, "rmse")
+    out = filter_outputs(spec, natural, batch, initial_cov)
+    err = pose_error(out.pose_mean[..., :3], batch.truth_pose)
+    return jnp.sqrt(jnp.mean(jnp.sum(err[..., :2] ** 2, axis=-1)))
+
+
+OBJECTIVES = {"nll": nll, "nis": nis, "nees": nees, "rmse": rmse}
+
+
+def get_objective(name: str):
+    if name not in OBJECTIVES:
+        raise ValueError(f"unknown objective {name!r}; known: {', '.join(OBJECTIVES)}")
+    return OBJECTIVES[name]

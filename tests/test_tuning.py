@@ -1,0 +1,91 @@
+import functools
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxslam.cli import main
+from jaxslam.filters.registry import make_filter
+from jaxslam.sim import get_scenario, simulate
+from jaxslam.tuning import CholeskyLogDiag, Log, Logit, Softplus, fit, get_objective, make_batch, noise_parameterisation
+
+
+def test_parameterisations_round_trip_and_reject_invalid_values():
+    for t, x in [(Log(), 0.3), (Softplus(), 0.3), (Logit(), 0.8)]:
+        np.testing.assert_allclose(t.forward(t.inverse(x)), x, rtol=1e-12)
+    cov = np.array([[2.0, 0.3], [0.3, 0.5]])
+    t = CholeskyLogDiag(2)
+    np.testing.assert_allclose(t.forward(t.inverse(cov)), cov, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(np.asarray(t.forward(jnp.array([-3.0, 2.0, 5.0])))) > 0)
+    with pytest.raises(ValueError):
+        Log().inverse(-1.0)
+    with pytest.raises(ValueError):
+        Logit().inverse(1.0)
+    p = noise_parameterisation(("sigma_r",))
+    free, frozen = p.unconstrain({"sigma_v": 0.1, "sigma_w": 0.2, "sigma_r": 0.3, "sigma_b": 0.4})
+    assert set(free) == {"sigma_r"} and set(frozen) == {"sigma_v", "sigma_w", "sigma_b"}
+    assert float(p.constrain(free, frozen)["sigma_r"]) == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="not defined"):
+        noise_parameterisation(("sigma_q",))
+
+
+@pytest.fixture(scope="module")
+def problem():
+    s = get_scenario("bench", steps=40)
+    data = simulate(s, 4, jax.random.PRNGKey(0))
+    spec = make_filter("ekf", s.motion, s.sensor, 20, s.dt, s.control_cov, s.meas_cov)
+    return s, data, spec, make_batch(data, np.arange(4), jax.random.PRNGKey(1))
+
+
+def test_objective_values_match_the_filter_outputs(problem):
+    s, data, spec, batch = problem
+    natural = {k: jnp.asarray(v) for k, v in s.noise().items()}
+    from jaxslam.tuning.objectives import filter_outputs
+
+    out = filter_outputs(spec, natural, batch, s.initial_cov)
+    nll = get_objective("nll")(spec, natural, batch, s.initial_cov)
+    np.testing.assert_allclose(nll, -np.mean(np.sum(np.asarray(out.log_likelihood), -1)), rtol=1e-12)
+    nis = get_objective("nis")(spec, natural, batch, s.initial_cov)
+    np.testing.assert_allclose(nis, np.log(np.sum(out.nis) / np.sum(out.nis_dof)) ** 2, rtol=1e-12)
+    # the true noise is calibrated: NIS ratio near 1, NEES objective small, RMSE of decimetres
+    assert float(nis) < 0.05 and float(get_objective("nees")(spec, natural, batch, s.initial_cov)) < 0.2
+    assert 0.0 < float(get_objective("rmse")(spec, natural, batch, s.initial_cov)) < 0.5
+    with pytest.raises(ValueError, match="unknown objective"):
+        get_objective("mse")
+
+
+def test_nll_gradient_equals_central_differences(problem):
+    s, data, spec, batch = problem
+    p = noise_parameterisation()
+    free, frozen = p.unconstrain(s.noise())
+    f = lambda u: get_objective("nll")(spec, p.constrain(u, frozen), batch, s.initial_cov)  # noqa: E731
+    grad = jax.grad(f)(free)
+    for k in free:
+        eps = 1e-5
+        up = dict(free, **{k: free[k] + eps})
+        dn = dict(free, **{k: free[k] - eps})
+        fd = (f(up) - f(dn)) / (2 * eps)
+        assert abs(float(grad[k]) - float(fd)) <= 1e-5 * max(1.0, abs(float(fd))), k
+
+
+def test_fit_recovers_the_measurement_noise_and_is_deterministic(problem):
+    s, data, spec, _ = problem
+    obj = functools.partial(get_objective("nll"), spec, initial_cov=s.initial_cov)
+    init = dict(s.noise(), sigma_r=0.4, sigma_b=0.2)
+    kw = dict(key=jax.random.PRNGKey(3), steps=60, learning_rate=0.1, progress=False)
+    res = fit(lambda q, b: obj(q, b), noise_parameterisation(("sigma_r", "sigma_b")), init, data, **kw)
+    assert res.params["sigma_r"] == pytest.approx(0.1, rel=0.15)
+    assert res.params["sigma_b"] == pytest.approx(np.deg2rad(1.0), rel=0.15)
+    assert res.history[-1] < res.history[0]
+    again = fit(lambda q, b: obj(q, b), noise_parameterisation(("sigma_r", "sigma_b")), init, data, **kw)
+    assert again.params == res.params
+
+
+def test_tune_command_writes_tuned_json(tmp_path):
+    out = tmp_path / "t"
+    assert main(["tune", "--scenario", "bench", "--runs", "3", "--data-steps", "30", "--params", "sigma_r", "--init", "sigma_r=0.3", "--steps", "5", "--out", str(out), "--no-progress"]) == 0
+    tuned = json.loads((out / "tuned.json").read_text())
+    assert tuned["initial"]["sigma_r"] == 0.3 and set(tuned["tuned"]) >= {"sigma_r"} and len(tuned["loss_history"]) == 5
+    assert tuned["tuned"]["sigma_r"] < 0.3 and (out / "tuning.png").stat().st_size > 1000

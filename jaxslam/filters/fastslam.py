@@ -1,0 +1,549 @@
+"""FastSLAM 1.0 and 2.0 (Montemerlo, Thrun, Koller and Wegbreit, AAAI 2002 and IJCAI 2003).
+
+A Rao-Blackwellised particle filter: N particles, each a vehicle pose and a
+map of independent 2x2 landmark EKFs conditioned on that particle's path.
+Shapes below: N particles, D vehicle state size, m control size, L landmark
+capacity per particle, K observation slots.
+
+One step, for every particle (one code path, `jax.vmap` over particles):
+1. Pose prediction.
+   - version 1: sample the control, u + chol(Q) eps, and push it through the
+     motion model (the pose stays a point).
+   - version 2: propagate the pose as a Gaussian, mean f(x, u), covariance
+     F P F^T + G Q G^T. As in Bailey's fastslam2 the pose is sampled only at
+     a scan that observes something, so through steps without observations
+     (e.g. between the 0.2 s scans of `webmap`) the particle's pose stays
+     Gaussian and its covariance accumulates.
+2. Association and proposal, observation by observation (`lax.scan` over the
+   K slots). For each observation the predictive innovation covariance of a
+   landmark is S = Hx Sigma Hx^T + Hm P Hm^T + R at the current pose mean
+   (Sigma = 0 in version 1, where the pose is already sampled).
+   - association="known": the label names the landmark (labels >= L are
+     counted as overflow; -1 is clutter and ignored). Labels must be unique
+     within a scan; a repeated label is ignored.
+   - association="ml": per-particle maximum likelihood over the active
+     landmarks not yet used in this scan (mutual exclusion), against the
+     new-landmark likelihood log p0 = log N(d; 0, R) at squared Mahalanobis
+     distance d^T R^-1 d = `new_landmark_gate`, i.e. a new landmark is made
+     when no landmark explains the observation better than an exactly known
+     landmark at that distance would (Montemerlo's p0 rule). New landmarks
+     take the next free slot; with none free the observation is overflow.
+   Version 2 folds each associated observation into the pose proposal in
+   covariance form, K = Sigma Hx^T S^-1, mu <- mu + K nu, Sigma <- (I - K Hx)
+   Sigma (I - K Hx)^T + K Z K^T with Z = Hm P Hm^T + R (Joseph form). This is
+   Sigma <- (Hx^T Z^-1 Hx + Sigma^-1)^-1, mu <- mu + Sigma Hx^T Z^-1 nu of
+   the paper without inverting Sigma, so a rank-deficient G Q G^T (two
+   controls, three pose entries) needs no regularisation; the Jacobians are
+   re-evaluated at the refined mean for every observation (Bailey's
+   `sample_proposal`).
+3. Version 2 samples the pose from N(mu, Sigma) (if the scan observed
+   anything). The Cholesky factor used for sampling adds a jitter of
+   100 eps_machine times each diagonal entry plus eps_machine^2, so singular
+   covariances (rank-deficient or zero) can be sampled; the same factor
+   samples the control noise of version 1.
+4. Importance weight.
+   - version 1: the product over updated landmarks of N(nu; 0, Hm P Hm^T + R)
+     at the sampled pose.
+   - version 2: the product over updated landmarks of the predictive
+     N(nu; 0, Hx Sigma Hx^T + Hm P Hm^T + R) of step 2. The first factor is
+     the FastSLAM 2.0 weight at the predicted pose; each later factor is the
+     same formula conditioned on the observations before it, so that for
+     several observations the product is the joint likelihood of the scan
+     (exactly so for a linear model: the observations share the pose
+     uncertainty) rather than a product that counts the pose uncertainty
+     once per observation.
+   With ML association every observation without a landmark (new or
+   overflow) contributes the factor p0.
+5. Landmark EKF updates at the (sampled) pose, Jacobian w.r.t. the landmark
+   only; new landmarks from the inverse sensor model, P = Gz R Gz^T.
+6. Landmark management (ML only): every active landmark counts its sightings
+   and its misses (predicted in view at the particle's pose in a scan that
+   holds at least one observation, but not associated). A landmark with
+   `max_misses` misses and fewer than `min_seen` sightings is deleted and its
+   slot reused; min_seen = 0 switches deletion off.
+Then the log-weights are normalised and resampled when the effective sample
+size falls below `ess_threshold` N (`jaxslam.particles.adaptive`).
+
+Per-step estimates use the weighted particles before resampling: the pose
+mean (circular mean for the heading) and covariance (spread of the particles
+plus, in version 2, their own pose covariances). The MAP particle is the one
+of highest weight; `final_map` returns its map.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.special import logsumexp
+
+from jaxslam.linalg import cholesky, joseph_update, symmetrize, wrap_angle
+from jaxslam.models.motion import MotionModel
+from jaxslam.models.sensors import SensorModel
+from jaxslam.particles.resampling import adaptive, effective_sample_size, get_resampler, resample
+from jaxslam.types import Gaussian, Observations
+from jaxslam.validation import check_covariance
+
+_HEADING = 2  # index of the heading in every motion model's state
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+@dataclasses.dataclass(frozen=True)
+class FastSLAMConfig:
+    """Static choices of FastSLAM (hashable; changing them recompiles).
+
+    motion, sensor: the models; num_landmarks: map capacity L per particle;
+    dt: step [s]; num_particles: N; version: 1 (motion-model proposal) or 2
+    (proposal and weights from the current observations);
+    association: "known" (labels) or "ml" (per-particle maximum likelihood);
+    resampler: scheme name (`jaxslam.particles.RESAMPLERS`); ess_threshold:
+    resample when ESS < ess_threshold N; stop_gradient: stop-gradient
+    resampling (Scibior and Wood 2021) for gradient-based tuning;
+    new_landmark_gate: squared Mahalanobis distance that sets the
+    new-landmark likelihood p0 (ML only); max_misses, min_seen: deletion of
+    tentative landmarks (ML only; min_seen = 0 switches it off).
+    """
+
+    motion: MotionModel
+    sensor: SensorModel
+    num_landmarks: int
+    dt: float
+    num_particles: int = 100
+    version: int = 1
+    association: str = "known"
+    resampler: str = "systematic"
+    ess_threshold: float = 0.75
+    stop_gradient: bool = False
+    new_landmark_gate: float = 25.0
+    max_misses: int = 3
+    min_seen: int = 3
+
+    def __post_init__(self):
+        for name in ("num_landmarks", "num_particles", "max_misses"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if isinstance(self.min_seen, bool) or not isinstance(self.min_seen, int) or self.min_seen < 0:
+            raise ValueError(f"min_seen must be a non-negative int, got {self.min_seen!r}")
+        if self.version not in (1, 2):
+            raise ValueError(f"version must be 1 or 2, got {self.version!r}")
+        if self.association not in ("known", "ml"):
+            raise ValueError(f"association must be 'known' or 'ml', got {self.association!r}")
+        if not (isinstance(self.dt, (int, float)) and self.dt > 0):
+            raise ValueError(f"dt must be a positive number [s], got {self.dt!r}")
+        if not (isinstance(self.new_landmark_gate, (int, float)) and self.new_landmark_gate > 0):
+            raise ValueError(f"new_landmark_gate must be a positive number, got {self.new_landmark_gate!r}")
+        adaptive(get_resampler(self.resampler), self.ess_threshold)  # raises on a bad scheme or threshold
+
+
+class FastSLAMParams(NamedTuple):
+    """Differentiable noise parameters: control_cov (m, m), meas_cov (2, 2)."""
+
+    control_cov: jax.Array
+    meas_cov: jax.Array
+
+
+class Particles(NamedTuple):
+    """Every leaf has a leading particle axis N.
+
+    pose (N, D); pose_cov (N, D, D): covariance of a pose not yet sampled
+    (version 2 between scans; always zero in version 1); means (N, L, 2) [m],
+    covs (N, L, 2, 2), active (N, L) bool (inactive slots are zero);
+    seen, missed (N, L) int32: sightings and misses of each landmark (misses
+    are counted only while tentative-landmark deletion is on).
+    """
+
+    pose: jax.Array
+    pose_cov: jax.Array
+    means: jax.Array
+    covs: jax.Array
+    active: jax.Array
+    seen: jax.Array
+    missed: jax.Array
+
+
+class FastSLAMState(NamedTuple):
+    """particles; log_weights (N,) normalised (logsumexp = 0); map_index ()
+    int32: the highest-weight particle; overflow () int32: observations
+    dropped for lack of map capacity (per step, the most any particle dropped)."""
+
+    particles: Particles
+    log_weights: jax.Array
+    map_index: jax.Array
+    overflow: jax.Array
+
+
+class FastSLAMOutput(NamedTuple):
+    """Per-step summary.
+
+    pose_mean (D,), pose_cov (D, D): weighted particle estimate (heading
+    averaged on the circle, its deviations wrapped); map_index () int32: the
+    highest-weight particle (index into the state after resampling); ess ():
+    effective sample size of the updated weights, in [1, N]; resampled ()
+    bool; nis (), nis_dof (): the MAP particle's normalised innovation
+    squared over its updates of existing landmarks (with the innovation
+    covariances that weighted it) and 2 x their number; log_likelihood ():
+    log sum_i W_i w_i, the particle estimate of log p(z_t | z_1:t-1).
+    """
+
+    pose_mean: jax.Array
+    pose_cov: jax.Array
+    map_index: jax.Array
+    ess: jax.Array
+    resampled: jax.Array
+    nis: jax.Array
+    nis_dof: jax.Array
+    log_likelihood: jax.Array
+
+
+class ParticleUpdate(NamedTuple):
+    """What one particle did with one scan.
+
+    target (K,) int32: landmark slot of each observation (L when none);
+    is_update (K,), is_new (K,) bool: updated an existing landmark / created
+    one; log_weight (): log of the incremental weight; nis (), nis_dof ():
+    over the updates; dropped () int32: observations lost to capacity.
+    """
+
+    target: jax.Array
+    is_update: jax.Array
+    is_new: jax.Array
+    log_weight: jax.Array
+    nis: jax.Array
+    nis_dof: jax.Array
+    dropped: jax.Array
+
+
+def make_params(control_cov, meas_cov, config: FastSLAMConfig) -> FastSLAMParams:
+    """Checked params: control_cov (m, m) positive semi-definite, meas_cov (2, 2) positive definite."""
+    q = check_covariance("control_cov", control_cov, dim=config.motion.control_dim, allow_semidefinite=True)
+    r = check_covariance("meas_cov", meas_cov, dim=2)
+    return FastSLAMParams(jnp.asarray(q), jnp.asarray(r))
+
+
+def _sampling_factor(cov):
+    """Lower factor L with L L^T = cov + jitter, for sampling from a PSD cov (..., n, n).
+
+    jitter = diag(100 eps cov_ii + eps^2) (eps the machine epsilon), so a
+    rank-deficient or zero covariance has a finite factor.
+    """
+    cov = symmetrize(cov)
+    eps = jnp.finfo(cov.dtype).eps
+    diag = jnp.diagonal(cov, axis1=-2, axis2=-1)
+    jitter = 100.0 * eps * jnp.abs(diag) + eps * eps
+    return cholesky(cov + jitter[..., None] * jnp.eye(cov.shape[-1], dtype=cov.dtype))
+
+
+def _inverse_2x2(s):
+    """Inverse and determinant of a symmetric positive-definite (2, 2) matrix, closed form."""
+    a, b, c = s[0, 0], 0.5 * (s[0, 1] + s[1, 0]), s[1, 1]
+    det = a * c - b * b
+    return jnp.array([[c, -b], [-b, a]]) / det, det
+
+
+class _Innovation(NamedTuple):
+    nu: jax.Array  # (2,) residual z - h(pose, m)
+    meas_term: jax.Array  # (2, 2) Z = Hm P Hm^T + R
+    s_inv: jax.Array  # (2, 2) inverse of S = Hx Sigma Hx^T + Z (S = Z for a known pose)
+    hx: jax.Array  # (2, D)
+    hm: jax.Array  # (2, 2)
+    nis: jax.Array  # () nu^T S^-1 nu
+    log_lik: jax.Array  # () log N(nu; 0, S)
+
+
+def _innovation(sensor: SensorModel, pose, pose_cov, m, p, r, z) -> _Innovation:
+    """Predictive innovation of z for landmark (m (2,), p (2, 2)); pose_cov None: pose known."""
+    hx, hm = sensor.jacobians(pose, m)
+    nu = sensor.residual(z, sensor.h(pose, m))
+    meas_term = hm @ p @ hm.T + r
+    s = meas_term if pose_cov is None else meas_term + hx @ pose_cov @ hx.T
+    s_inv, det = _inverse_2x2(s)
+    nis = nu @ s_inv @ nu
+    return _Innovation(nu, meas_term, s_inv, hx, hm, nis, -0.5 * (nis + jnp.log(det) + 2.0 * _LOG_2PI))
+
+
+def new_landmark_log_likelihood(meas_cov, gate):
+    """log p0 = log N(d; 0, R) at d^T R^-1 d = gate: the ML score of making a new landmark."""
+    _, det = _inverse_2x2(meas_cov)
+    return -0.5 * (gate + jnp.log(det) + 2.0 * _LOG_2PI)
+
+
+def _associate(config: FastSLAMConfig, particle: Particles, pose, pose_cov, used, z, valid, label, r, log_p0):
+    """Choose the landmark slot of one observation.
+
+    Returns (target () int32, L when none; is_update, is_new, dropped () bool;
+    the chosen landmark's innovation; log factor for an unexplained observation).
+    """
+    L = config.num_landmarks
+    innovation = functools.partial(_innovation, config.sensor, pose, pose_cov, r=r, z=z)
+    if config.association == "known":
+        j = jnp.clip(label, 0, L - 1)
+        fresh = valid & (label >= 0) & (label < L) & ~used[j]
+        is_update = fresh & particle.active[j]
+        is_new = fresh & ~particle.active[j]
+        dropped = valid & (label >= L)
+        chosen = innovation(particle.means[j], particle.covs[j])
+        unexplained = jnp.zeros((), r.dtype)
+    else:
+        every = jax.vmap(innovation)(particle.means, particle.covs)
+        score = jnp.where(particle.active & ~used, every.log_lik, -jnp.inf)
+        j = jnp.argmax(score)
+        is_update = valid & (score[j] >= log_p0)
+        free = ~particle.active & ~used
+        is_new = valid & ~is_update & jnp.any(free)
+        dropped = valid & ~is_update & ~jnp.any(free)
+        j = jnp.where(is_update, j, jnp.argmax(free))
+        chosen = jax.tree.map(lambda leaf: leaf[j], every)
+        unexplained = jnp.where(valid & ~is_update, log_p0, 0.0)
+    target = jnp.where(is_update | is_new, j, L).astype(jnp.int32)
+    return target, is_update, is_new, dropped, chosen, unexplained
+
+
+def _scan_observations(config: FastSLAMConfig, particle: Particles, pose, pose_cov, obs: Observations, r, log_p0):
+    """Associate the K observations in order (and refine the version-2 proposal).
+
+    pose (D,) and pose_cov (D, D) (None in version 1) are the pose belief
+    before the scan. Returns (proposal mean (D,), proposal cov (D, D) or None,
+    ParticleUpdate, the chosen landmarks' innovations stacked over K).
+    """
+    L = config.num_landmarks
+
+    def body(carry, slot):
+        mu, sigma, used = carry
+        z, valid, label = slot
+        target, is_update, is_new, dropped, inn, unexplained = _associate(
+            config, particle, mu, sigma, used, z, valid, label, r, log_p0
+        )
+        if sigma is not None:
+            gain = sigma @ inn.hx.T @ inn.s_inv  # (D, 2)
+            mu = jnp.where(is_update, mu + gain @ inn.nu, mu)
+            sigma = jnp.where(is_update, joseph_update(sigma, gain, inn.hx, inn.meas_term), sigma)
+        used = used.at[target].set(True, mode="drop")
+        log_factor = jnp.where(is_update, inn.log_lik, 0.0) + unexplained
+        nis = jnp.where(is_update, inn.nis, 0.0)
+        return (mu, sigma, used), (target, is_update, is_new, dropped, log_factor, nis, inn)
+
+    carry = (pose, pose_cov, jnp.zeros(L, bool))
+    (mu, sigma, _), (target, is_update, is_new, dropped, log_factor, nis, inn) = jax.lax.scan(body, carry, tuple(obs))
+    update = ParticleUpdate(
+        target,
+        is_update,
+        is_new,
+        jnp.sum(log_factor),
+        jnp.sum(nis),
+        2.0 * jnp.sum(is_update).astype(r.dtype),
+        jnp.sum(dropped).astype(jnp.int32),
+    )
+    return mu, sigma, update, inn
+
+
+def _landmark_posterior(inn: _Innovation, m, p, r):
+    """EKF update of one landmark (m (2,), p (2, 2)) from its innovation at a known pose (Joseph form)."""
+    gain = p @ inn.hm.T @ inn.s_inv
+    return m + gain @ inn.nu, joseph_update(p, gain, inn.hm, r)
+
+
+def _landmark_init(sensor: SensorModel, pose, r, z):
+    """New landmark from z at a known pose: mean inverse(pose, z), cov Gz R Gz^T."""
+    _, gz = sensor.inverse_jacobians(pose, z)
+    return sensor.inverse(pose, z), symmetrize(gz @ r @ gz.T)
+
+
+def particle_step(params: FastSLAMParams, particle: Particles, control, obs: Observations, key, config: FastSLAMConfig):
+    """One particle (leaves without the N axis) through one control and scan.
+
+    Returns (particle, ParticleUpdate).
+    """
+    motion, sensor, L = config.motion, config.sensor, config.num_landmarks
+    r = params.meas_cov
+    log_p0 = new_landmark_log_likelihood(r, config.new_landmark_gate)
+    if config.version == 1:
+        eps = jax.random.normal(key, (motion.control_dim,), particle.pose.dtype)
+        pose = motion(particle.pose, control + _sampling_factor(params.control_cov) @ eps, config.dt)
+        _, _, update, inn = _scan_observations(config, particle, pose, None, obs, r, log_p0)
+        pose_cov = particle.pose_cov
+    else:
+        f, g = motion.jacobians(particle.pose, control, config.dt)
+        prior_cov = symmetrize(f @ particle.pose_cov @ f.T + g @ params.control_cov @ g.T)
+        prior_mean = motion(particle.pose, control, config.dt)
+        mu, sigma, update, _ = _scan_observations(config, particle, prior_mean, prior_cov, obs, r, log_p0)
+        observed = jnp.any(update.is_update | update.is_new)
+        sample = mu + _sampling_factor(sigma) @ jax.random.normal(key, mu.shape, mu.dtype)
+        pose = jnp.where(observed, sample, mu)
+        pose_cov = jnp.where(observed, jnp.zeros_like(sigma), sigma)
+
+    # landmark EKFs at the final pose (version 1: the innovations of the scan)
+    j = jnp.minimum(update.target, L - 1)
+    m_old, p_old = particle.means[j], particle.covs[j]
+    if config.version == 2:
+        inn = jax.vmap(functools.partial(_innovation, sensor, pose, None, r=r))(m_old, p_old, z=obs.z)
+    m_upd, p_upd = jax.vmap(_landmark_posterior, (0, 0, 0, None))(inn, m_old, p_old, r)
+    m_new, p_new = jax.vmap(functools.partial(_landmark_init, sensor, pose, r))(obs.z)
+    m_slot = jnp.where(update.is_new[:, None], m_new, m_upd)
+    p_slot = jnp.where(update.is_new[:, None, None], p_new, p_upd)
+    means = particle.means.at[update.target].set(m_slot, mode="drop")
+    covs = particle.covs.at[update.target].set(p_slot, mode="drop")
+    active = particle.active.at[update.target].set(True, mode="drop")
+
+    hit = jnp.zeros(L, bool).at[update.target].set(True, mode="drop")
+    created = hit & ~particle.active
+    seen = jnp.where(created, 1, particle.seen + hit)
+    missed = particle.missed
+    if config.association == "ml" and config.min_seen > 0:
+        in_view = jax.vmap(sensor.in_view, (None, 0))(pose, particle.means)
+        missed = jnp.where(created, 0, missed + (jnp.any(obs.valid) & particle.active & in_view & ~hit))
+        keep = ~(active & (missed >= config.max_misses) & (seen < config.min_seen))
+        active, seen, missed = active & keep, seen * keep, missed * keep
+        means = means * keep[:, None]
+        covs = covs * keep[:, None, None]
+    particle = Particles(pose, pose_cov, means, covs, active, seen.astype(jnp.int32), missed.astype(jnp.int32))
+    return particle, update
+
+
+def init(params: FastSLAMParams, prior: Gaussian, config: FastSLAMConfig, key) -> FastSLAMState:
+    """N particles with empty maps and equal weights.
+
+    Version 1 samples the N poses from the prior (mean (D,), cov (D, D)) with
+    `key`; version 2 gives every particle the prior as its unsampled pose.
+    """
+    del params
+    n, d, L = config.num_particles, config.motion.dim, config.num_landmarks
+    dtype = jnp.result_type(prior.mean, prior.cov, float)
+    mean, cov = jnp.asarray(prior.mean, dtype), jnp.asarray(prior.cov, dtype)
+    if config.version == 1:
+        pose = mean + jax.random.normal(key, (n, d), dtype) @ _sampling_factor(cov).T
+        pose_cov = jnp.zeros((n, d, d), dtype)
+    else:
+        pose = jnp.broadcast_to(mean, (n, d))
+        pose_cov = jnp.broadcast_to(cov, (n, d, d))
+    counts = jnp.zeros((n, L), jnp.int32)
+    means, covs = jnp.zeros((n, L, 2), dtype), jnp.zeros((n, L, 2, 2), dtype)
+    particles = Particles(pose, pose_cov, means, covs, jnp.zeros((n, L), bool), counts, counts)
+    log_weights = jnp.full((n,), -math.log(n), dtype)
+    return FastSLAMState(particles, log_weights, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+
+def step(params: FastSLAMParams, state: FastSLAMState, control, obs: Observations, key, *, config: FastSLAMConfig):
+    """One control (m,) and one scan (z (K, 2), valid (K,), label (K,)).
+
+    `key` is split into the particles' sampling keys (motion noise in version
+    1, proposal in version 2) and the resampling key. Returns (state, FastSLAMOutput).
+    """
+    n = config.num_particles
+    k_sample, k_resample = jax.random.split(key)
+    per_particle = functools.partial(particle_step, config=config)
+    particles, update = jax.vmap(per_particle, (None, 0, None, None, 0))(
+        params, state.particles, control, obs, jax.random.split(k_sample, n)
+    )
+    log_w = state.log_weights + update.log_weight
+    log_lik = logsumexp(log_w)
+    log_w = log_w - log_lik
+    best = jnp.argmax(log_w)
+    pose_mean, pose_cov = _weighted_pose(particles.pose, particles.pose_cov, log_w, best)
+
+    resampler = adaptive(get_resampler(config.resampler), config.ess_threshold, config.stop_gradient)
+    ancestors, new_log_w, resampled = resampler(k_resample, log_w, n)
+    map_index = jnp.argmax(log_w[ancestors]).astype(jnp.int32)
+    overflow = state.overflow + jnp.max(update.dropped)
+    state = FastSLAMState(resample(particles, ancestors), new_log_w, map_index, overflow)
+    ess = effective_sample_size(log_w)
+    out = FastSLAMOutput(pose_mean, pose_cov, map_index, ess, resampled, update.nis[best], update.nis_dof[best], log_lik)
+    return state, out
+
+
+def _weighted_pose(poses, pose_covs, log_weights, reference):
+    """Weighted mean (D,) and covariance (D, D) of particle poses (N, D), own covs (N, D, D).
+
+    The heading is averaged on the circle around the heading of particle
+    `reference` (so the mean stays on its unwrapped branch) and its
+    deviations are wrapped.
+    """
+    w = jnp.exp(log_weights)
+    th = poses[:, _HEADING]
+    rel = wrap_angle(th - th[reference])
+    mean_th = th[reference] + jnp.arctan2(w @ jnp.sin(rel), w @ jnp.cos(rel))
+    mean = (w @ poses).at[_HEADING].set(mean_th)
+    dev = poses - mean
+    dev = dev.at[:, _HEADING].set(wrap_angle(dev[:, _HEADING]))
+    cov = jnp.einsum("n,ni,nj->ij", w, dev, dev) + jnp.einsum("n,nij->ij", w, pose_covs)
+    return mean, symmetrize(cov)
+
+
+def run(params: FastSLAMParams, prior: Gaussian, controls, observations: Observations, key, *, config: FastSLAMConfig):
+    """Filter a whole sequence: controls (T, m), observations with leading axis T.
+
+    Returns (final state, FastSLAMOutput stacked over T).
+    """
+    controls = jnp.asarray(controls)
+    if controls.ndim != 2 or controls.shape[1] != config.motion.control_dim:
+        raise ValueError(f"controls must have shape (T, {config.motion.control_dim}), got {controls.shape}")
+    z = observations.z
+    if z.ndim != 3 or z.shape[0] != controls.shape[0] or z.shape[2] != 2:
+        raise ValueError(f"observations.z must have shape ({controls.shape[0]}, K, 2), got {z.shape}")
+    k_init, k_steps = jax.random.split(key)
+    state = init(params, prior, config, k_init)
+
+    def body(state, inputs):
+        u, obs, k = inputs
+        return step(params, state, u, obs, k, config=config)
+
+    return jax.lax.scan(body, state, (controls, observations, jax.random.split(k_steps, controls.shape[0])))
+
+
+def final_map(state: FastSLAMState):
+    """(means (L, 2), covs (L, 2, 2), active (L,), None): the MAP particle's map (no joint covariance)."""
+    p, i = state.particles, state.map_index
+    return p.means[i], p.covs[i], p.active[i], None
+
+
+def particle_maps(state: FastSLAMState):
+    """(means (N, L, 2), covs (N, L, 2, 2), active (N, L), weights (N,)) of every particle."""
+    p = state.particles
+    return p.means, p.covs, p.active, jnp.exp(state.log_weights)
+
+
+def make_spec(
+    name: str,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+    control_cov,
+    meas_cov,
+    *,
+    particles: int = 100,
+    association: str = "known",
+    resampler: str = "systematic",
+    ess_threshold: float = 0.75,
+    stop_gradient: bool = False,
+    new_landmark_gate: float = 25.0,
+    max_misses: int = 3,
+    min_seen: int = 3,
+):
+    """The `FilterSpec` of "fastslam1" or "fastslam2" (options as in `FastSLAMConfig`)."""
+    from jaxslam.filters.registry import FilterSpec  # the registry imports this module
+
+    versions = {"fastslam1": 1, "fastslam2": 2}
+    if name not in versions:
+        raise ValueError(f"unknown FastSLAM variant {name!r}; known: {', '.join(versions)}")
+    config = FastSLAMConfig(
+        motion,
+        sensor,
+        num_landmarks,
+        float(dt),
+        num_particles=particles,
+        version=versions[name],
+        association=association,
+        resampler=resampler,
+        ess_threshold=ess_threshold,
+        stop_gradient=stop_gradient,
+        new_landmark_gate=new_landmark_gate,
+        max_misses=max_misses,
+        min_seen=min_seen,
+    )
+    params = make_params(control_cov, meas_cov, config)
+    return FilterSpec(name, config, params, functools.partial(run, config=config), final_map)

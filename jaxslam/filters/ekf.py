@@ -10,14 +10,27 @@ One step:
    block is untouched);
 2. update with every observation of an already active landmark in one batch
    (all innovations stacked, Jacobians at the predicted estimate, as in
-   Bailey's ekfslam `batch_update`): S = H P H^T + R, Cholesky of S, and
-   P <- P - (P H^T L^-T)(P H^T L^-T)^T, which is one pass over P;
+   Bailey's ekfslam `batch_update`): S = H P H^T + R = L L^T, and
+   P <- P - A^T A, x <- x + A^T e with A = L^-1 H P, e = L^-1 nu;
    innovations use the sensor's residual (bearings wrapped);
 3. initialise landmarks seen for the first time from the updated pose through
    the inverse sensor model, with the full cross-covariance
    P_mx = Gx P_vx, P_mm = Gx P_vv Gx^T + Gz R Gz^T.
 Observations whose label does not fit the capacity are counted in
 `state.overflow` (never silently dropped); labels of -1 (clutter) are ignored.
+
+How a step touches the covariance (what makes it fast under vmap). H P only
+involves the rows of P at the vehicle and at the observed landmarks (the
+"touched" rows T, t = D + 2K of them), so S is factorised on those rows alone,
+observation by observation in a scan over the slots: each slot gets its 2x2
+innovation covariance conditioned on the slots before it, which is a block
+Cholesky factorisation of S (the sequential form of the same batch update;
+no LAPACK call per run). The full covariance is then written once per step:
+P - A^T A in one fused pass, with the vehicle rows and the rows of new
+landmarks set from small row blocks; the predicted covariance is never
+materialised. Small products are written elementwise (`_small_matmul`) so
+that XLA fuses them. With `joseph=True` the update instead forms the gain and
+the dense Joseph form (costlier, more robust in float32).
 
 Shapes below: D vehicle state size, L landmark capacity, K observation slots,
 n = D + 2L.
@@ -31,6 +44,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
+import numpy as np
 
 from jaxslam.linalg import cholesky, joseph_update, symmetrize
 from jaxslam.models.motion import MotionModel
@@ -103,17 +117,48 @@ def init(params: EKFParams, prior: Gaussian, config: EKFConfig) -> EKFState:
     return EKFState(mean, cov, jnp.zeros(config.num_landmarks, bool), jnp.zeros((), jnp.int32))
 
 
+def _small_matmul(a, b):
+    """a (..., i, k) @ b (..., k, j) for a small k, as a sum of k broadcast products.
+
+    Elementwise, so XLA fuses it with its neighbours; as a dot, every one of
+    the many tiny products of a step would be a batched kernel of its own.
+    """
+    return sum(a[..., :, i, None] * b[..., None, i, :] for i in range(a.shape[-1]))
+
+
+def _small_matmul_t(a, b):
+    """a (..., i, k) @ b (..., j, k)^T for a small k, like `_small_matmul` (no transposed copy of b)."""
+    return sum(a[..., :, i, None] * b[..., None, :, i] for i in range(a.shape[-1]))
+
+
+def _small_gram(a, b):
+    """a^T b for a (..., i), b (..., j) sharing their (few) leading entries: the sum of their outer products.
+
+    As `_small_gram(a, a)` in `p - _small_gram(a, a)` this is one fused pass
+    over p, and exactly symmetric.
+    """
+    return sum(a[k][:, None] * b[k][None, :] for k in np.ndindex(*a.shape[:-1]))
+
+
+def _write_rows(p, index, rows):
+    """p with its rows and columns `index` (a slice or (r,) indices, n or more = skip) set to rows (r, n) and rows^T."""
+    return p.at[index].set(rows, mode="drop").at[:, index].set(rows.T, mode="drop")
+
+
+def _predicted_vehicle(params: EKFParams, mean, cov, control, config: EKFConfig):
+    """Predicted mean (n,) and predicted vehicle rows [P_vv P_vm] (D, n) of the covariance."""
+    d = config.motion.dim
+    x = mean[:d]
+    f, g = config.motion.jacobians(x, control, config.dt)
+    rows = _small_matmul(f, cov[:d])  # F [P_vv P_vm]
+    p_vv = _small_matmul_t(rows[:, :d], f) + _small_matmul_t(_small_matmul(g, params.control_cov), g)
+    return mean.at[:d].set(config.motion(x, control, config.dt)), rows.at[:, :d].set(symmetrize(p_vv))
+
+
 def predict(params: EKFParams, state: EKFState, control, config: EKFConfig) -> EKFState:
     """Motion update of the vehicle block and its cross-covariances."""
-    d = config.motion.dim
-    x = state.mean[:d]
-    f, g = config.motion.jacobians(x, control, config.dt)
-    mean = state.mean.at[:d].set(config.motion(x, control, config.dt))
-    p = state.cov
-    rows = f @ p[:d, :]  # (D, n): F [P_vv P_vm]
-    p_vv = rows[:, :d] @ f.T + g @ params.control_cov @ g.T
-    p = p.at[:d, :].set(rows).at[:, :d].set(rows.T).at[:d, :d].set(symmetrize(p_vv))
-    return state._replace(mean=mean, cov=p)
+    mean, rows = _predicted_vehicle(params, state.mean, state.cov, control, config)
+    return state._replace(mean=mean, cov=_write_rows(state.cov, slice(0, config.motion.dim), rows))
 
 
 def _landmark_index(config: EKFConfig, label):
@@ -123,52 +168,76 @@ def _landmark_index(config: EKFConfig, label):
     return d + 2 * l[:, None] + jnp.arange(2)
 
 
-def update(params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig):
-    """Batch EKF update with the observations of active landmarks.
+class _Linearisation(NamedTuple):
+    """The observations of mapped landmarks at the current estimate, K slots.
 
-    Returns (state, nis, nis_dof, log_likelihood).
+    hx (K, 2, D), hm (K, 2, 2): Jacobians; nu (K, 2): residuals; r (K, 2, 2):
+    noise covariances; index (2K,): mean/cov indices of the observed
+    landmarks; w (K,): 1 where the slot updates. Slots that do not update have
+    zero Jacobians and residual and an identity noise block (a no-op).
     """
-    d, k_slots = config.motion.dim, obs.z.shape[0]
-    in_map = obs.valid & (obs.label >= 0) & (obs.label < config.num_landmarks)
-    upd = in_map & state.active[jnp.clip(obs.label, 0, config.num_landmarks - 1)]
+
+    hx: jax.Array
+    hm: jax.Array
+    nu: jax.Array
+    r: jax.Array
+    index: jax.Array
+    w: jax.Array
+
+
+def _linearise(params: EKFParams, mean, active, obs: Observations, config: EKFConfig) -> _Linearisation:
+    """The observation models of the slots that update, at `mean` (n,)."""
+    d, L = config.motion.dim, config.num_landmarks
+    in_map = obs.valid & (obs.label >= 0) & (obs.label < L)
+    w = (in_map & active[jnp.clip(obs.label, 0, L - 1)]).astype(mean.dtype)
     idx = _landmark_index(config, obs.label)  # (K, 2)
-    x, p = state.mean[:d], state.cov
-    m = state.mean[idx]  # (K, 2)
-
+    x, m = mean[:d], mean[idx]
     zhat = jax.vmap(config.sensor.h, (None, 0))(x, m)
-    hx, hm = jax.vmap(config.sensor.jacobians, (None, 0))(x, m)  # (K,2,D), (K,2,2)
-    w = upd.astype(p.dtype)
-    hx, hm = hx * w[:, None, None], hm * w[:, None, None]
-    nu = jax.vmap(config.sensor.residual)(obs.z, zhat) * w[:, None]  # (K, 2)
+    hx, hm = jax.vmap(config.sensor.jacobians, (None, 0))(x, m)
+    nu = jax.vmap(config.sensor.residual)(obs.z, zhat)
+    r = w[:, None, None] * params.meas_cov + (1.0 - w)[:, None, None] * jnp.eye(2, dtype=mean.dtype)
+    return _Linearisation(hx * w[:, None, None], hm * w[:, None, None], nu * w[:, None], r, idx.reshape(-1), w)
 
-    # P H^T without forming H: (n, K, 2)
-    pht = jnp.einsum("nd,kad->nka", p[:, :d], hx) + jnp.einsum("nkb,kab->nka", p[:, idx], hm)
-    # S = H P H^T + R (2K, 2K); slots without an update get an identity block
-    s = jnp.einsum("kad,djb->kajb", hx, pht[:d]) + jnp.einsum("kac,kcjb->kajb", hm, pht[idx])
-    eye_k = jnp.eye(k_slots, dtype=p.dtype)
-    r_blocks = w[:, None, None] * params.meas_cov + (1.0 - w)[:, None, None] * jnp.eye(2, dtype=p.dtype)
-    s = s + eye_k[:, None, :, None] * r_blocks[:, :, None, :]
-    s = s.reshape(2 * k_slots, 2 * k_slots)
-    pht = pht.reshape(-1, 2 * k_slots)
-    nu = nu.reshape(-1)
 
-    chol = cholesky(s)
-    a = jsl.solve_triangular(chol, pht.T, lower=True)  # (2K, n) = L^-1 H P
-    e = jsl.solve_triangular(chol, nu, lower=True)  # whitened innovation
-    mean = state.mean + a.T @ e
-    if config.joseph:
-        h = _dense_jacobian(hx, hm, idx, p.shape[0])
-        gain = jsl.solve_triangular(chol, a, lower=True, trans=1).T  # P H^T S^-1
-        r_full = jnp.kron(jnp.diag(w), params.meas_cov)
-        cov = joseph_update(p, gain, h, r_full)
-    else:
-        cov = symmetrize(p - a.T @ a)
+def _solve_lower_2x2(s, x):
+    """(L^-1 x, log det s) for the lower Cholesky factor L of a 2x2 s; x (2, m)."""
+    l00 = jnp.sqrt(s[0:1, 0:1])
+    l10 = 0.5 * (s[1:2, 0:1] + s[0:1, 1:2]) / l00
+    l11 = jnp.sqrt(s[1:2, 1:2] - l10 * l10)
+    y0 = x[0:1] / l00
+    y1 = (x[1:2] - l10 * y0) / l11
+    return jnp.concatenate([y0, y1]), 2.0 * (jnp.log(l00) + jnp.log(l11))[0, 0]
 
-    dof = 2.0 * jnp.sum(w)
-    nis = jnp.sum(e * e)
-    log_det = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol)))
-    loglik = -0.5 * (nis + log_det + dof * jnp.log(2.0 * jnp.pi))
-    return state._replace(mean=mean, cov=cov), nis, dof, loglik
+
+def _sequential_factor(lin: _Linearisation, rows, d: int):
+    """The batch update factor, observation by observation, on the touched rows.
+
+    rows (t, n): the covariance rows at T = (vehicle, lin.index). Slot k uses
+    its 2x2 innovation covariance given slots 0..k-1 (the k-th diagonal block
+    of the block Cholesky factor of S) and its residual corrected by the mean
+    change so far (Jacobians stay at the prediction): the batch update, exact
+    in exact arithmetic. The scan over slots updates [P_T | dx_T] (t, n + 1);
+    its outputs are the rows of A.
+    Returns (A (K, 2, n), e (K, 2), log det S, updated rows (t, n)).
+    """
+    t, n = rows.shape
+    touched = jnp.concatenate([jnp.arange(d), lin.index])  # T as covariance columns
+    work = jnp.concatenate([rows, jnp.zeros((t, 1), rows.dtype)], axis=1)
+
+    def observe(work, slot):
+        k, h, nu, r = slot  # h = [Hx Hm] (2, D + 2)
+        own = d + 2 * k
+        hw = _small_matmul(h, jnp.concatenate([work[:d], jax.lax.dynamic_slice_in_dim(work, own, 2)]))  # H_k [P_T | dx_T]
+        own_cols = jnp.concatenate([jnp.arange(d), jax.lax.dynamic_slice_in_dim(lin.index, 2 * k, 2)])
+        s = _small_matmul_t(hw[:, own_cols], h) + r
+        u, log_det = _solve_lower_2x2(s, jnp.concatenate([hw, nu[:, None]], axis=1))
+        e = u[:, -1] - u[:, -2]  # whitened residual, corrected by the mean change of slots 0..k-1
+        u = jnp.concatenate([u[:, :-2], -e[:, None]], axis=1)
+        return work - _small_gram(u[:, touched], u), (u[:, :n], e, log_det)
+
+    slots = (jnp.arange(lin.nu.shape[0]), jnp.concatenate([lin.hx, lin.hm], axis=2), lin.nu, lin.r)
+    work, (a, e, log_det) = jax.lax.scan(observe, work, slots)
+    return a, e, jnp.sum(log_det), work[:, :n]
 
 
 def _dense_jacobian(hx, hm, idx, n):
@@ -179,41 +248,93 @@ def _dense_jacobian(hx, hm, idx, n):
     return h.reshape(2 * k_slots, n)
 
 
-def augment(params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig) -> EKFState:
-    """Initialise the landmarks observed for the first time (labels unique per scan)."""
-    d, n = config.motion.dim, state.mean.shape[0]
-    in_map = obs.valid & (obs.label >= 0) & (obs.label < config.num_landmarks)
-    new = in_map & ~state.active[jnp.clip(obs.label, 0, config.num_landmarks - 1)]
-    x, p = state.mean[:d], state.cov
+def _joseph_covariance(params: EKFParams, lin: _Linearisation, p):
+    """(cov, mean change (n,), e (2K,), log det S) of the batch update in Joseph form, p the prior cov (n, n)."""
+    k2, n = lin.index.shape[0], p.shape[0]
+    h = _dense_jacobian(lin.hx, lin.hm, lin.index.reshape(-1, 2), n)
+    pht = p @ h.T
+    r_blocks = (jnp.eye(k2 // 2, dtype=p.dtype)[:, None, :, None] * lin.r[:, :, None, :]).reshape(k2, k2)
+    chol = cholesky(h @ pht + r_blocks)
+    gain = jsl.cho_solve((chol, True), pht.T).T  # P H^T S^-1
+    e = jsl.solve_triangular(chol, lin.nu.reshape(-1), lower=True)
+    cov = joseph_update(p, gain, h, jnp.kron(jnp.diag(lin.w), params.meas_cov))
+    return cov, gain @ lin.nu.reshape(-1), e, 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol)))
+
+
+def _batch_update(params: EKFParams, lin: _Linearisation, cov, vehicle_rows, config: EKFConfig):
+    """The update of a covariance whose vehicle rows are `vehicle_rows` (D, n) (cov's own, or predicted ones).
+
+    Returns (cov, updated vehicle rows (D, n), mean change (n,), whitened innovations e, log det S).
+    """
+    d = config.motion.dim
+    if config.joseph:
+        p = _write_rows(cov, slice(0, d), vehicle_rows)
+        p, dmean, e, log_det = _joseph_covariance(params, lin, p)
+        return p, p[:d], dmean, e, log_det
+    lm_rows = cov[lin.index].at[:, :d].set(vehicle_rows[:, lin.index].T)
+    a, e, log_det, rows = _sequential_factor(lin, jnp.concatenate([vehicle_rows, lm_rows]), d)
+    # one pass: P - A^T A, its stale vehicle rows then replaced by the updated ones
+    p = _write_rows(cov - _small_gram(a, a), slice(0, d), rows[:d])
+    return p, rows[:d], _small_gram(e[..., None], a)[0], e, log_det
+
+
+def _update_statistics(e, log_det, w):
+    """(nis, nis_dof, log_likelihood) of the batch innovation from its whitened form e (2K entries) and log det S."""
+    dof = 2.0 * jnp.sum(w)
+    nis = jnp.sum(e * e)
+    return nis, dof, -0.5 * (nis + log_det + dof * jnp.log(2.0 * jnp.pi))
+
+
+def update(params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig):
+    """Batch EKF update with the observations of active landmarks.
+
+    Returns (state, nis, nis_dof, log_likelihood).
+    """
+    lin = _linearise(params, state.mean, state.active, obs, config)
+    cov, _, dmean, e, log_det = _batch_update(params, lin, state.cov, state.cov[: config.motion.dim], config)
+    return (state._replace(mean=state.mean + dmean, cov=cov), *_update_statistics(e, log_det, lin.w))
+
+
+def _new_landmarks(params: EKFParams, mean, vehicle_rows, active, obs: Observations, config: EKFConfig):
+    """Landmarks observed for the first time (labels unique per scan), from vehicle rows (D, n).
+
+    Returns (mean, active, index (2K,) of their entries (n for slots that
+    create nothing), their covariance rows (2K, n)).
+    """
+    d, n, L = config.motion.dim, mean.shape[0], config.num_landmarks
+    k_slots = obs.z.shape[0]
+    in_map = obs.valid & (obs.label >= 0) & (obs.label < L)
+    new = in_map & ~active[jnp.clip(obs.label, 0, L - 1)]
+    x = mean[:d]
     m_new = jax.vmap(config.sensor.inverse, (None, 0))(x, obs.z)  # (K, 2)
     gx, gz = jax.vmap(config.sensor.inverse_jacobians, (None, 0))(x, obs.z)  # (K,2,D), (K,2,2)
+    gx = gx.reshape(2 * k_slots, d)
+    rows = _small_matmul(gx, vehicle_rows)  # Gx [P_vv P_vm]
+    meas = _small_matmul_t(_small_matmul(gz, params.meas_cov), gz)  # (K, 2, 2)
+    block = rows[:, :d] @ gx.T + jsl.block_diag(*meas)
+    index = jnp.where(new[:, None], _landmark_index(config, obs.label), n).reshape(-1)
+    rows = rows.at[:, index].set(symmetrize(block), mode="drop")  # the new-new blocks
+    mean = mean.at[index].set(m_new.reshape(-1), mode="drop")
+    active = active.at[jnp.where(new, obs.label, L)].set(True, mode="drop")
+    return mean, active, index, rows
 
-    rows = jnp.einsum("kad,dn->kan", gx, p[:d])  # (K, 2, n): Gx [P_vv P_vm]
-    block = jnp.einsum("kad,de,jbe->kajb", gx, p[:d, :d], gx)  # new-new cross blocks
-    meas = jnp.einsum("kab,bc,kdc->kad", gz, params.meas_cov, gz)
-    block = block + jnp.eye(obs.z.shape[0], dtype=p.dtype)[:, None, :, None] * meas[:, :, None, :]
 
-    # slots that create nothing write out of bounds and are dropped
-    target = jnp.where(new[:, None], _landmark_index(config, obs.label), n).reshape(-1)
-    rows = rows.reshape(-1, n)
-    k2 = target.shape[0]
-    p = p.at[target].set(rows, mode="drop").at[:, target].set(rows.T, mode="drop")
-    p = p.at[target[:, None], target[None, :]].set(block.reshape(k2, k2), mode="drop")
-    mean = state.mean.at[target].set(m_new.reshape(-1), mode="drop")
-    lm = jnp.where(new, obs.label, config.num_landmarks)
-    active = state.active.at[lm].set(True, mode="drop")
-    return state._replace(mean=mean, cov=p, active=active)
+def augment(params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig) -> EKFState:
+    """Initialise the landmarks observed for the first time (labels unique per scan)."""
+    mean, active, index, rows = _new_landmarks(params, state.mean, state.cov[: config.motion.dim], state.active, obs, config)
+    return state._replace(mean=mean, cov=_write_rows(state.cov, index, rows), active=active)
 
 
 def step(params: EKFParams, state: EKFState, control, obs: Observations, key=None, *, config: EKFConfig):
-    """One predict / update / augment cycle. `key` is unused (deterministic filter)."""
+    """One predict / update / augment cycle (as `predict`, `update`, `augment` in turn, one covariance write). `key` is unused."""
     del key
     overflow = jnp.sum(obs.valid & (obs.label >= config.num_landmarks)).astype(jnp.int32)
-    state = predict(params, state, control, config)
-    state, nis, dof, loglik = update(params, state, obs, config)
-    state = augment(params, state, obs, config)
-    state = state._replace(overflow=state.overflow + overflow)
-    return state, _output(state, nis, dof, loglik, config)
+    mean, vehicle_rows = _predicted_vehicle(params, state.mean, state.cov, control, config)
+    lin = _linearise(params, mean, state.active, obs, config)
+    cov, vehicle_rows, dmean, e, log_det = _batch_update(params, lin, state.cov, vehicle_rows, config)
+    mean, active, index, rows = _new_landmarks(params, mean + dmean, vehicle_rows, state.active, obs, config)
+    state = EKFState(mean, _write_rows(cov, index, rows), active, state.overflow + overflow)
+    return state, _output(state, *_update_statistics(e, log_det, lin.w), config)
 
 
 def _output(state: EKFState, nis, dof, loglik, config: EKFConfig) -> EKFOutput:

@@ -9,6 +9,11 @@ pose mean and covariance. The NumPy reference
 which is its fastest setting for these small matrices) filters the first
 `numpy_runs` runs of the same data; `speedup_vs_numpy` is the ratio of the
 per step-and-run times. `peak_rss_mb` is the process's peak resident memory.
+
+`bench_fastslam` does the same for FastSLAM 1.0 or 2.0 with N particles and
+known association (one key per run; the reference
+`jaxslam.baselines.numpy_fastslam` draws its noise from NumPy), and adds
+the keys "filter" and "particles".
 """
 
 from __future__ import annotations
@@ -23,9 +28,9 @@ import time
 import jax
 import numpy as np
 
-from jaxslam.baselines import numpy_ekf
+from jaxslam.baselines import numpy_ekf, numpy_fastslam
 from jaxslam.batching import map_runs
-from jaxslam.filters import ekf
+from jaxslam.filters import ekf, fastslam
 from jaxslam.sim import SimData, get_scenario, simulate
 from jaxslam.types import Gaussian, Observations
 
@@ -44,6 +49,8 @@ BENCH_KEYS = (
     "peak_rss_mb",
 )
 DEFAULT_CHUNK = 50
+FASTSLAM_VERSIONS = {"fastslam1": 1, "fastslam2": 2}
+FASTSLAM_BENCH_KEYS = BENCH_KEYS + ("filter", "particles")
 
 
 def _ekf_pose_track(config, params, prior, controls, observations):
@@ -192,30 +199,122 @@ def bench_ekf(runs: int, steps: int, landmarks: int = 20, dtype: str = "f64", nu
     }
 
 
+def _fastslam_pose_track(config, params, prior, controls, observations, key_data):
+    """Pose means (T, D) and covariances (T, D, D) of one FastSLAM run; key_data: raw key (uint32) of the run."""
+    _, out = fastslam.run(params, prior, controls, observations, jax.random.wrap_key_data(key_data), config=config)
+    return out.pose_mean, out.pose_cov
+
+
+@functools.lru_cache(maxsize=16)
+def _fastslam_track_fn(config: fastslam.FastSLAMConfig):
+    """One function object per config, so that `map_runs` reuses its compiled program."""
+    return functools.partial(_fastslam_pose_track, config)
+
+
+def bench_fastslam(name: str, particles: int, runs: int, steps: int, landmarks: int = 20, dtype: str = "f64", numpy_runs: int | None = None, chunk: int | None = None, seed: int = 0) -> dict:
+    """Time FastSLAM ("fastslam1" or "fastslam2", N = `particles`, known association) on R runs of T steps of `bench` with L landmarks.
+
+    As `bench_ekf` (see the module docstring); numpy_runs defaults to
+    min(runs, 2). Returns a dict with the keys of `FASTSLAM_BENCH_KEYS`
+    (those of `BENCH_KEYS`, then "filter" and "particles").
+    """
+    if name not in FASTSLAM_VERSIONS:
+        raise ValueError(f"unknown FastSLAM variant {name!r}; known: {', '.join(FASTSLAM_VERSIONS)}")
+    particles = _check_positive("particles", particles)
+    runs, steps, landmarks = _check_positive("runs", runs), _check_positive("steps", steps), _check_positive("landmarks", landmarks)
+    if landmarks < 2:
+        raise ValueError(f"the bench scenario needs at least 2 landmarks, got {landmarks}")
+    if dtype not in DTYPES:
+        raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+    numpy_runs = min(runs, 2) if numpy_runs is None else _check_positive("numpy_runs", numpy_runs)
+    if numpy_runs > runs:
+        raise ValueError(f"numpy_runs ({numpy_runs}) cannot exceed runs ({runs})")
+    chunk = DEFAULT_CHUNK if chunk is None else _check_positive("chunk", chunk)
+    if not jax.config.jax_enable_x64:
+        raise ValueError("bench_fastslam needs float64 enabled (jax.config.update('jax_enable_x64', True)); dtype selects the filter's precision")
+
+    version = FASTSLAM_VERSIONS[name]
+    scenario = get_scenario("bench", steps=steps, num_landmarks=landmarks)
+    data = _simulate_in_chunks(scenario, runs, jax.random.key(seed))
+    real = DTYPES[dtype]
+    config = fastslam.FastSLAMConfig(scenario.motion, scenario.sensor, landmarks, float(scenario.dt), num_particles=particles, version=version)
+    params = fastslam.FastSLAMParams(scenario.control_cov.astype(real), scenario.meas_cov.astype(real))
+    priors = Gaussian(data.initial_pose.astype(real, copy=False), np.broadcast_to(scenario.initial_cov.astype(real), (runs, 3, 3)))
+    controls = data.controls.astype(real, copy=False)
+    observations = Observations(data.z.astype(real, copy=False), data.valid, data.label.astype(np.int32, copy=False))
+    keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(seed + 1), runs)))
+    batched_params = jax.tree.map(lambda a: np.broadcast_to(a, (runs,) + a.shape), params)
+
+    def filter_first(count):
+        first = lambda a: a[:count]  # noqa: E731
+        args = jax.tree.map(first, (batched_params, priors, controls, observations, keys))
+        return jax.block_until_ready(map_runs(_fastslam_track_fn(config), *args, chunk=chunk))
+
+    t0 = time.perf_counter()
+    filter_first(min(runs, chunk * len(jax.local_devices())))
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    filter_first(runs)
+    wall_s = time.perf_counter() - t0
+
+    with single_threaded_blas():
+        t0 = time.perf_counter()
+        numpy_fastslam.filter_runs(
+            data.controls[:numpy_runs], data.z[:numpy_runs], data.valid[:numpy_runs], data.label[:numpy_runs], data.initial_pose[:numpy_runs],
+            scenario.initial_cov, scenario.control_cov, scenario.meas_cov, version=version, num_particles=particles,
+            motion=scenario.motion, sensor=scenario.sensor, num_landmarks=landmarks, dt=scenario.dt, seed=seed,
+        )  # fmt: skip
+        numpy_s = time.perf_counter() - t0
+
+    us = wall_s / (runs * steps) * 1e6
+    numpy_us = numpy_s / (numpy_runs * steps) * 1e6
+    return {
+        "compile_s": compile_s,
+        "wall_s": wall_s,
+        "us_per_step_run": us,
+        "numpy_us_per_step_run": numpy_us,
+        "speedup_vs_numpy": numpy_us / us,
+        "runs": runs,
+        "steps": steps,
+        "landmarks": landmarks,
+        "dtype": dtype,
+        "devices": len(jax.local_devices()),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "filter": name,
+        "particles": particles,
+    }
+
+
 def add_bench_arguments(parser) -> None:
-    """Options of `jaxslam bench FILTER`: --runs, --steps, --landmarks, --dtype, --chunk, --numpy-runs, --json."""
-    parser.add_argument("filter", choices=["ekf"], help="the filter to time")
+    """Options of `jaxslam bench FILTER`: --runs, --steps, --landmarks, --particles, --dtype, --chunk, --numpy-runs, --json."""
+    parser.add_argument("filter", choices=["ekf", *FASTSLAM_VERSIONS], help="the filter to time")
     parser.add_argument("--runs", type=int, required=True, help="Monte-Carlo runs R")
     parser.add_argument("--steps", type=int, required=True, help="steps T per run")
     parser.add_argument("--landmarks", type=int, default=20, help="landmarks L of the bench scenario (default 20)")
+    parser.add_argument("--particles", type=int, default=100, help="particles N of FastSLAM (default 100)")
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="f64", help="precision of the filter (default f64)")
     parser.add_argument("--chunk", type=int, default=None, help=f"runs vmapped together (default {DEFAULT_CHUNK})")
-    parser.add_argument("--numpy-runs", type=int, default=None, help="runs given to the NumPy reference (default min(R, 10))")
+    parser.add_argument("--numpy-runs", type=int, default=None, help="runs given to the NumPy reference (default min(R, 10); FastSLAM: min(R, 2))")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
 
 def run_bench_command(args) -> dict:
     """Run `jaxslam bench` from parsed arguments; prints a table (or JSON with --json) and returns the result."""
     jax.config.update("jax_enable_x64", True)  # the reference and the f64 filter need it; --dtype sets the filter's precision
-    result = bench_ekf(args.runs, args.steps, landmarks=args.landmarks, dtype=args.dtype, numpy_runs=args.numpy_runs, chunk=args.chunk)
+    options = dict(landmarks=args.landmarks, dtype=args.dtype, numpy_runs=args.numpy_runs, chunk=args.chunk)
+    if args.filter in FASTSLAM_VERSIONS:
+        result = bench_fastslam(args.filter, getattr(args, "particles", 100), args.runs, args.steps, **options)
+    else:
+        result = bench_ekf(args.runs, args.steps, **options)
     print(json.dumps(result) if args.json else format_table(result))
     return result
 
 
 def format_table(result: dict) -> str:
     """The bench result as a small human-readable table."""
+    name = f"{result['filter']}, {result['particles']} particles" if "particles" in result else "EKF-SLAM"
     rows = [
-        ("filter", f"EKF-SLAM, {result['runs']} runs x {result['steps']} steps, {result['landmarks']} landmarks, {result['dtype']}, {result['devices']} device(s)"),
+        ("filter", f"{name}, {result['runs']} runs x {result['steps']} steps, {result['landmarks']} landmarks, {result['dtype']}, {result['devices']} device(s)"),
         ("compile (first call)", f"{result['compile_s']:.2f} s"),
         ("filtering", f"{result['wall_s']:.3f} s"),
         ("JAX", f"{result['us_per_step_run']:.2f} us per step and run"),

@@ -1,0 +1,145 @@
+"""Consistency of FastSLAM 1.0 and 2.0 against EKF-SLAM on `webmap` (Bailey,
+Nieto and Nebot, "Consistency of the FastSLAM algorithm", ICRA 2006: the
+particle filter's pose estimate becomes overconfident over time as
+resampling depletes the path history).
+
+Monte-Carlo runs of fastslam1 and fastslam2 (100 particles, known and
+maximum-likelihood association) and EKF-SLAM (known association), and of
+fastslam1 / fastslam2 with 10, 100 and 1000 particles (known association).
+For every study: the pose ANEES over time with its 95 % chi-square bounds
+(3 dof), and the time at which the ANEES leaves its bounds: the first step
+from which it stays above the upper bound for `--persist` seconds (a single
+step outside the bounds happens by chance at 5 % of the steps).
+
+Writes into --out:
+  fastslam_anees.png          pose ANEES over time, one panel per association
+                              and one for the particle counts;
+  fastslam_consistency.json   per study: time-averaged ANEES, fraction of
+                              steps inside the bounds, departure time [s],
+                              the ANEES curve.
+
+    python experiments/fastslam_consistency.py --quick --out results/fastslam_consistency
+    python experiments/fastslam_consistency.py --out results/fastslam_consistency
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from jaxslam import mc
+from jaxslam.analysis import chi2_bounds
+from jaxslam.filters.registry import make_filter
+from jaxslam.sim import get_scenario
+
+POSE_DOF = 3
+
+
+def study(name, scenario, runs, *, particles, association, seed, chunk, progress):
+    """Monte-Carlo study of one filter: (pose NEES (R, T), wall seconds)."""
+    options = {} if name == "ekf" else {"particles": particles, "association": association}
+    spec = make_filter(name, scenario.motion, scenario.sensor, len(scenario.landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, **options)
+    source = mc.scenario_source(scenario, jax.random.PRNGKey(seed))
+    t0 = time.perf_counter()
+    result = mc.run_monte_carlo(spec, source, runs, initial_cov=scenario.initial_cov, key=jax.random.PRNGKey(seed + 1), chunk=chunk, progress=progress)
+    return result.nees_pose, time.perf_counter() - t0
+
+
+def departure_time(anees, hi, dt, persist_steps):
+    """Time [s] of the first step from which anees (T,) stays above hi (T,) for persist_steps steps; None if never."""
+    above = np.nan_to_num(anees, nan=0.0) > np.nan_to_num(hi, nan=np.inf)
+    run = 0
+    for t in range(len(above) - 1, -1, -1):
+        run = run + 1 if above[t] else 0
+        above[t] = run >= min(persist_steps, len(above) - t)
+    first = np.flatnonzero(above)
+    return None if first.size == 0 else float((first[0] + 1) * dt)
+
+
+def summarise(nees, dt, persist_steps, confidence=0.95):
+    """ANEES curve (T,) (NaN where some run has no NEES), bounds, time average, fraction inside, departure time."""
+    runs = nees.shape[0]
+    complete = np.all(np.isfinite(nees), axis=0)
+    anees = np.where(complete, np.mean(np.where(complete, nees, 0.0), axis=0), np.nan)
+    lo, hi = chi2_bounds(runs, POSE_DOF, confidence)
+    tested = np.isfinite(anees)
+    return {
+        "anees_mean": float(np.mean(anees[tested])),
+        "frac_inside": float(np.mean((anees[tested] >= lo) & (anees[tested] <= hi))),
+        "departure_s": departure_time(anees, np.full_like(anees, hi), dt, persist_steps),
+        "bounds": [lo, hi],
+        "anees": [None if not np.isfinite(a) else float(a) for a in anees],
+    }
+
+
+def plot(results, dt, bounds, path):
+    """Three panels: known association, ML association, particle counts (known)."""
+    fig = Figure(figsize=(8, 10), constrained_layout=True)
+    FigureCanvasAgg(fig)
+    panels = [("known association, 100 particles", "main", "known"), ("ML association, 100 particles", "main", "ml"), ("particle count (known association)", "particles", "known")]
+    for i, (title, group, association) in enumerate(panels):
+        ax = fig.add_subplot(len(panels), 1, i + 1)
+        for label, row in results[group].items():
+            if row["association"] != association:
+                continue
+            anees = np.array([np.nan if a is None else a for a in row["anees"]])
+            ax.semilogy(dt * np.arange(1, len(anees) + 1), anees, lw=1.0, label=label)
+        for b in bounds:
+            ax.axhline(b, color="k", ls="--", lw=0.8)
+        ax.set(title=title, xlabel="time [s]", ylabel="pose ANEES")
+        ax.legend(fontsize=8)
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", type=int, default=None, help="Monte-Carlo runs (default 50, quick 5)")
+    p.add_argument("--steps", type=int, default=None, help="control steps per run (default: all of webmap; quick 1200)")
+    p.add_argument("--particle-counts", type=int, nargs="+", default=None, help="particle counts of the sweep (default 10 100 1000; quick 10 100)")
+    p.add_argument("--persist", type=float, default=1.0, help="seconds above the upper bound that count as leaving it (default 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--chunk", type=int, default=10, help="runs vmapped together (default 10)")
+    p.add_argument("--quick", action="store_true", help="small study (a few minutes on a laptop)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    runs = args.runs or (5 if args.quick else 50)
+    steps = args.steps or (1200 if args.quick else None)
+    counts = args.particle_counts or ([10, 100] if args.quick else [10, 100, 1000])
+    if runs < 2 or (steps is not None and steps < 1) or min(counts) < 1 or args.persist <= 0:
+        p.error("runs must be >= 2, steps, particle counts and --persist positive")
+    jax.config.update("jax_enable_x64", True)
+    scenario = get_scenario("webmap", steps=steps)
+    persist_steps = max(1, round(args.persist / scenario.dt))
+    os.makedirs(args.out, exist_ok=True)
+    common = dict(seed=args.seed, chunk=args.chunk, progress=not args.no_progress)
+
+    plan = [("main", f"{name} {association}", name, 100, association) for association in ("known", "ml") for name in ("fastslam1", "fastslam2")]
+    plan.append(("main", "ekf known", "ekf", None, "known"))
+    plan += [("particles", f"{name} N={n}", name, n, "known") for name in ("fastslam1", "fastslam2") for n in counts]
+    results, done = {"main": {}, "particles": {}}, {}
+    for group, label, name, particles, association in plan:
+        if (name, particles, association) not in done:  # the sweep's 100 particles are the main study's
+            nees, wall = study(name, scenario, runs, particles=particles, association=association, **common)
+            done[name, particles, association] = summarise(nees, scenario.dt, persist_steps) | {"filter": name, "particles": particles, "association": association, "wall_s": wall}
+        row = results[group][label] = done[name, particles, association]
+        depart = "never" if row["departure_s"] is None else f"{row['departure_s']:.2f} s"
+        print(f"{label:<22} ANEES {row['anees_mean']:9.2f}  inside {row['frac_inside']:.2f}  leaves bounds at {depart:>9}  ({row['wall_s']:.0f} s)")
+
+    bounds = chi2_bounds(runs, POSE_DOF)
+    plot(results, scenario.dt, bounds, os.path.join(args.out, "fastslam_anees.png"))
+    meta = {"scenario": "webmap", "runs": runs, "steps": len(scenario.controls), "dt": scenario.dt, "persist_s": args.persist, "confidence": 0.95, "seed": args.seed}
+    with open(os.path.join(args.out, "fastslam_consistency.json"), "w") as f:
+        json.dump(meta | results, f)
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -48,3 +48,11 @@ def joseph_update(p, k, h, r):
     """
     a = jnp.eye(p.shape[-1], dtype=p.dtype) - k @ h
     return symmetrize(a @ p @ a.T + k @ r @ k.T)
+
+
+def is_full_rank(cov, rcond=1e-12):
+    """(...) True where the symmetric PSD matrices cov (..., n, n) are numerically
+    positive definite: det(C) > rcond * prod(diag C) (the ratio is the product of
+    the conditional-variance fractions, 0 for a singular matrix)."""
+    diag = jnp.prod(jnp.diagonal(cov, axis1=-2, axis2=-1), axis=-1)
+    return jnp.linalg.det(cov) > rcond * jnp.maximum(diag, jnp.finfo(cov.dtype).tiny)

@@ -22,6 +22,7 @@ from tqdm.auto import tqdm
 
 from jaxslam.analysis import consistency_summary, map_nees, pose_nees, rmse_overall, rmse_over_time
 from jaxslam.filters.registry import FilterSpec
+from jaxslam.linalg import is_full_rank
 from jaxslam.sim.scenarios import Scenario
 from jaxslam.sim.simulate import SimData, simulate
 from jaxslam.types import Gaussian, Observations
@@ -80,7 +81,9 @@ def _chunk_filter(spec: FilterSpec, initial_cov):
     def one(params, x0, controls, obs, key, truth_pose, landmarks, has_truth):
         final, out = spec.run(params, Gaussian(x0, p0.astype(x0.dtype)), controls, obs, key)
         means, covs, active, joint = spec.final_map(final)
-        nees_p = jnp.where(has_truth & _full_rank(out.pose_cov[:, :3, :3]), pose_nees(out.pose_mean, out.pose_cov, truth_pose), jnp.nan)
+        # the NEES of a singular pose covariance (e.g. the first step from an exactly
+        # known pose) is undefined: NaN, left out of the averages
+        nees_p = jnp.where(has_truth & is_full_rank(out.pose_cov[:, :3, :3]), pose_nees(out.pose_mean, out.pose_cov, truth_pose), jnp.nan)
         nees_m = jnp.nan if joint is None else jnp.where(has_truth, map_nees(means, joint, landmarks, active)[0], jnp.nan)
         overflow = getattr(final, "overflow", jnp.zeros((), jnp.int32))
         return dict(
@@ -98,17 +101,6 @@ def _chunk_filter(spec: FilterSpec, initial_cov):
         )
 
     return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, None)))
-
-
-def _full_rank(cov, rcond=1e-10):
-    """(T,) True where the pose covariance (T, 3, 3) is numerically positive definite.
-
-    The NEES of a singular covariance is undefined (e.g. the first step from an
-    exactly known pose, where two control noises span a 3-D pose): such steps
-    get NaN and are left out of the averages.
-    """
-    eig = jnp.linalg.eigvalsh(cov)
-    return eig[..., 0] > rcond * jnp.maximum(eig[..., -1], jnp.finfo(cov.dtype).tiny)
 
 
 def run_monte_carlo(

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxslam.analysis import pose_error, pose_nees
+from jaxslam.linalg import is_full_rank
 from jaxslam.sim.simulate import SimData
 from jaxslam.tuning.parameters import noise_covariances
 from jaxslam.types import Gaussian, Observations
@@ -81,8 +82,7 @@ def nees(spec, natural, batch, initial_cov):
     _require_truth(batch, "nees")
     out = filter_outputs(spec, natural, batch, initial_cov)
     cov = out.pose_cov[..., :3, :3]
-    eig = jax.lax.stop_gradient(jnp.linalg.eigvalsh(cov))
-    usable = eig[..., 0] > 1e-10 * eig[..., -1]  # NEES undefined for a singular covariance
+    usable = jax.lax.stop_gradient(is_full_rank(cov))  # NEES undefined for a singular covariance
     safe_cov = jnp.where(usable[..., None, None], cov, jnp.eye(3))
     e = pose_nees(out.pose_mean[..., :3], safe_cov, batch.truth_pose)
     anees = jnp.sum(jnp.where(usable, e, 0.0)) / jnp.maximum(jnp.sum(usable), 1)

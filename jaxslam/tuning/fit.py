@@ -11,6 +11,8 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import jax
+import jax.flatten_util
+import jax.numpy as jnp
 import numpy as np
 import optax
 from tqdm.auto import tqdm
@@ -31,6 +33,20 @@ class FitResult(NamedTuple):
     trajectory: list
 
 
+def value_and_grad_forward(f):
+    """Like jax.value_and_grad(f) for f(params, *args) -> scalar, by forward mode:
+    the Jacobian-vector products for all parameter directions, vmapped."""
+
+    def wrapped(params, *args):
+        flat, unravel = jax.flatten_util.ravel_pytree(params)
+        g = lambda x: f(unravel(x), *args)  # noqa: E731
+        basis = jnp.eye(flat.shape[0], dtype=flat.dtype)
+        values, tangents = jax.vmap(lambda v: jax.jvp(g, (flat,), (v,)))(basis)
+        return values[0], unravel(tangents)
+
+    return wrapped
+
+
 def fit(
     objective: Callable,
     parameterisation: Parameterisation,
@@ -46,12 +62,16 @@ def fit(
     patience: int = 20,
     eval_every: int = 5,
     progress: bool = True,
+    mode: str = "auto",
 ) -> FitResult:
     """Minimise objective(natural_params, batch) from `initial` (natural values).
 
     batch_runs: runs per step (None: all training runs); holdout: fraction of
     runs kept out for early stopping (0: none); patience: stop after this many
-    evaluations without improvement of the held-out loss.
+    evaluations without improvement of the held-out loss. mode: "forward"
+    (forward-mode Jacobian, one tangent per free number: cheapest for the
+    handful of noise parameters, no per-step storage), "reverse" (backprop
+    through the scan) or "auto" (forward for at most 16 free numbers).
     """
     if steps < 1:
         raise ValueError(f"steps must be positive, got {steps}")
@@ -71,9 +91,14 @@ def fit(
     def loss(free, batch):
         return objective(parameterisation.constrain(free, frozen), batch)
 
+    size = sum(int(np.size(u)) for u in jax.tree.leaves(free))
+    if mode not in ("auto", "forward", "reverse"):
+        raise ValueError(f"mode must be 'auto', 'forward' or 'reverse', got {mode!r}")
+    value_and_grad = value_and_grad_forward if mode == "forward" or (mode == "auto" and size <= 16) else jax.value_and_grad
+
     @jax.jit
     def update(free, opt_state, batch):
-        value, grads = jax.value_and_grad(loss)(free, batch)
+        value, grads = value_and_grad(loss)(free, batch)
         updates, opt_state = opt.update(grads, opt_state, free)
         return optax.apply_updates(free, updates), opt_state, value
 

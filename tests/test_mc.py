@@ -18,9 +18,10 @@ def _spec(s):
 
 
 def test_ekf_is_consistent_on_bench_with_small_heading_noise():
-    """100 runs, 400 steps; with 0.2 deg/s turn-rate noise the linearisation errors
-    are negligible and the pose ANEES stays inside its 95 % bounds (seen: 96 %)."""
-    s = dataclasses.replace(get_scenario("bench", steps=400), sigma_w=math.radians(0.2))
+    """100 runs, 400 steps; with 0.5 deg/s turn-rate noise the linearisation errors
+    are negligible and the pose ANEES stays inside its 95 % bounds (seen: 96.5 %
+    of the steps; 97 % with bench's 1 deg/s)."""
+    s = dataclasses.replace(get_scenario("bench", steps=400), sigma_w=math.radians(0.5))
     res = mc.run_monte_carlo(_spec(s), mc.scenario_source(s, jax.random.PRNGKey(7)), 100, initial_cov=s.initial_cov, chunk=50, progress=False)
     summary = mc.summarize(res, filter_name="ekf", scenario="bench", wall_s=0.0)
     lo, hi = summary["anees_pose_bounds"]

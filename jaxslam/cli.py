@@ -30,6 +30,9 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--filter", default="ekf", choices=sorted(FILTERS), help="filter to run (default: ekf)")
     p.add_argument("--joseph", action="store_true", help="EKF: Joseph-form covariance update")
+    p.add_argument("--iekf-iterations", type=int, default=None, help="iekf: Gauss-Newton passes of the iterated update (default 3)")
+    p.add_argument("--particles", type=int, default=None, help="particle filters: number of particles (default 100)")
+    p.add_argument("--association", default=None, choices=["known", "ml"], help="particle filters: known (labels) or maximum-likelihood association")
     p.add_argument("--chunk", type=int, default=50, help="runs filtered together (cache-sized batch, default 50)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -59,10 +62,20 @@ def _covs(noise: dict):
 def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_cov, num_landmarks, dt, scenario, fingerprint):
     """Run a Monte-Carlo study and write its results; returns the summary."""
     from jaxslam import mc
-    from jaxslam.filters.registry import make_filter
+    from jaxslam.filters.registry import PARTICLE_FILTERS, make_filter
 
     control_cov, meas_cov = _covs(noise)
     options = {"joseph": True} if args.joseph else {}
+    if args.iekf_iterations is not None:
+        if args.filter != "iekf":
+            raise ValueError("--iekf-iterations applies to --filter iekf only")
+        options["iterations"] = args.iekf_iterations
+    for name in ("particles", "association"):
+        value = getattr(args, name, None)
+        if value is not None:
+            if args.filter not in PARTICLE_FILTERS:
+                raise ValueError(f"--{name} applies to the particle filters {PARTICLE_FILTERS} only")
+            options[name] = value
     spec = make_filter(args.filter, motion, sensor, num_landmarks, dt, control_cov, meas_cov, **options)
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
@@ -74,7 +87,7 @@ def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_c
         key=jax.random.PRNGKey(getattr(args, "seed", 0) + 1),
         chunk=args.chunk,
         out_dir=args.out,
-        fingerprint={**fingerprint, "filter": args.filter, "joseph": args.joseph, "noise": noise},
+        fingerprint={**fingerprint, "filter": args.filter, "joseph": args.joseph, **options, "noise": noise},
         progress=not args.no_progress,
         num_landmarks=num_landmarks,
     )
@@ -134,7 +147,8 @@ def _scenario_study(args):
 
 def cmd_demo(args):
     print(f"jaxslam demo: {args.runs}-run EKF-SLAM consistency study on 'bench' -> {args.out}")
-    args.filter, args.scenario, args.joseph = "ekf", "bench", False
+    args.filter, args.scenario, args.joseph, args.iekf_iterations = "ekf", "bench", False, None
+    args.particles = args.association = None
     for name in NOISE_OPTIONS:
         setattr(args, name, None)
     summary = _scenario_study(args)

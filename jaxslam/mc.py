@@ -79,7 +79,8 @@ def _chunk_filter(spec: FilterSpec, initial_cov):
     p0 = jnp.asarray(initial_cov)
 
     def one(params, x0, controls, obs, key, truth_pose, landmarks, has_truth):
-        final, out = spec.run(params, Gaussian(x0, p0.astype(x0.dtype)), controls, obs, key)
+        truth = {"truth_pose": truth_pose, "landmarks": landmarks} if spec.needs_truth else {}
+        final, out = spec.run(params, Gaussian(x0, p0.astype(x0.dtype)), controls, obs, key, **truth)
         means, covs, active, joint = spec.final_map(final)
         # the NEES of a singular pose covariance (e.g. the first step from an exactly
         # known pose) is undefined: NaN, left out of the averages
@@ -159,6 +160,8 @@ def _filter_chunk(fn, spec: FilterSpec, data: SimData, filter_key, start: int, n
     r = data.runs
     keys = jax.vmap(lambda i: jax.random.fold_in(filter_key, i))(jnp.arange(start, start + r))
     has_truth = data.truth_pose is not None
+    if spec.needs_truth and not (has_truth and data.landmarks is not None):
+        raise ValueError(f"filter {spec.name!r} linearises at the true states and needs the true poses and landmarks; the data has no truth")
     truth = data.truth_pose if has_truth else np.zeros(data.controls.shape[:2] + (3,))
     n_lm = num_landmarks if num_landmarks is not None else (data.landmarks.shape[1] if data.landmarks is not None else 1)
     lms = data.landmarks if data.landmarks is not None and has_truth else np.zeros((r, n_lm, 2))

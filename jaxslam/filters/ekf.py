@@ -32,6 +32,37 @@ materialised. Small products are written elementwise (`_small_matmul`) so
 that XLA fuses them. With `joseph=True` the update instead forms the gain and
 the dense Joseph form (costlier, more robust in float32).
 
+Jacobian variants (`EKFConfig.jacobians`, one code path; Huang, Mourikis and
+Roumeliotis, "Analysis and improvement of the consistency of extended Kalman
+filter based SLAM", ICRA 2008, and IJRR 29(5), 2010):
+- "ekf": every Jacobian at the current estimate (above).
+- "fej", first-estimates Jacobians. The state keeps the first estimate of
+  every landmark (`lin_landmarks`, its value when initialised) and of the
+  current pose (`lin_pose` = x_{k|k-1}, the prediction, before any update).
+  Motion: F is evaluated at x_{k|k-1} and its heading column of the position
+  rows is J (p_{k+1|k} - p_{k|k-1}), J = [[0, -1], [1, 0]], so that with the
+  propagated estimates at both ends Phi_k = [[I, J (p_{k+1|k} - p_{k|k-1})],
+  [0, 1]] for the library's vehicles (Huang et al.'s Phi(x_{k+1|k}, x_{k|k-1}));
+  G stays at x_{k|k}. Models whose displacement does not turn with the
+  heading (a world-frame random walk) keep their F. Update: H at the predicted
+  pose x_{k|k-1} and the first landmark estimates; the innovation is still
+  z - h(x_{k|k-1}, current landmark estimates). New landmarks: the inverse
+  model's Jacobians at the pose x_{k|k-1} and the measurement that pose
+  predicts for the new landmark's (first) estimate, which keeps the
+  unobservable subspace through the initialisation. Every Jacobian is then
+  a function of first estimates only, and the linearised system keeps the
+  three unobservable directions (global translation and rotation) of SLAM.
+- "ideal": every Jacobian at the true states (true poses per step and true
+  landmarks, given to `run` / `step`): F between the true poses before and
+  after the step (the prior mean is taken as the true initial pose), H and
+  the initialisation at the true pose and landmark. A reference for
+  consistency studies; missing truth is a ValueError.
+- `iterations` > 1 (with "ekf"): the iterated EKF. The batch update is
+  repeated as Gauss-Newton passes from the same prediction, pass i
+  linearising at its iterate x_i: x_{i+1} = x^- + K_i (z - h(x_i) - H_i (x^- - x_i));
+  the covariance is that of the last pass, NIS and likelihood those of the
+  first (the innovation at the prediction).
+
 Shapes below: D vehicle state size, L landmark capacity, K observation slots,
 n = D + 2L.
 """
@@ -39,6 +70,7 @@ n = D + 2L.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -50,7 +82,9 @@ from jaxslam.linalg import cholesky, joseph_update, symmetrize
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 from jaxslam.types import Gaussian, Observations
-from jaxslam.validation import check_filter_inputs
+from jaxslam.validation import as_finite_array, check_filter_inputs, is_concrete
+
+JACOBIANS = ("ekf", "fej", "ideal")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,7 +94,11 @@ class EKFConfig:
     motion, sensor: the models; num_landmarks: map capacity L; dt: step [s];
     joseph: use the Joseph-form covariance update (costlier, more robust in
     float32); landmark_outputs: return landmark means and marginal covariances
-    at every step (O(L) per step; switch off for large studies).
+    at every step (O(L) per step; switch off for large studies);
+    jacobians: where the Jacobians are evaluated, "ekf" (current estimates),
+    "fej" (first estimates) or "ideal" (true states; `run` then needs the
+    truth); iterations: Gauss-Newton passes of the update (1 = EKF, more =
+    iterated EKF, with jacobians="ekf"). See the module docstring.
     """
 
     motion: MotionModel
@@ -69,6 +107,16 @@ class EKFConfig:
     dt: float
     joseph: bool = False
     landmark_outputs: bool = True
+    jacobians: str = "ekf"
+    iterations: int = 1
+
+    def __post_init__(self):
+        if self.jacobians not in JACOBIANS:
+            raise ValueError(f"jacobians must be one of {', '.join(map(repr, JACOBIANS))}, got {self.jacobians!r}")
+        if not (isinstance(self.iterations, int) and self.iterations >= 1):
+            raise ValueError(f"iterations must be a positive integer, got {self.iterations!r}")
+        if self.iterations > 1 and self.jacobians != "ekf":
+            raise ValueError(f"the iterated update relinearises at its iterates: iterations > 1 needs jacobians='ekf', got {self.jacobians!r}")
 
 
 class EKFParams(NamedTuple):
@@ -79,12 +127,19 @@ class EKFParams(NamedTuple):
 
 
 class EKFState(NamedTuple):
-    """mean (n,), cov (n, n), active (L,) bool, overflow () int32 (dropped observations)."""
+    """mean (n,), cov (n, n), active (L,) bool, overflow () int32 (dropped observations).
+
+    Linearisation points of the variants (None for "ekf"): lin_pose (D,) the
+    pose the next motion Jacobian starts from ("fej": x_{k|k-1}; "ideal": the
+    true pose); lin_landmarks (L, 2) the first landmark estimates ("fej").
+    """
 
     mean: jax.Array
     cov: jax.Array
     active: jax.Array
     overflow: jax.Array
+    lin_pose: jax.Array | None = None
+    lin_landmarks: jax.Array | None = None
 
 
 class EKFOutput(NamedTuple):
@@ -114,7 +169,78 @@ def init(params: EKFParams, prior: Gaussian, config: EKFConfig) -> EKFState:
     dtype = jnp.result_type(prior.mean, prior.cov, float)
     mean = jnp.zeros(n, dtype).at[:d].set(prior.mean)
     cov = jnp.zeros((n, n), dtype).at[:d, :d].set(prior.cov)
-    return EKFState(mean, cov, jnp.zeros(config.num_landmarks, bool), jnp.zeros((), jnp.int32))
+    lin_pose = None if config.jacobians == "ekf" else mean[:d]
+    lin_landmarks = jnp.zeros((config.num_landmarks, 2), dtype) if config.jacobians == "fej" else None
+    return EKFState(mean, cov, jnp.zeros(config.num_landmarks, bool), jnp.zeros((), jnp.int32), lin_pose, lin_landmarks)
+
+
+def check_truth(config: EKFConfig, controls, truth_pose, landmarks):
+    """(truth_pose (T, 3), landmarks (L, 2)) for the "ideal" variant, (None, None)
+    for the others (which ignore the truth). Missing or misshapen truth for
+    "ideal" is a ValueError; values are checked when concrete."""
+    if config.jacobians != "ideal":
+        return None, None
+    if truth_pose is None or landmarks is None:
+        raise ValueError("jacobians='ideal' needs the true poses and landmarks: pass truth_pose (T, 3) and landmarks (L, 2)")
+    t_steps, L = np.shape(controls)[0], config.num_landmarks
+    if np.shape(truth_pose) != (t_steps, 3):
+        raise ValueError(f"truth_pose must have shape ({t_steps}, 3), got {np.shape(truth_pose)}")
+    if np.shape(landmarks) != (L, 2):
+        raise ValueError(f"landmarks must have shape ({L}, 2), got {np.shape(landmarks)}")
+    for name, a in (("truth_pose", truth_pose), ("landmarks", landmarks)):
+        if is_concrete(a):
+            as_finite_array(name, a)
+    return jnp.asarray(truth_pose), jnp.asarray(landmarks)
+
+
+def _check_step_truth(config: EKFConfig, truth_pose, landmarks, need_landmarks=True):
+    if config.jacobians == "ideal" and (truth_pose is None or (need_landmarks and landmarks is None)):
+        raise ValueError("jacobians='ideal' needs the true poses and landmarks: pass truth_pose (3,) and landmarks (L, 2)")
+
+
+@functools.lru_cache(maxsize=None)
+def _displacement_turns_with_heading(motion: MotionModel) -> bool:
+    """Whether the model's position displacement turns with the heading,
+    d p'/d th = J (p' - p) (every body-frame vehicle; not a world-frame random
+    walk). Probed once per model at a generic state and control."""
+    with jax.ensure_compile_time_eval():
+        x = jnp.concatenate([jnp.array([0.3, -0.2, 0.7]), jnp.full(motion.dim - 3, 0.4)])
+        u = jnp.linspace(0.8, 1.1, motion.control_dim)
+        f, _ = motion.jacobians(x, u, 0.5)
+        dp = motion(x, u, 0.5)[:2] - x[:2]
+        return bool(jnp.allclose(f[:2, 2], jnp.stack([-dp[1], dp[0]]), rtol=1e-5, atol=1e-6))
+
+
+def motion_jacobians(state: EKFState, control, config: EKFConfig, truth_pose=None):
+    """(F (D, D), G (D, m)) of the prediction from `state` with `control`, at the
+    variant's linearisation points (module docstring); truth_pose (3,) the true
+    pose after the step ("ideal")."""
+    _check_step_truth(config, truth_pose, None, need_landmarks=False)
+    d, motion = config.motion.dim, config.motion
+    x = state.mean[:d]
+    if config.jacobians == "ekf":
+        return motion.jacobians(x, control, config.dt)
+    start = state.lin_pose
+    f, g = motion.jacobians(start, control, config.dt)
+    if config.jacobians == "fej":
+        end = motion(x, control, config.dt)[:2]
+        g = motion.jacobians(x, control, config.dt)[1]
+    else:
+        end = truth_pose[:2].astype(start.dtype)
+    if _displacement_turns_with_heading(motion):
+        dp = end - start[:2]
+        f = f.at[:2, 2].set(jnp.stack([-dp[1], dp[0]]))
+    return f, g
+
+
+def _next_lin_pose(config: EKFConfig, predicted_mean, truth_pose):
+    """lin_pose after the prediction: x_{k+1|k} ("fej"), the true pose ("ideal")."""
+    d = config.motion.dim
+    if config.jacobians == "fej":
+        return predicted_mean[:d]
+    if config.jacobians == "ideal":
+        return predicted_mean[:d].at[:3].set(truth_pose.astype(predicted_mean.dtype))
+    return None
 
 
 def _small_matmul(a, b):
@@ -145,20 +271,21 @@ def _write_rows(p, index, rows):
     return p.at[index].set(rows, mode="drop").at[:, index].set(rows.T, mode="drop")
 
 
-def _predicted_vehicle(params: EKFParams, mean, cov, control, config: EKFConfig):
-    """Predicted mean (n,) and predicted vehicle rows [P_vv P_vm] (D, n) of the covariance."""
+def _predicted_vehicle(params: EKFParams, mean, cov, control, f, g, config: EKFConfig):
+    """Predicted mean (n,) and predicted vehicle rows [P_vv P_vm] (D, n) of the covariance, with Jacobians F, G."""
     d = config.motion.dim
     x = mean[:d]
-    f, g = config.motion.jacobians(x, control, config.dt)
     rows = _small_matmul(f, cov[:d])  # F [P_vv P_vm]
     p_vv = _small_matmul_t(rows[:, :d], f) + _small_matmul_t(_small_matmul(g, params.control_cov), g)
     return mean.at[:d].set(config.motion(x, control, config.dt)), rows.at[:, :d].set(symmetrize(p_vv))
 
 
-def predict(params: EKFParams, state: EKFState, control, config: EKFConfig) -> EKFState:
-    """Motion update of the vehicle block and its cross-covariances."""
-    mean, rows = _predicted_vehicle(params, state.mean, state.cov, control, config)
-    return state._replace(mean=mean, cov=_write_rows(state.cov, slice(0, config.motion.dim), rows))
+def predict(params: EKFParams, state: EKFState, control, config: EKFConfig, truth_pose=None) -> EKFState:
+    """Motion update of the vehicle block and its cross-covariances (truth_pose (3,): the true pose after it, "ideal")."""
+    f, g = motion_jacobians(state, control, config, truth_pose)
+    mean, rows = _predicted_vehicle(params, state.mean, state.cov, control, f, g, config)
+    cov = _write_rows(state.cov, slice(0, config.motion.dim), rows)
+    return state._replace(mean=mean, cov=cov, lin_pose=_next_lin_pose(config, mean, truth_pose))
 
 
 def _landmark_index(config: EKFConfig, label):
@@ -169,7 +296,7 @@ def _landmark_index(config: EKFConfig, label):
 
 
 class _Linearisation(NamedTuple):
-    """The observations of mapped landmarks at the current estimate, K slots.
+    """The observations of mapped landmarks, linearised, K slots.
 
     hx (K, 2, D), hm (K, 2, 2): Jacobians; nu (K, 2): residuals; r (K, 2, 2):
     noise covariances; index (2K,): mean/cov indices of the observed
@@ -185,16 +312,35 @@ class _Linearisation(NamedTuple):
     w: jax.Array
 
 
-def _linearise(params: EKFParams, mean, active, obs: Observations, config: EKFConfig) -> _Linearisation:
-    """The observation models of the slots that update, at `mean` (n,)."""
+def _updating(active, obs: Observations, config: EKFConfig):
+    """(K,) True for the slots that update (a valid observation of an active landmark)."""
+    L = config.num_landmarks
+    return obs.valid & (obs.label >= 0) & (obs.label < L) & active[jnp.clip(obs.label, 0, L - 1)]
+
+
+def _observation_jacobians(at, obs: Observations, config: EKFConfig):
+    """(Hx (K, 2, D), Hm (K, 2, 2)) of every slot at `at`: a state vector (n,) or (pose (D,), landmarks (L, 2))."""
     d, L = config.motion.dim, config.num_landmarks
-    in_map = obs.valid & (obs.label >= 0) & (obs.label < L)
-    w = (in_map & active[jnp.clip(obs.label, 0, L - 1)]).astype(mean.dtype)
+    pose, lms = (at[:d], at[d:].reshape(L, 2)) if not isinstance(at, tuple) else at
+    return jax.vmap(config.sensor.jacobians, (None, 0))(pose, lms[jnp.clip(obs.label, 0, L - 1)])
+
+
+def _linearise(params: EKFParams, mean, active, obs: Observations, config: EKFConfig, at=None, iterate=None) -> _Linearisation:
+    """Residuals of `obs` against the prediction at `mean` (n,), Jacobians at
+    at = (pose (D,), landmarks (L, 2)) (None: at `mean`); with `iterate` (n,)
+    the Gauss-Newton form at that point: Jacobians there and residual
+    z - h(iterate) - H (mean - iterate)."""
+    d = config.motion.dim
+    w = _updating(active, obs, config).astype(mean.dtype)
     idx = _landmark_index(config, obs.label)  # (K, 2)
-    x, m = mean[:d], mean[idx]
+    point = mean if iterate is None else iterate
+    x, m = point[:d], point[idx]
     zhat = jax.vmap(config.sensor.h, (None, 0))(x, m)
-    hx, hm = jax.vmap(config.sensor.jacobians, (None, 0))(x, m)
+    hx, hm = _observation_jacobians(point if at is None else at, obs, config)
     nu = jax.vmap(config.sensor.residual)(obs.z, zhat)
+    if iterate is not None:
+        dx = mean - iterate
+        nu = nu - jnp.einsum("kad,d->ka", hx, dx[:d]) - jnp.einsum("kab,kb->ka", hm, dx[idx])
     r = w[:, None, None] * params.meas_cov + (1.0 - w)[:, None, None] * jnp.eye(2, dtype=mean.dtype)
     return _Linearisation(hx * w[:, None, None], hm * w[:, None, None], nu * w[:, None], r, idx.reshape(-1), w)
 
@@ -285,29 +431,78 @@ def _update_statistics(e, log_det, w):
     return nis, dof, -0.5 * (nis + log_det + dof * jnp.log(2.0 * jnp.pi))
 
 
-def update(params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig):
-    """Batch EKF update with the observations of active landmarks.
+def _update_points(config: EKFConfig, state: EKFState, mean, truth_pose, landmarks):
+    """(pose (D,), landmarks (L, 2)) where the update's Jacobians are evaluated (None: at `mean`)."""
+    if config.jacobians == "fej":
+        return mean[: config.motion.dim], state.lin_landmarks
+    if config.jacobians == "ideal":
+        return mean[: config.motion.dim].at[:3].set(truth_pose.astype(mean.dtype)), landmarks.astype(mean.dtype)
+    return None
+
+
+def measurement_jacobians(state: EKFState, obs: Observations, config: EKFConfig, truth_pose=None, landmarks=None):
+    """(Hx (K, 2, D), Hm (K, 2, 2)) of the update of the predicted `state` with `obs`
+    at the variant's linearisation points (the first pass for the iterated EKF);
+    zero for slots that do not update. truth_pose (3,), landmarks (L, 2): the truth ("ideal")."""
+    _check_step_truth(config, truth_pose, landmarks)
+    at = _update_points(config, state, state.mean, truth_pose, landmarks)
+    hx, hm = _observation_jacobians(state.mean if at is None else at, obs, config)
+    w = _updating(state.active, obs, config).astype(hx.dtype)
+    return hx * w[:, None, None], hm * w[:, None, None]
+
+
+def _update(params: EKFParams, state: EKFState, mean, vehicle_rows, obs: Observations, config: EKFConfig, truth_pose, landmarks):
+    """The (iterated) batch update of the prediction (mean (n,), vehicle rows (D, n), the rest of state.cov).
+
+    Returns (cov, updated vehicle rows, mean change (n,), e (2K,), log det S, w (K,)); e and
+    log det S are those of the first pass.
+    """
+    lin = _linearise(params, mean, state.active, obs, config, _update_points(config, state, mean, truth_pose, landmarks))
+    out = _batch_update(params, lin, state.cov, vehicle_rows, config)
+    if config.iterations > 1:
+
+        def again(_, out):
+            x = mean + out[2]
+            relin = _linearise(params, mean, state.active, obs, config, iterate=x)
+            return _batch_update(params, relin, state.cov, vehicle_rows, config)
+
+        cov, rows, dmean, _, _ = jax.lax.fori_loop(1, config.iterations, again, out)
+        out = (cov, rows, dmean, out[3], out[4])
+    return (*out, lin.w)
+
+
+def update(params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig, truth_pose=None, landmarks=None):
+    """Batch EKF update with the observations of active landmarks (truth_pose (3,),
+    landmarks (L, 2): the truth, "ideal").
 
     Returns (state, nis, nis_dof, log_likelihood).
     """
-    lin = _linearise(params, state.mean, state.active, obs, config)
-    cov, _, dmean, e, log_det = _batch_update(params, lin, state.cov, state.cov[: config.motion.dim], config)
-    return (state._replace(mean=state.mean + dmean, cov=cov), *_update_statistics(e, log_det, lin.w))
+    _check_step_truth(config, truth_pose, landmarks)
+    cov, _, dmean, e, log_det, w = _update(params, state, state.mean, state.cov[: config.motion.dim], obs, config, truth_pose, landmarks)
+    return (state._replace(mean=state.mean + dmean, cov=cov), *_update_statistics(e, log_det, w))
 
 
-def _new_landmarks(params: EKFParams, mean, vehicle_rows, active, obs: Observations, config: EKFConfig):
-    """Landmarks observed for the first time (labels unique per scan), from vehicle rows (D, n).
+def _new_landmarks(params: EKFParams, state: EKFState, mean, vehicle_rows, obs: Observations, config: EKFConfig, truth_pose, landmarks):
+    """Landmarks observed for the first time (labels unique per scan), from the
+    updated mean (n,) and vehicle rows (D, n); state: active map and linearisation points.
 
     Returns (mean, active, index (2K,) of their entries (n for slots that
-    create nothing), their covariance rows (2K, n)).
+    create nothing), their covariance rows (2K, n), lin_landmarks).
     """
     d, n, L = config.motion.dim, mean.shape[0], config.num_landmarks
     k_slots = obs.z.shape[0]
+    active = state.active
     in_map = obs.valid & (obs.label >= 0) & (obs.label < L)
     new = in_map & ~active[jnp.clip(obs.label, 0, L - 1)]
     x = mean[:d]
     m_new = jax.vmap(config.sensor.inverse, (None, 0))(x, obs.z)  # (K, 2)
-    gx, gz = jax.vmap(config.sensor.inverse_jacobians, (None, 0))(x, obs.z)  # (K,2,D), (K,2,2)
+    if config.jacobians == "ekf":
+        at_pose, at_z = x, obs.z
+    else:  # the pose's first estimate / truth and the measurement it predicts for the new landmark
+        at_pose = state.lin_pose
+        at_m = m_new if config.jacobians == "fej" else landmarks.astype(mean.dtype)[jnp.clip(obs.label, 0, L - 1)]
+        at_z = jax.vmap(config.sensor.h, (None, 0))(at_pose, at_m)
+    gx, gz = jax.vmap(config.sensor.inverse_jacobians, (None, 0))(at_pose, at_z)  # (K,2,D), (K,2,2)
     gx = gx.reshape(2 * k_slots, d)
     rows = _small_matmul(gx, vehicle_rows)  # Gx [P_vv P_vm]
     meas = _small_matmul_t(_small_matmul(gz, params.meas_cov), gz)  # (K, 2, 2)
@@ -315,26 +510,38 @@ def _new_landmarks(params: EKFParams, mean, vehicle_rows, active, obs: Observati
     index = jnp.where(new[:, None], _landmark_index(config, obs.label), n).reshape(-1)
     rows = rows.at[:, index].set(symmetrize(block), mode="drop")  # the new-new blocks
     mean = mean.at[index].set(m_new.reshape(-1), mode="drop")
-    active = active.at[jnp.where(new, obs.label, L)].set(True, mode="drop")
-    return mean, active, index, rows
+    slot = jnp.where(new, obs.label, L)
+    active = active.at[slot].set(True, mode="drop")
+    lin_landmarks = state.lin_landmarks
+    if config.jacobians == "fej":
+        lin_landmarks = lin_landmarks.at[slot].set(m_new.astype(lin_landmarks.dtype), mode="drop")
+    return mean, active, index, rows, lin_landmarks
 
 
-def augment(params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig) -> EKFState:
-    """Initialise the landmarks observed for the first time (labels unique per scan)."""
-    mean, active, index, rows = _new_landmarks(params, state.mean, state.cov[: config.motion.dim], state.active, obs, config)
-    return state._replace(mean=mean, cov=_write_rows(state.cov, index, rows), active=active)
+def augment(params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig, truth_pose=None, landmarks=None) -> EKFState:
+    """Initialise the landmarks observed for the first time (labels unique per scan);
+    truth_pose (3,), landmarks (L, 2): the truth ("ideal")."""
+    _check_step_truth(config, truth_pose, landmarks)
+    mean, active, index, rows, lin_lms = _new_landmarks(params, state, state.mean, state.cov[: config.motion.dim], obs, config, truth_pose, landmarks)
+    return state._replace(mean=mean, cov=_write_rows(state.cov, index, rows), active=active, lin_landmarks=lin_lms)
 
 
-def step(params: EKFParams, state: EKFState, control, obs: Observations, key=None, *, config: EKFConfig):
-    """One predict / update / augment cycle (as `predict`, `update`, `augment` in turn, one covariance write). `key` is unused."""
+def step(params: EKFParams, state: EKFState, control, obs: Observations, key=None, *, config: EKFConfig, truth_pose=None, landmarks=None):
+    """One predict / update / augment cycle (as `predict`, `update`, `augment` in turn, one covariance write).
+
+    truth_pose (3,) the true pose after the step and landmarks (L, 2), for
+    jacobians="ideal" (ignored otherwise). `key` is unused.
+    """
     del key
+    _check_step_truth(config, truth_pose, landmarks)
     overflow = jnp.sum(obs.valid & (obs.label >= config.num_landmarks)).astype(jnp.int32)
-    mean, vehicle_rows = _predicted_vehicle(params, state.mean, state.cov, control, config)
-    lin = _linearise(params, mean, state.active, obs, config)
-    cov, vehicle_rows, dmean, e, log_det = _batch_update(params, lin, state.cov, vehicle_rows, config)
-    mean, active, index, rows = _new_landmarks(params, mean + dmean, vehicle_rows, state.active, obs, config)
-    state = EKFState(mean, _write_rows(cov, index, rows), active, state.overflow + overflow)
-    return state, _output(state, *_update_statistics(e, log_det, lin.w), config)
+    f, g = motion_jacobians(state, control, config, truth_pose)
+    mean, vehicle_rows = _predicted_vehicle(params, state.mean, state.cov, control, f, g, config)
+    state = state._replace(lin_pose=_next_lin_pose(config, mean, truth_pose))
+    cov, vehicle_rows, dmean, e, log_det, w = _update(params, state, mean, vehicle_rows, obs, config, truth_pose, landmarks)
+    mean, active, index, rows, lin_lms = _new_landmarks(params, state, mean + dmean, vehicle_rows, obs, config, truth_pose, landmarks)
+    state = EKFState(mean, _write_rows(cov, index, rows), active, state.overflow + overflow, state.lin_pose, lin_lms)
+    return state, _output(state, *_update_statistics(e, log_det, w), config)
 
 
 def _output(state: EKFState, nis, dof, loglik, config: EKFConfig) -> EKFOutput:
@@ -353,11 +560,13 @@ def landmark_marginals(cov, d: int, num_landmarks: int):
     return jnp.einsum("iaib->iab", blocks)
 
 
-def run(params: EKFParams, prior: Gaussian, controls, observations: Observations, key=None, *, config: EKFConfig):
+def run(params: EKFParams, prior: Gaussian, controls, observations: Observations, key=None, *, config: EKFConfig, truth_pose=None, landmarks=None):
     """Filter a whole sequence: controls (T, m), observations with leading axis T.
 
-    Returns (final state, EKFOutput stacked over T). Invalid slots of z are
-    ignored (they may hold any finite value). Shapes are checked always,
+    jacobians="ideal" needs truth_pose (T, 3), the true pose after each
+    control, and landmarks (L, 2), the true landmarks (other variants ignore
+    them). Returns (final state, EKFOutput stacked over T). Invalid slots of
+    z are ignored (they may hold any finite value). Shapes are checked always,
     values (NaN, positive-definite noise) whenever the inputs are concrete.
     """
     check_filter_inputs(
@@ -368,13 +577,14 @@ def run(params: EKFParams, prior: Gaussian, controls, observations: Observations
         controls=controls,
         observations=observations,
     )
+    truth_pose, landmarks = check_truth(config, controls, truth_pose, landmarks)
     state = init(params, prior, config)
 
     def body(state, inputs):
-        u, obs = inputs
-        return step(params, state, u, obs, config=config)
+        u, obs, true_pose = inputs
+        return step(params, state, u, obs, config=config, truth_pose=true_pose, landmarks=landmarks)
 
-    return jax.lax.scan(body, state, (controls, observations))
+    return jax.lax.scan(body, state, (controls, observations, truth_pose))
 
 
 def final_map(state: EKFState, config: EKFConfig):

@@ -4,7 +4,15 @@ A `FilterSpec` bundles a filter's static config, its differentiable params,
 `run(params, prior, controls, observations, key) -> (final_state, outputs)`
 (outputs carry at least pose_mean, pose_cov, nis, nis_dof, log_likelihood
 per step) and `final_map(final_state) -> (means (L, 2), covs (L, 2, 2),
-active (L,), joint map cov (2L, 2L) or None)`.
+active (L,), joint map cov (2L, 2L) or None)`. A spec with `needs_truth`
+(the EKF linearised at the true states) takes the keywords `truth_pose`
+(T, 3) and `landmarks` (L, 2) in `run` as well.
+
+The EKF family: "ekf" (Jacobians at the current estimates), "fej" (first-
+estimates Jacobians, Huang et al.), "ideal" (Jacobians at the true states),
+"iekf" (iterated update, `iterations` Gauss-Newton passes, default 3).
+Particle filters: "fastslam1", "fastslam2" (options `particles`,
+`association` = "known" | "ml", see `jaxslam.filters.fastslam.make_spec`).
 """
 
 from __future__ import annotations
@@ -15,7 +23,7 @@ from typing import Any, Callable
 
 import jax.numpy as jnp
 
-from jaxslam.filters import ekf
+from jaxslam.filters import ekf, fastslam
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 
@@ -27,15 +35,41 @@ class FilterSpec:
     params: Any
     run: Callable
     final_map: Callable
+    needs_truth: bool = False
+
+
+def _ekf_spec(name, motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, jacobians="ekf", iterations=1):
+    config = ekf.EKFConfig(motion, sensor, num_landmarks, float(dt), joseph=joseph, landmark_outputs=False, jacobians=jacobians, iterations=iterations)
+    params = ekf.EKFParams(jnp.asarray(control_cov), jnp.asarray(meas_cov))
+    run, final_map = functools.partial(ekf.run, config=config), functools.partial(ekf.final_map, config=config)
+    return FilterSpec(name, config, params, run, final_map, needs_truth=jacobians == "ideal")
 
 
 def _make_ekf(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False):
-    config = ekf.EKFConfig(motion, sensor, num_landmarks, float(dt), joseph=joseph, landmark_outputs=False)
-    params = ekf.EKFParams(jnp.asarray(control_cov), jnp.asarray(meas_cov))
-    return FilterSpec("ekf", config, params, functools.partial(ekf.run, config=config), functools.partial(ekf.final_map, config=config))
+    return _ekf_spec("ekf", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph)
 
 
-FILTERS: dict[str, Callable[..., FilterSpec]] = {"ekf": _make_ekf}
+def _make_fej(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False):
+    return _ekf_spec("fej", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, jacobians="fej")
+
+
+def _make_ideal(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False):
+    return _ekf_spec("ideal", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, jacobians="ideal")
+
+
+def _make_iekf(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False, iterations=3):
+    return _ekf_spec("iekf", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, iterations=iterations)
+
+
+FILTERS: dict[str, Callable[..., FilterSpec]] = {
+    "ekf": _make_ekf,
+    "fej": _make_fej,
+    "ideal": _make_ideal,
+    "iekf": _make_iekf,
+    "fastslam1": functools.partial(fastslam.make_spec, "fastslam1"),
+    "fastslam2": functools.partial(fastslam.make_spec, "fastslam2"),
+}
+PARTICLE_FILTERS = ("fastslam1", "fastslam2")
 
 
 def make_filter(

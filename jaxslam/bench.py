@@ -132,6 +132,25 @@ def _check_positive(name: str, value) -> int:
     return int(value)
 
 
+def _result(compile_s, wall_s, numpy_s, runs, numpy_runs, steps, landmarks, dtype) -> dict:
+    """The benchmark keys (BENCH_KEYS) from the measured times [s]."""
+    us = wall_s / (runs * steps) * 1e6
+    numpy_us = numpy_s / (numpy_runs * steps) * 1e6
+    return {
+        "compile_s": compile_s,
+        "wall_s": wall_s,
+        "us_per_step_run": us,
+        "numpy_us_per_step_run": numpy_us,
+        "speedup_vs_numpy": numpy_us / us,
+        "runs": runs,
+        "steps": steps,
+        "landmarks": landmarks,
+        "dtype": dtype,
+        "devices": len(jax.local_devices()),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+
+
 def bench_ekf(runs: int, steps: int, landmarks: int = 20, dtype: str = "f64", numpy_runs: int | None = None, chunk: int | None = None, seed: int = 0) -> dict:
     """Time EKF-SLAM on R runs of T steps of `bench` with L landmarks (see the module docstring).
 
@@ -182,21 +201,7 @@ def bench_ekf(runs: int, steps: int, landmarks: int = 20, dtype: str = "f64", nu
         )  # fmt: skip
         numpy_s = time.perf_counter() - t0
 
-    us = wall_s / (runs * steps) * 1e6
-    numpy_us = numpy_s / (numpy_runs * steps) * 1e6
-    return {
-        "compile_s": compile_s,
-        "wall_s": wall_s,
-        "us_per_step_run": us,
-        "numpy_us_per_step_run": numpy_us,
-        "speedup_vs_numpy": numpy_us / us,
-        "runs": runs,
-        "steps": steps,
-        "landmarks": landmarks,
-        "dtype": dtype,
-        "devices": len(jax.local_devices()),
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-    }
+    return _result(compile_s, wall_s, numpy_s, runs, numpy_runs, steps, landmarks, dtype)
 
 
 def _fastslam_pose_track(config, params, prior, controls, observations, key_data):
@@ -266,20 +271,8 @@ def bench_fastslam(name: str, particles: int, runs: int, steps: int, landmarks: 
         )  # fmt: skip
         numpy_s = time.perf_counter() - t0
 
-    us = wall_s / (runs * steps) * 1e6
-    numpy_us = numpy_s / (numpy_runs * steps) * 1e6
     return {
-        "compile_s": compile_s,
-        "wall_s": wall_s,
-        "us_per_step_run": us,
-        "numpy_us_per_step_run": numpy_us,
-        "speedup_vs_numpy": numpy_us / us,
-        "runs": runs,
-        "steps": steps,
-        "landmarks": landmarks,
-        "dtype": dtype,
-        "devices": len(jax.local_devices()),
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        **_result(compile_s, wall_s, numpy_s, runs, numpy_runs, steps, landmarks, dtype),
         "filter": name,
         "particles": particles,
     }

@@ -12,6 +12,7 @@ The first three state entries are always the pose (x [m], y [m], heading [rad]).
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from typing import ClassVar
 
@@ -24,15 +25,16 @@ def _sinc(x):
     return jnp.sinc(x / jnp.pi)
 
 
-class MotionModel:
-    """Protocol-style base: subclasses define `dim`, `control_dim`, `__call__`."""
+class MotionModel(abc.ABC):
+    """Base of the motion models: subclasses define `dim`, `control_dim`, `__call__`."""
 
     name: ClassVar[str]
     dim: ClassVar[int] = 3
     control_dim: ClassVar[int] = 2
 
-    def __call__(self, x, u, dt):  # pragma: no cover - interface
-        raise TypeError(f"{type(self).__name__} does not define a transition")
+    @abc.abstractmethod
+    def __call__(self, x, u, dt):
+        """x' (dim,) from x (dim,), u (control_dim,), dt [s]."""
 
     def jacobians(self, x, u, dt):
         """(F, G) = (df/dx, df/du) by forward-mode autodiff."""

@@ -11,7 +11,8 @@ Writes into --out:
                          angle for webmap), with the 95 % bounds;
   consistency_<scenario>.json  the table and the sweep.
 The table (time-averaged ANEES, fraction of steps inside the bounds, RMSE) is
-printed. The sweep reports the smallest swept std at which the standard EKF's
+printed. Finished chunks of runs are kept under --out/runs: an interrupted study
+run again with the same options resumes. The sweep reports the smallest swept std at which the standard EKF's
 time-averaged ANEES leaves its 95 % bounds.
 
     python experiments/consistency_study.py --quick --out results/consistency
@@ -40,13 +41,17 @@ from jaxslam.sim import get_scenario
 FILTERS = ("ekf", "fej", "iekf", "ideal")
 
 
-def run_filter(name, scenario, runs, *, seed, chunk, iterations, progress):
-    """Monte-Carlo study of one filter on `scenario`: (StudyResult, wall seconds)."""
+def run_filter(name, scenario, runs, *, seed, chunk, iterations, progress, store=None):
+    """Monte-Carlo study of one filter on `scenario`: (StudyResult, wall seconds).
+
+    store: a directory keeping the finished chunks, so that an interrupted study resumes.
+    """
     options = {"iterations": iterations} if name == "iekf" else {}
     spec = make_filter(name, scenario.motion, scenario.sensor, len(scenario.landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, **options)
     source = mc.scenario_source(scenario, jax.random.PRNGKey(seed))
+    fingerprint = {"scenario": scenario.name, "steps": scenario.steps, "runs": runs, "seed": seed, "noise": scenario.noise(), "filter": name, **options}
     t0 = time.perf_counter()
-    result = mc.run_monte_carlo(spec, source, runs, initial_cov=scenario.initial_cov, chunk=chunk, progress=progress)
+    result = mc.run_monte_carlo(spec, source, runs, initial_cov=scenario.initial_cov, chunk=chunk, progress=progress, out_dir=store, fingerprint=fingerprint)
     return result, time.perf_counter() - t0
 
 
@@ -107,15 +112,18 @@ def plot_sweep(path, sigmas_deg, anees, bounds, threshold, xlabel):
     return path
 
 
-def heading_noise_sweep(scenario, sigmas, runs, *, seed, chunk, filters, progress):
-    """Time-averaged pose ANEES against the second control's std sigmas [rad, rad/s]."""
+def heading_noise_sweep(scenario, sigmas, runs, *, seed, chunk, filters, progress, store):
+    """Time-averaged pose ANEES and heading RMSE [deg] against the second control's std sigmas [rad, rad/s]."""
     table = {name: [] for name in filters}
-    for sigma in sigmas:
+    heading = {name: [] for name in filters}
+    for i, sigma in enumerate(sigmas):
         s = dataclasses.replace(scenario, sigma_w=float(sigma))
         for name in filters:
-            result, _ = run_filter(name, s, runs, seed=seed, chunk=chunk, iterations=1, progress=progress)
-            table[name].append(summarise(result)[0]["anees_pose"])
-    return table
+            result, _ = run_filter(name, s, runs, seed=seed, chunk=chunk, iterations=1, progress=progress, store=os.path.join(store, f"sweep_{i}_{name}"))
+            row = summarise(result)[0]
+            table[name].append(row["anees_pose"])
+            heading[name].append(row["heading_rmse_deg"])
+    return table, heading
 
 
 def main(argv=None):
@@ -128,7 +136,7 @@ def main(argv=None):
     p.add_argument("--sweep-runs", type=int, default=None, help="runs per sweep value (default: --runs)")
     p.add_argument("--no-sweep", action="store_true", help="skip the heading-noise sweep")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--chunk", type=int, default=50)
+    p.add_argument("--chunk", type=int, default=25, help="runs filtered together (finished chunks are kept under OUT/runs and reused)")
     p.add_argument("--quick", action="store_true", help="small study (seconds to a minute)")
     p.add_argument("--out", default="results/consistency")
     p.add_argument("--no-progress", action="store_true")
@@ -144,7 +152,8 @@ def main(argv=None):
 
     table, anees, pos, head = {}, {}, {}, {}
     for name in FILTERS:
-        result, wall = run_filter(name, scenario, runs, seed=args.seed, chunk=args.chunk, iterations=args.iekf_iterations, progress=progress)
+        store = os.path.join(args.out, "runs", scenario.name, name)
+        result, wall = run_filter(name, scenario, runs, seed=args.seed, chunk=args.chunk, iterations=args.iekf_iterations, progress=progress, store=store)
         row, anees[name], pos[name], head[name] = summarise(result)
         table[name] = {**row, "wall_s": wall}
         print(f"  {name}: done in {wall:.1f} s", flush=True)
@@ -176,7 +185,8 @@ def main(argv=None):
         sweep_runs = args.sweep_runs or runs
         base = scenario.sigma_w
         sigmas = base * np.geomspace(1 / 30, 3, points)
-        sweep = heading_noise_sweep(scenario, sigmas, sweep_runs, seed=args.seed, chunk=args.chunk, filters=("ekf", "fej"), progress=progress)
+        store = os.path.join(args.out, "runs", scenario.name)
+        sweep, sweep_heading = heading_noise_sweep(scenario, sigmas, sweep_runs, seed=args.seed, chunk=args.chunk, filters=("ekf", "fej"), progress=progress, store=store)
         s_bounds = chi2_bounds(sweep_runs, 3)
         outside = [i for i, a in enumerate(sweep["ekf"]) if not s_bounds[0] <= a <= s_bounds[1]]
         threshold = float(np.degrees(sigmas[outside[0]])) if outside else None
@@ -189,16 +199,18 @@ def main(argv=None):
             "values": np.degrees(sigmas).tolist(),
             "scenario_value": math.degrees(base),
             "anees_pose": sweep,
+            "heading_rmse_deg": sweep_heading,
             "anees_pose_bounds": [float(b) for b in s_bounds],
             "ekf_leaves_bounds_at": threshold,
         }
         print(f"sweep of the {what} ({sweep_runs} runs each): time-averaged pose ANEES")
         for i, sigma in enumerate(np.degrees(sigmas)):
-            print(f"  {sigma:9.4f} {unit}: " + "  ".join(f"{name} {sweep[name][i]:8.3f}" for name in sweep))
+            print(f"  {sigma:9.4f} {unit}: " + "  ".join(f"{name} {sweep[name][i]:8.3f} (heading RMSE {sweep_heading[name][i]:.2f} deg)" for name in sweep))
         if threshold is None:
             print("  the standard EKF stays inside its bounds over the whole sweep")
         else:
-            print(f"  the standard EKF's ANEES first leaves [{s_bounds[0]:.3f}, {s_bounds[1]:.3f}] at {threshold:.4g} {unit}")
+            at = outside[0]
+            print(f"  the standard EKF's ANEES first leaves [{s_bounds[0]:.3f}, {s_bounds[1]:.3f}] at {threshold:.4g} {unit}, heading RMSE {sweep_heading['ekf'][at]:.2f} deg")
     out["figures"] = figures
     path = os.path.join(args.out, f"consistency_{scenario.name}.json")
     with open(path, "w") as f:

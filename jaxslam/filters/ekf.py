@@ -498,9 +498,11 @@ def _new_landmarks(params: EKFParams, state: EKFState, mean, vehicle_rows, obs: 
     m_new = jax.vmap(config.sensor.inverse, (None, 0))(x, obs.z)  # (K, 2)
     if config.jacobians == "ekf":
         at_pose, at_z = x, obs.z
-    else:  # the pose's first estimate / truth and the measurement it predicts for the new landmark
-        at_pose = state.lin_pose
-        at_m = m_new if config.jacobians == "fej" else landmarks.astype(mean.dtype)[jnp.clip(obs.label, 0, L - 1)]
+    else:  # the pose's first estimate (or truth) and the measurement it predicts for the new landmark's first estimate (or truth)
+        if config.jacobians == "fej":
+            at_pose, at_m = state.lin_pose, m_new
+        else:
+            at_pose, at_m = x.at[:3].set(truth_pose.astype(x.dtype)), landmarks.astype(x.dtype)[jnp.clip(obs.label, 0, L - 1)]
         at_z = jax.vmap(config.sensor.h, (None, 0))(at_pose, at_m)
     gx, gz = jax.vmap(config.sensor.inverse_jacobians, (None, 0))(at_pose, at_z)  # (K,2,D), (K,2,2)
     gx = gx.reshape(2 * k_slots, d)

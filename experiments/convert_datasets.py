@@ -7,8 +7,11 @@ data sets (default: ../shared/data beside the repository).
   Landmark_Groundtruth.dat whole.
 - jaxslam/data/victoria_park.npz: the whole Victoria Park run (odometry,
   tree detections, GPS) as the raw values, via `write_victoria_park_raw`.
+- jaxslam/data/phdslam3.npz: the PHD-SLAM 3.0 synthetic set's landmarks,
+  true trajectory and controls from Environment_SLAM.mat, values unchanged.
 
 Usage: python experiments/convert_datasets.py [--shared DIR] [--out DIR]
+       [--only {mrclam,victoria_park,phdslam3} ...]
 """
 
 from __future__ import annotations
@@ -16,6 +19,9 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
+
+import numpy as np
+from scipy import io as sio
 
 from jaxslam.datasets.victoria_park import read_victoria_park_raw, write_victoria_park_raw
 
@@ -58,13 +64,37 @@ def convert_victoria_park(src: Path, dst: Path) -> None:
     print(f"{dst}: {raw.scan_time.size} scans, {raw.detections.shape[1]} detections, {os.path.getsize(dst)} bytes")
 
 
+def convert_phdslam3(src: Path, dst: Path) -> None:
+    """Environment_SLAM.mat -> npz: `landmarks` (160, 2) [m] (rows of
+    Landmark_Groundtruth sorted by id), `truth_pose` (4000, 3) from
+    Robot_Groundtruth and `controls` (4000, 2) = (speed [m/s], turn rate
+    [rad/s]) from Robot_Control, both transposed to one row per step."""
+    mat = sio.loadmat(src)
+    lms, truth, controls = mat["Landmark_Groundtruth"], mat["Robot_Groundtruth"], mat["Robot_Control"]
+    if lms.ndim != 2 or lms.shape[1] != 5 or truth.shape[0] != 3 or controls.shape[0] != 2 or truth.shape[1] != controls.shape[1]:
+        raise ValueError(f"{src}: unexpected shapes {lms.shape}, {truth.shape}, {controls.shape}")
+    lms = lms[np.argsort(lms[:, 0])]
+    np.savez_compressed(dst, landmarks=lms[:, 1:3].astype(float), truth_pose=truth.T.astype(float), controls=controls.T.astype(float))
+    print(f"{dst}: {lms.shape[0]} landmarks, {truth.shape[1]} steps, {os.path.getsize(dst)} bytes")
+
+
+CONVERSIONS = ("mrclam", "victoria_park", "phdslam3")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--shared", type=Path, default=ROOT.parent / "shared" / "data", help="folder holding mrclam/ and victoria_park/")
+    parser.add_argument(
+        "--shared", type=Path, default=ROOT.parent / "shared" / "data", help="folder holding mrclam/, victoria_park/ and phdslam3_synthetic/"
+    )
     parser.add_argument("--out", type=Path, default=ROOT / "jaxslam" / "data", help="where the copies go")
+    parser.add_argument("--only", nargs="+", choices=CONVERSIONS, default=CONVERSIONS, help="the conversions to run (default: all)")
     args = parser.parse_args(argv)
-    convert_mrclam(args.shared / "mrclam" / "dataset6", args.out / "mrclam6_slice")
-    convert_victoria_park(args.shared / "victoria_park", args.out / "victoria_park.npz")
+    if "mrclam" in args.only:
+        convert_mrclam(args.shared / "mrclam" / "dataset6", args.out / "mrclam6_slice")
+    if "victoria_park" in args.only:
+        convert_victoria_park(args.shared / "victoria_park", args.out / "victoria_park.npz")
+    if "phdslam3" in args.only:
+        convert_phdslam3(args.shared / "phdslam3_synthetic" / "Environment_SLAM.mat", args.out / "phdslam3.npz")
 
 
 if __name__ == "__main__":

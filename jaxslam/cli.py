@@ -32,7 +32,17 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--joseph", action="store_true", help="EKF: Joseph-form covariance update")
     p.add_argument("--iekf-iterations", type=int, default=None, help="iekf: Gauss-Newton passes of the iterated update (default 3)")
     p.add_argument("--particles", type=int, default=None, help="particle filters: number of particles (default 100)")
-    p.add_argument("--association", default=None, choices=["known", "ml"], help="particle filters: known (labels) or maximum-likelihood association")
+    p.add_argument(
+        "--association",
+        default=None,
+        choices=["known", "ml", "nn", "jcbb"],
+        help="known (the labels); EKF family (ekf, fej, iekf): nn or jcbb; particle filters: ml (maximum likelihood)",
+    )
+    p.add_argument("--capacity", type=int, default=None, help="map slots (default: the true landmark count; twice it with nn/jcbb)")
+    p.add_argument("--gate-accept", type=float, default=None, help="nn/jcbb: squared Mahalanobis pairing gate (default: the scenario's, else 9.21)")
+    p.add_argument("--gate-new", type=float, default=None, help="nn/jcbb: an unpaired observation beyond this creates a landmark (default 25)")
+    p.add_argument("--max-misses", type=int, default=0, help="nn/jcbb: delete a landmark after this many in-view scans unmatched (0: never)")
+    p.add_argument("--confirm-after", type=int, default=0, help="nn/jcbb: a landmark is tentative until matched this many times (0: off)")
     p.add_argument("--chunk", type=int, default=50, help="runs filtered together (cache-sized batch, default 50)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -59,8 +69,42 @@ def _covs(noise: dict):
     return np.diag([noise["sigma_v"] ** 2, noise["sigma_w"] ** 2]), np.diag([noise["sigma_r"] ** 2, noise["sigma_b"] ** 2])
 
 
-def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_cov, num_landmarks, dt, scenario, fingerprint):
-    """Run a Monte-Carlo study and write its results; returns the summary."""
+def _association_option(args, association: str, gates):
+    """The filter's `association` option from --association and the gate options."""
+    from jaxslam.filters.ekf_association import AssociationConfig
+    from jaxslam.filters.registry import EKF_ASSOCIATIONS, PARTICLE_FILTERS
+
+    if args.filter in PARTICLE_FILTERS:
+        if association not in ("known", "ml"):
+            raise ValueError(f"--association for {args.filter} must be known or ml, got {association}")
+        return association
+    if association not in EKF_ASSOCIATIONS or args.filter == "ideal":
+        raise ValueError(f"--association for {args.filter} must be {' or '.join(EKF_ASSOCIATIONS) if args.filter != 'ideal' else 'known (it linearises at the true landmarks)'}, got {association}")
+    if association == "known":
+        return association
+    accept, new = gates if gates is not None else (None, None)
+    accept = args.gate_accept if args.gate_accept is not None else accept
+    new = args.gate_new if args.gate_new is not None else new
+    given = {"gate_accept": accept, "gate_new": new}
+    return AssociationConfig(method=association, max_misses=args.max_misses, confirm_after=args.confirm_after, **{k: v for k, v in given.items() if v is not None})
+
+
+def map_capacity(args, true_count: int | None) -> int:
+    """--capacity, or the true landmark count (twice it with unknown association)."""
+    if getattr(args, "capacity", None) is not None:
+        if args.capacity < 1:
+            raise ValueError(f"--capacity must be positive, got {args.capacity}")
+        return args.capacity
+    if true_count is None:
+        raise ValueError("the data has no landmark labels or truth: give the map size with --capacity")
+    return 2 * true_count if getattr(args, "association", None) in ("nn", "jcbb") else true_count
+
+
+def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_cov, num_landmarks, dt, scenario, fingerprint, gates=None):
+    """Run a Monte-Carlo study and write its results; returns the summary.
+
+    gates: the scenario's (pairing, new-landmark) gates for unknown association, or None.
+    """
     from jaxslam import mc
     from jaxslam.filters.registry import PARTICLE_FILTERS, make_filter
 
@@ -70,12 +114,13 @@ def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_c
         if args.filter != "iekf":
             raise ValueError("--iekf-iterations applies to --filter iekf only")
         options["iterations"] = args.iekf_iterations
-    for name in ("particles", "association"):
-        value = getattr(args, name, None)
-        if value is not None:
-            if args.filter not in PARTICLE_FILTERS:
-                raise ValueError(f"--{name} applies to the particle filters {PARTICLE_FILTERS} only")
-            options[name] = value
+    if getattr(args, "particles", None) is not None:
+        if args.filter not in PARTICLE_FILTERS:
+            raise ValueError(f"--particles applies to the particle filters {PARTICLE_FILTERS} only")
+        options["particles"] = args.particles
+    association = getattr(args, "association", None)
+    if association is not None:
+        options["association"] = _association_option(args, association, gates)
     spec = make_filter(args.filter, motion, sensor, num_landmarks, dt, control_cov, meas_cov, **options)
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
@@ -87,7 +132,7 @@ def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_c
         key=jax.random.PRNGKey(getattr(args, "seed", 0) + 1),
         chunk=args.chunk,
         out_dir=args.out,
-        fingerprint={**fingerprint, "filter": args.filter, "joseph": args.joseph, **options, "noise": noise},
+        fingerprint={**fingerprint, "filter": args.filter, "joseph": args.joseph, **{k: str(v) for k, v in options.items()}, "noise": noise, "capacity": num_landmarks},
         progress=not args.no_progress,
         num_landmarks=num_landmarks,
     )
@@ -116,6 +161,10 @@ def _print_summary(s: dict) -> None:
             ("pose ANEES (dof 3)", f"{s['anees_pose']:.3f}  95% bounds [{lo:.3f}, {hi:.3f}]"),
             ("steps inside bounds", f"{100 * s['frac_inside_pose']:.1f} %"),
         ]
+    if "landmarks_created" in s:
+        rows.append(("landmarks created / run", f"{s['landmarks_created']:.1f}"))
+    if "association_accuracy" in s:
+        rows.append(("association accuracy", f"{100 * s['association_accuracy']:.2f} % ({100 * s['association_mispaired']:.2f} % mispaired)"))
     rows += [("ANIS / dof", f"{s['anis']:.3f}"), ("NIS steps inside bounds", f"{100 * s['frac_inside_nis']:.1f} %"), ("wall time [s]", f"{s['wall_s']:.2f}")]
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
@@ -138,10 +187,11 @@ def _scenario_study(args):
         noise=noise,
         noise_source={k: ("scenario" if v == "data" else v) for k, v in source.items()},
         initial_cov=scenario.initial_cov,
-        num_landmarks=len(scenario.landmarks),
+        num_landmarks=map_capacity(args, len(scenario.landmarks)),
         dt=scenario.dt,
         scenario=scenario.name,
         fingerprint=fingerprint,
+        gates=scenario.gates,
     )
 
 
@@ -178,11 +228,12 @@ def cmd_run(args):
     data, meta = load_data(args.data)
     noise, source = _noise(meta.noise, args)
     if data.landmarks is not None:
-        num_landmarks = data.landmarks.shape[1]
+        true_count = data.landmarks.shape[1]
     else:
-        num_landmarks = int(data.label[data.valid].max(initial=-1)) + 1
-        if num_landmarks < 1:
-            raise ValueError(f"{args.data}: no labelled observations; known association needs landmark labels")
+        true_count = int(data.label[data.valid].max(initial=-1)) + 1 or None
+        if true_count is None and getattr(args, "association", None) in (None, "known"):
+            raise ValueError(f"{args.data}: no labelled observations; known association needs landmark labels (or use --association nn|jcbb --capacity N)")
+    num_landmarks = map_capacity(args, true_count)
     _study(
         args,
         source=mc.data_source(data),

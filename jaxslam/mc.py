@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from jaxslam.analysis import consistency_summary, map_nees, pose_nees, rmse_overall, rmse_over_time
+from jaxslam.analysis import association_accuracy, consistency_summary, map_nees, pose_nees, rmse_overall, rmse_over_time
 from jaxslam.filters.registry import FilterSpec
 from jaxslam.linalg import is_full_rank
 from jaxslam.sim.scenarios import Scenario
@@ -38,6 +38,12 @@ class StudyResult(NamedTuple):
     (R, T), map_means (R, L, 2), map_covs (R, L, 2, 2), map_active (R, L),
     overflow (R,) dropped observations, nees_pose (R, T) and nees_map_final
     (R,) (NaN without truth), truth_pose (R, T, 3) or None, landmarks (R, L, 2) or None.
+    Filters with unknown association add (None otherwise) association_right and
+    association_observations, association_mispaired (R,): observations
+    labelled right (see `jaxslam.analysis.association`; needs labelled
+    truth), in all, and paired with a wrong landmark;
+    landmarks_created (R,); association_truncated (R,) scans whose search
+    stopped at its effort bound.
     """
 
     pose_mean: np.ndarray
@@ -53,6 +59,11 @@ class StudyResult(NamedTuple):
     nees_map_final: np.ndarray
     truth_pose: np.ndarray | None
     landmarks: np.ndarray | None
+    association_right: np.ndarray | None = None
+    association_observations: np.ndarray | None = None
+    association_mispaired: np.ndarray | None = None
+    landmarks_created: np.ndarray | None = None
+    association_truncated: np.ndarray | None = None
 
 
 def scenario_source(scenario: Scenario, key, max_obs: int | None = None) -> RunSource:
@@ -74,6 +85,13 @@ def _pad(data: SimData, size: int) -> SimData:
     return SimData(*(grow(a) for a in data[:-1]), data.dt)
 
 
+def _fit_rows(a, rows: int):
+    """a (r0, ...) cut or zero-padded to `rows` rows (the true landmarks in a map of another capacity)."""
+    if a.shape[0] >= rows:
+        return a[:rows]
+    return jnp.concatenate([a, jnp.zeros((rows - a.shape[0],) + a.shape[1:], a.dtype)])
+
+
 def _chunk_filter(spec: FilterSpec, initial_cov):
     """jit(vmap(run)) over runs, params passed in (no recompilation when they change)."""
     p0 = jnp.asarray(initial_cov)
@@ -85,9 +103,22 @@ def _chunk_filter(spec: FilterSpec, initial_cov):
         # the NEES of a singular pose covariance (e.g. the first step from an exactly
         # known pose) is undefined: NaN, left out of the averages
         nees_p = jnp.where(has_truth & is_full_rank(out.pose_cov[:, :3, :3]), pose_nees(out.pose_mean, out.pose_cov, truth_pose), jnp.nan)
-        nees_m = jnp.nan if joint is None else jnp.where(has_truth, map_nees(means, joint, landmarks, active)[0], jnp.nan)
+        # with unknown association the filter's slots are not the true landmarks' indices
+        slots_are_truth = joint is not None and getattr(spec.config, "association", None) is None
+        nees_m = jnp.where(has_truth, map_nees(means, joint, _fit_rows(landmarks, means.shape[0]), active)[0], jnp.nan) if slots_are_truth else jnp.nan
         overflow = getattr(final, "overflow", jnp.zeros((), jnp.int32))
+        extra = {}
+        if getattr(out, "labels", None) is not None:
+            right, total, mispaired = association_accuracy(obs.label, obs.valid, out.labels, out.created, landmarks.shape[0], means.shape[0])
+            extra = dict(
+                association_right=jnp.sum(right),
+                association_observations=jnp.sum(total),
+                association_mispaired=jnp.sum(mispaired),
+                landmarks_created=jnp.sum(out.created & obs.valid).astype(jnp.int32),
+                association_truncated=jnp.sum(out.truncated).astype(jnp.int32),
+            )
         return dict(
+            **extra,
             pose_mean=out.pose_mean[:, :3],
             pose_cov=out.pose_cov[:, :3, :3],
             nis=out.nis,
@@ -193,6 +224,13 @@ def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: f
     summary = {"filter": filter_name, "scenario": scenario, "runs": int(runs), "steps": int(steps), "wall_s": float(wall_s)}
     summary["overflow_observations"] = int(result.overflow.sum())
     summary["landmarks_active_final_mean"] = float(result.map_active.sum(-1).mean())
+    if result.landmarks_created is not None:
+        summary["landmarks_created"] = float(result.landmarks_created.mean())
+        summary["association_truncated_scans"] = int(result.association_truncated.sum())
+        if result.landmarks is not None:
+            total = max(int(result.association_observations.sum()), 1)
+            summary["association_accuracy"] = float(result.association_right.sum() / total)
+            summary["association_mispaired"] = float(result.association_mispaired.sum() / total)
     if result.truth_pose is not None:
         acc = rmse_overall(result.pose_mean, result.truth_pose)
         cons = consistency_summary(result.nees_pose, result.nis, result.nis_dof, confidence=confidence)

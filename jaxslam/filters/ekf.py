@@ -19,6 +19,13 @@ One step:
 Observations whose label does not fit the capacity are counted in
 `state.overflow` (never silently dropped); labels of -1 (clutter) are ignored.
 
+Unknown data association (`EKFConfig.association`, see
+`jaxslam.filters.ekf_association`): between 1. and 2. the scan's labels are
+ignored and replaced by the assignment of nearest neighbour or JCBB against
+the predicted map (paired observations -> their landmark, NEW ones -> free
+slots, the rest -> -1); after 3. the landmark-management counters are updated
+and the landmarks they condemn are deleted (their slots freed).
+
 How a step touches the covariance (what makes it fast under vmap). H P only
 involves the rows of P at the vehicle and at the observed landmarks (the
 "touched" rows T, t = D + 2K of them), so S is factorised on those rows alone,
@@ -78,6 +85,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
+from jaxslam.filters.ekf_association import AssociationConfig, associate, landmark_bookkeeping
 from jaxslam.linalg import cholesky, joseph_update, symmetrize
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
@@ -98,7 +106,9 @@ class EKFConfig:
     jacobians: where the Jacobians are evaluated, "ekf" (current estimates),
     "fej" (first estimates) or "ideal" (true states; `run` then needs the
     truth); iterations: Gauss-Newton passes of the update (1 = EKF, more =
-    iterated EKF, with jacobians="ekf"). See the module docstring.
+    iterated EKF, with jacobians="ekf"); association: None (the scans'
+    labels are the truth) or an `AssociationConfig` (nearest neighbour / JCBB
+    with landmark management). See the module docstring.
     """
 
     motion: MotionModel
@@ -109,6 +119,7 @@ class EKFConfig:
     landmark_outputs: bool = True
     jacobians: str = "ekf"
     iterations: int = 1
+    association: AssociationConfig | None = None
 
     def __post_init__(self):
         if self.jacobians not in JACOBIANS:
@@ -117,6 +128,10 @@ class EKFConfig:
             raise ValueError(f"iterations must be a positive integer, got {self.iterations!r}")
         if self.iterations > 1 and self.jacobians != "ekf":
             raise ValueError(f"the iterated update relinearises at its iterates: iterations > 1 needs jacobians='ekf', got {self.jacobians!r}")
+        if self.association is not None and not isinstance(self.association, AssociationConfig):
+            raise ValueError(f"association must be None or an AssociationConfig, got {self.association!r}")
+        if self.association is not None and self.jacobians == "ideal":
+            raise ValueError("jacobians='ideal' linearises at the true landmarks, which needs the true labels: use association=None")
 
 
 class EKFParams(NamedTuple):
@@ -132,6 +147,8 @@ class EKFState(NamedTuple):
     Linearisation points of the variants (None for "ekf"): lin_pose (D,) the
     pose the next motion Jacobian starts from ("fej": x_{k|k-1}; "ideal": the
     true pose); lin_landmarks (L, 2) the first landmark estimates ("fej").
+    Landmark management (None without association): matches (L,) int32 scans
+    matched, misses (L,) int32 consecutive predicted-in-view-but-unmatched scans.
     """
 
     mean: jax.Array
@@ -140,6 +157,8 @@ class EKFState(NamedTuple):
     overflow: jax.Array
     lin_pose: jax.Array | None = None
     lin_landmarks: jax.Array | None = None
+    matches: jax.Array | None = None
+    misses: jax.Array | None = None
 
 
 class EKFOutput(NamedTuple):
@@ -150,6 +169,10 @@ class EKFOutput(NamedTuple):
     nis (): normalised innovation squared of the batch update, nis_dof ():
     its degrees of freedom (2 x updated observations, 0 when none);
     log_likelihood (): log N(innovations; 0, S) of the batch (0 when none).
+    With unknown association (None otherwise): labels (K,) int32 the slot each
+    observation was given (-1: rejected or no room), created (K,) bool whether
+    it created its landmark, truncated () bool whether JCBB's effort bound
+    stopped its search early.
     """
 
     pose_mean: jax.Array
@@ -160,6 +183,9 @@ class EKFOutput(NamedTuple):
     nis: jax.Array
     nis_dof: jax.Array
     log_likelihood: jax.Array
+    labels: jax.Array | None = None
+    created: jax.Array | None = None
+    truncated: jax.Array | None = None
 
 
 def init(params: EKFParams, prior: Gaussian, config: EKFConfig) -> EKFState:
@@ -171,7 +197,8 @@ def init(params: EKFParams, prior: Gaussian, config: EKFConfig) -> EKFState:
     cov = jnp.zeros((n, n), dtype).at[:d, :d].set(prior.cov)
     lin_pose = None if config.jacobians == "ekf" else mean[:d]
     lin_landmarks = jnp.zeros((config.num_landmarks, 2), dtype) if config.jacobians == "fej" else None
-    return EKFState(mean, cov, jnp.zeros(config.num_landmarks, bool), jnp.zeros((), jnp.int32), lin_pose, lin_landmarks)
+    counters = (None, None) if config.association is None else (jnp.zeros(config.num_landmarks, jnp.int32),) * 2
+    return EKFState(mean, cov, jnp.zeros(config.num_landmarks, bool), jnp.zeros((), jnp.int32), lin_pose, lin_landmarks, *counters)
 
 
 def check_truth(config: EKFConfig, controls, truth_pose, landmarks):
@@ -528,32 +555,72 @@ def augment(params: EKFParams, state: EKFState, obs: Observations, config: EKFCo
     return state._replace(mean=mean, cov=_write_rows(state.cov, index, rows), active=active, lin_landmarks=lin_lms)
 
 
+def _associate(params: EKFParams, state: EKFState, mean, vehicle_rows, obs: Observations, config: EKFConfig):
+    """The scan with its labels replaced by the assignment against the prediction
+    (mean (n,), vehicle rows (D, n)); returns (obs, created (K,), overflow (), truncated ())."""
+    d, L = config.motion.dim, config.num_landmarks
+    cov = _write_rows(state.cov, slice(0, d), vehicle_rows)
+    labels, overflow, truncated = associate(params, mean, cov, state.active, obs, config.sensor, d, L, config.association)
+    created = obs.valid & (labels >= 0) & ~state.active[jnp.clip(labels, 0, L - 1)]
+    return obs._replace(label=labels), created, overflow, truncated
+
+
+def _manage_landmarks(state: EKFState, before: EKFState, predicted_pose, obs: Observations, created, config: EKFConfig) -> EKFState:
+    """Landmark-management counters after a step, and the deletions they call for.
+
+    before: the predicted state (its map); predicted_pose (D,); obs: the
+    associated scan; created (K,) its observations that created landmarks.
+    """
+    d, L = config.motion.dim, config.num_landmarks
+    slot = jnp.where(obs.valid & (obs.label >= 0), obs.label, L)
+    matched = jnp.zeros(L, bool).at[jnp.where(created, L, slot)].set(True, mode="drop")
+    in_view = jax.vmap(config.sensor.in_view, (None, 0))(predicted_pose, before.mean[d:].reshape(L, 2))
+    matches, misses, delete = landmark_bookkeeping(before.matches, before.misses, before.active, in_view, matched, jnp.any(obs.valid), config.association)
+    new = jnp.zeros(L, bool).at[jnp.where(created, slot, L)].set(True, mode="drop")
+    matches, misses = jnp.where(new, 1, matches), jnp.where(new, 0, misses)
+    gone = jnp.where(jnp.repeat(delete, 2), d + jnp.arange(2 * L), d + 2 * L)
+    mean = state.mean.at[gone].set(0.0, mode="drop")
+    cov = state.cov.at[gone].set(0.0, mode="drop").at[:, gone].set(0.0, mode="drop")
+    return state._replace(mean=mean, cov=cov, active=state.active & ~delete, matches=matches, misses=misses)
+
+
 def step(params: EKFParams, state: EKFState, control, obs: Observations, key=None, *, config: EKFConfig, truth_pose=None, landmarks=None):
-    """One predict / update / augment cycle (as `predict`, `update`, `augment` in turn, one covariance write).
+    """One predict / (associate) / update / augment cycle (as `predict`, `update`,
+    `augment` in turn, one covariance write).
 
     truth_pose (3,) the true pose after the step and landmarks (L, 2), for
-    jacobians="ideal" (ignored otherwise). `key` is unused.
+    jacobians="ideal" (ignored otherwise). `key` is unused. With
+    config.association the scan's labels are ignored (module docstring).
     """
     del key
     _check_step_truth(config, truth_pose, landmarks)
-    overflow = jnp.sum(obs.valid & (obs.label >= config.num_landmarks)).astype(jnp.int32)
     f, g = motion_jacobians(state, control, config, truth_pose)
     mean, vehicle_rows = _predicted_vehicle(params, state.mean, state.cov, control, f, g, config)
     state = state._replace(lin_pose=_next_lin_pose(config, mean, truth_pose))
+    association = None
+    if config.association is None:
+        overflow = jnp.sum(obs.valid & (obs.label >= config.num_landmarks)).astype(jnp.int32)
+    else:
+        obs, created, overflow, truncated = _associate(params, state, mean, vehicle_rows, obs, config)
+        association = (obs.label, created, truncated)
+    predicted = state._replace(mean=mean)
     cov, vehicle_rows, dmean, e, log_det, w = _update(params, state, mean, vehicle_rows, obs, config, truth_pose, landmarks)
     mean, active, index, rows, lin_lms = _new_landmarks(params, state, mean + dmean, vehicle_rows, obs, config, truth_pose, landmarks)
-    state = EKFState(mean, _write_rows(cov, index, rows), active, state.overflow + overflow, state.lin_pose, lin_lms)
-    return state, _output(state, *_update_statistics(e, log_det, w), config)
+    state = state._replace(mean=mean, cov=_write_rows(cov, index, rows), active=active, overflow=state.overflow + overflow, lin_landmarks=lin_lms)
+    if association is not None:
+        state = _manage_landmarks(state, predicted, predicted.mean[: config.motion.dim], obs, association[1], config)
+    return state, _output(state, *_update_statistics(e, log_det, w), config, association)
 
 
-def _output(state: EKFState, nis, dof, loglik, config: EKFConfig) -> EKFOutput:
+def _output(state: EKFState, nis, dof, loglik, config: EKFConfig, association=None) -> EKFOutput:
     d, L = config.motion.dim, config.num_landmarks
     lm_means = lm_covs = active = None
     if config.landmark_outputs:
         lm_means = state.mean[d:].reshape(L, 2)
         lm_covs = landmark_marginals(state.cov, d, L)
         active = state.active
-    return EKFOutput(state.mean[:d], state.cov[:d, :d], lm_means, lm_covs, active, nis, dof, loglik)
+    extra = () if association is None else association
+    return EKFOutput(state.mean[:d], state.cov[:d, :d], lm_means, lm_covs, active, nis, dof, loglik, *extra)
 
 
 def landmark_marginals(cov, d: int, num_landmarks: int):

@@ -26,7 +26,10 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxslam.association import BAILEY_GATE_AUGMENT, BAILEY_GATE_REJECT, NEW, jcbb, mahalanobis_sq, nearest_neighbour
+from jaxslam.association import BAILEY_GATE_AUGMENT, NEW, jcbb, mahalanobis_sq, nearest_neighbour
+
+GATE_ACCEPT_99 = 9.210340371976184
+"""chi2.ppf(0.99, 2): the default pairing gate."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,16 +37,18 @@ class AssociationConfig:
     """Static choices of the association step.
 
     method: "nn" (nearest neighbour with mutual exclusion) or "jcbb";
-    gate_accept: squared Mahalanobis gate for pairing (Bailey: 4.0);
+    gate_accept: squared Mahalanobis gate for pairing (default the 99 %
+    chi-square quantile with 2 dof, 9.21; Bailey's simulator, and `webmap`'s
+    default, 4.0, which turns away 13.5 % of correct pairings);
     gate_new: an unpaired observation farther than this from every landmark
-    creates one (Bailey: 25.0), otherwise it is ignored;
+    creates one (25.0, as Bailey's), otherwise it is ignored;
     jcbb_confidence: joint-compatibility chi-square confidence; jcbb_max_nodes:
     search effort bound per scan; max_misses (0 = never delete) and
     confirm_after (0 = no tentative stage): landmark management, see module doc.
     """
 
     method: str = "nn"
-    gate_accept: float = BAILEY_GATE_REJECT
+    gate_accept: float = GATE_ACCEPT_99
     gate_new: float = BAILEY_GATE_AUGMENT
     jcbb_confidence: float = 0.99
     jcbb_max_nodes: int = 5000

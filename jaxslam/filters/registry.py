@@ -11,8 +11,13 @@ active (L,), joint map cov (2L, 2L) or None)`. A spec with `needs_truth`
 The EKF family: "ekf" (Jacobians at the current estimates), "fej" (first-
 estimates Jacobians, Huang et al.), "ideal" (Jacobians at the true states),
 "iekf" (iterated update, `iterations` Gauss-Newton passes, default 3).
+"ekf", "fej" and "iekf" take `association` = "known" (the scans' labels,
+default) | "nn" | "jcbb" or a full `AssociationConfig` (unknown association
+with landmark management, `jaxslam.filters.ekf_association`).
 Particle filters: "fastslam1", "fastslam2" (options `particles`,
 `association` = "known" | "ml", see `jaxslam.filters.fastslam.make_spec`).
+"mhfastslam": multiple-hypothesis FastSLAM, branching each particle over the
+associations of every observation (`jaxslam.filters.mh_fastslam.make_spec`).
 """
 
 from __future__ import annotations
@@ -23,7 +28,8 @@ from typing import Any, Callable
 
 import jax.numpy as jnp
 
-from jaxslam.filters import ekf, fastslam
+from jaxslam.filters import ekf, fastslam, mh_fastslam
+from jaxslam.filters.ekf_association import AssociationConfig
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 
@@ -38,27 +44,43 @@ class FilterSpec:
     needs_truth: bool = False
 
 
-def _ekf_spec(name, motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, jacobians="ekf", iterations=1):
-    config = ekf.EKFConfig(motion, sensor, num_landmarks, float(dt), joseph=joseph, landmark_outputs=False, jacobians=jacobians, iterations=iterations)
+EKF_ASSOCIATIONS = ("known", "nn", "jcbb")
+
+
+def ekf_association(association) -> AssociationConfig | None:
+    """None for "known" (or None), an AssociationConfig for "nn" / "jcbb" (default gates) or as given."""
+    if association is None or association == "known":
+        return None
+    if isinstance(association, AssociationConfig):
+        return association
+    if association in EKF_ASSOCIATIONS:
+        return AssociationConfig(method=association)
+    raise ValueError(f"EKF association must be one of {', '.join(EKF_ASSOCIATIONS)} or an AssociationConfig, got {association!r}")
+
+
+def _ekf_spec(name, motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, jacobians="ekf", iterations=1, association=None):
+    config = ekf.EKFConfig(
+        motion, sensor, num_landmarks, float(dt), joseph=joseph, landmark_outputs=False, jacobians=jacobians, iterations=iterations, association=ekf_association(association)
+    )
     params = ekf.EKFParams(jnp.asarray(control_cov), jnp.asarray(meas_cov))
     run, final_map = functools.partial(ekf.run, config=config), functools.partial(ekf.final_map, config=config)
     return FilterSpec(name, config, params, run, final_map, needs_truth=jacobians == "ideal")
 
 
-def _make_ekf(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False):
-    return _ekf_spec("ekf", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph)
+def _make_ekf(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False, association=None):
+    return _ekf_spec("ekf", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, association=association)
 
 
-def _make_fej(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False):
-    return _ekf_spec("fej", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, jacobians="fej")
+def _make_fej(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False, association=None):
+    return _ekf_spec("fej", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, jacobians="fej", association=association)
 
 
 def _make_ideal(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False):
     return _ekf_spec("ideal", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, jacobians="ideal")
 
 
-def _make_iekf(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False, iterations=3):
-    return _ekf_spec("iekf", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, iterations=iterations)
+def _make_iekf(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False, iterations=3, association=None):
+    return _ekf_spec("iekf", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, iterations=iterations, association=association)
 
 
 FILTERS: dict[str, Callable[..., FilterSpec]] = {
@@ -68,8 +90,9 @@ FILTERS: dict[str, Callable[..., FilterSpec]] = {
     "iekf": _make_iekf,
     "fastslam1": functools.partial(fastslam.make_spec, "fastslam1"),
     "fastslam2": functools.partial(fastslam.make_spec, "fastslam2"),
+    "mhfastslam": functools.partial(mh_fastslam.make_spec, "mhfastslam"),
 }
-PARTICLE_FILTERS = ("fastslam1", "fastslam2")
+PARTICLE_FILTERS = ("fastslam1", "fastslam2", "mhfastslam")
 
 
 def make_filter(

@@ -34,7 +34,9 @@ class Scenario:
     applying controls[t]; landmarks (L, 2) [m]; max_obs K slots per scan;
     obs_every: observe after every `obs_every`-th control step;
     truncate_nearest: keep the K nearest detections (by design, e.g. `bench`)
-    rather than requiring K to hold every visible landmark.
+    rather than requiring K to hold every visible landmark; gates: the
+    (pairing, new-landmark) squared Mahalanobis gates of unknown association
+    that the scenario's reference uses (None: the library's defaults).
     """
 
     name: str
@@ -55,6 +57,7 @@ class Scenario:
     truncate_nearest: bool = True
     detection_prob: float = 1.0
     clutter_rate: float = 0.0
+    gates: tuple[float, float] | None = None
 
     @property
     def steps(self) -> int:
@@ -218,7 +221,7 @@ def _read_csv(name: str) -> np.ndarray:
     return np.loadtxt(text.splitlines(), delimiter=",", skiprows=1)
 
 
-def webmap(loops: int = 1, steps: int | None = None) -> Scenario:
+def webmap(loops: int = 1, steps: int | None = None, detection_prob: float = 1.0, clutter_rate: float = 0.0) -> Scenario:
     """`webmap`: the demo world of Tim Bailey's ekfslam/fastslam simulators
     (35 landmarks, 17 waypoints; `jaxslam/data/webmap_*.csv`) with his
     configuration (configfile.m): bicycle vehicle, V = 3 m/s, wheelbase 4 m,
@@ -227,8 +230,13 @@ def webmap(loops: int = 1, steps: int | None = None) -> Scenario:
     and 360 deg field of view, sigma_V = 0.3 m/s, sigma_G = 3 deg (steering;
     stored as sigma_v, sigma_w), sigma_r = 0.1 m, sigma_b = 1 deg, waypoints
     switched within 1 m, one loop; initial pose (0, 0, 0) known exactly. Every
-    visible landmark is observed (K holds the most ever visible).
+    visible landmark is observed (K holds the most ever visible) unless
+    detection_prob < 1; clutter_rate: Poisson clutter points per scan, uniform
+    in range-bearing over the field of view. Unknown association uses Bailey's
+    gates (pair below 4.0, new landmark above 25.0).
     """
+    from jaxslam.sim.simulate import clutter_slots  # simulate imports this module
+
     dt, wheelbase = 0.025, 4.0
     controls, truth = follow_waypoints(
         _read_csv("webmap_waypoints.csv"),
@@ -256,14 +264,26 @@ def webmap(loops: int = 1, steps: int | None = None) -> Scenario:
         sigma_w=math.radians(3.0),
         sigma_r=0.1,
         sigma_b=math.radians(1.0),
-        max_obs=int(visible.sum(1).max()),
+        max_obs=int(visible.sum(1).max()) + clutter_slots(clutter_rate),
         obs_every=8,
         truncate_nearest=False,
+        detection_prob=detection_prob,
+        clutter_rate=clutter_rate,
+        gates=(4.0, 25.0),
     )
     return scenario.truncated(steps)
 
 
-SCENARIOS = {"bench": bench, "huang_circle": huang_circle, "webmap": webmap}
+def webmap_clutter(loops: int = 1, steps: int | None = None) -> Scenario:
+    """`webmap_clutter`: `webmap` with missed detections and clutter, the
+    data-association stress test: P_D = 0.9 per visible landmark and scan, and
+    Poisson clutter with a mean of 5 points per scan, uniform over 0-30 m and
+    360 deg (about 0.8 points per 100 m^2 near the vehicle); all else as `webmap`.
+    """
+    return dataclasses.replace(webmap(loops, steps, detection_prob=0.9, clutter_rate=5.0), name="webmap_clutter")
+
+
+SCENARIOS = {"bench": bench, "huang_circle": huang_circle, "webmap": webmap, "webmap_clutter": webmap_clutter}
 
 
 def get_scenario(name: str, steps: int | None = None, **options) -> Scenario:
@@ -276,3 +296,9 @@ def get_scenario(name: str, steps: int | None = None, **options) -> Scenario:
             raise ValueError(f"steps must be positive, got {steps}")
         return builder(steps=steps, **options)
     return builder(**options).truncated(steps)
+
+
+# registered last: jaxslam.sim.cluttered builds on Scenario and integrate above
+from jaxslam.sim.cluttered import clutter_carpark, phdslam3  # noqa: E402
+
+SCENARIOS.update(clutter_carpark=clutter_carpark, phdslam3=phdslam3)

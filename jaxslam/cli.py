@@ -41,6 +41,8 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--capacity", type=int, default=None, help="map slots (default: the true landmark count; twice it with nn/jcbb)")
     p.add_argument("--gate-accept", type=float, default=None, help="nn/jcbb: squared Mahalanobis pairing gate (default: the scenario's, else 9.21)")
     p.add_argument("--gate-new", type=float, default=None, help="nn/jcbb: an unpaired observation beyond this creates a landmark (default 25)")
+    p.add_argument("--detection-prob", type=float, default=None, help="rbphd, mhfastslam: the filter's P_D (default: the scenario's)")
+    p.add_argument("--clutter-rate", type=float, default=None, help="rbphd, mhfastslam: the filter's clutter points per scan (default: the scenario's; rbphd needs > 0 and takes 0.1 for a clutter-free scenario)")
     p.add_argument("--max-misses", type=int, default=0, help="nn/jcbb: delete a landmark after this many in-view scans unmatched (0: never)")
     p.add_argument("--confirm-after", type=int, default=0, help="nn/jcbb: a landmark is tentative until matched this many times (0: off)")
     p.add_argument("--chunk", type=int, default=50, help="runs filtered together (cache-sized batch, default 50)")
@@ -75,6 +77,8 @@ def _association_option(args, association: str, gates):
     from jaxslam.filters.registry import EKF_ASSOCIATIONS, PARTICLE_FILTERS
 
     if args.filter in PARTICLE_FILTERS:
+        if args.filter not in ("fastslam1", "fastslam2"):
+            raise ValueError(f"--association does not apply to {args.filter} (it associates by its own hypotheses)")
         if association not in ("known", "ml"):
             raise ValueError(f"--association for {args.filter} must be known or ml, got {association}")
         return association
@@ -89,6 +93,25 @@ def _association_option(args, association: str, gates):
     return AssociationConfig(method=association, max_misses=args.max_misses, confirm_after=args.confirm_after, **{k: v for k, v in given.items() if v is not None})
 
 
+SET_FILTERS = ("rbphd", "mhfastslam")
+"""Filters that model missed detections and clutter."""
+RBPHD_MIN_CLUTTER = 0.1
+"""Clutter rate [per scan] rbphd assumes for a clutter-free scenario (its weights need a positive clutter intensity)."""
+
+
+def _sensing_options(args, sensing: dict) -> dict:
+    """The filter's detection_prob and clutter_rate: the options, else the scenario's (`sensing`)."""
+    out = {}
+    for name in ("detection_prob", "clutter_rate"):
+        value = getattr(args, name, None)
+        value = sensing.get(name) if value is None else value
+        if value is not None:
+            out[name] = float(value)
+    if args.filter == "rbphd" and out.get("clutter_rate", 1.0) <= 0:
+        out["clutter_rate"] = RBPHD_MIN_CLUTTER
+    return out
+
+
 def map_capacity(args, true_count: int | None) -> int:
     """--capacity, or the true landmark count (twice it with unknown association)."""
     if getattr(args, "capacity", None) is not None:
@@ -100,10 +123,11 @@ def map_capacity(args, true_count: int | None) -> int:
     return 2 * true_count if getattr(args, "association", None) in ("nn", "jcbb") else true_count
 
 
-def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_cov, num_landmarks, dt, scenario, fingerprint, gates=None):
+def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_cov, num_landmarks, dt, scenario, fingerprint, gates=None, sensing=None):
     """Run a Monte-Carlo study and write its results; returns the summary.
 
-    gates: the scenario's (pairing, new-landmark) gates for unknown association, or None.
+    gates: the scenario's (pairing, new-landmark) gates for unknown association,
+    or None; sensing: its {"detection_prob", "clutter_rate"}, or None.
     """
     from jaxslam import mc
     from jaxslam.filters.registry import PARTICLE_FILTERS, make_filter
@@ -121,6 +145,8 @@ def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_c
     association = getattr(args, "association", None)
     if association is not None:
         options["association"] = _association_option(args, association, gates)
+    if args.filter in SET_FILTERS:
+        options.update(_sensing_options(args, sensing or {}))
     spec = make_filter(args.filter, motion, sensor, num_landmarks, dt, control_cov, meas_cov, **options)
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
@@ -192,6 +218,7 @@ def _scenario_study(args):
         scenario=scenario.name,
         fingerprint=fingerprint,
         gates=scenario.gates,
+        sensing={"detection_prob": scenario.detection_prob, "clutter_rate": scenario.clutter_rate},
     )
 
 

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from jaxslam.analysis import association_accuracy, consistency_summary, map_nees, pose_nees, rmse_overall, rmse_over_time
+from jaxslam.analysis import association_accuracy, consistency_summary, gospa_batch, map_nees, pose_nees, rmse_overall, rmse_over_time
 from jaxslam.filters.registry import FilterSpec
 from jaxslam.linalg import is_full_rank
 from jaxslam.sim.scenarios import Scenario
@@ -43,7 +43,10 @@ class StudyResult(NamedTuple):
     labelled right (see `jaxslam.analysis.association`; needs labelled
     truth), in all, and paired with a wrong landmark;
     landmarks_created (R,); association_truncated (R,) scans whose search
-    stopped at its effort bound.
+    stopped at its effort bound. With simulated labels: landmarks_seen (R, L
+    true) whether each true landmark was observed in the run, true_count_seen
+    (R, T) how many had been by each step; filters that estimate the number
+    of landmarks (RB-PHD-SLAM) add landmark_count (R, T).
     """
 
     pose_mean: np.ndarray
@@ -64,6 +67,9 @@ class StudyResult(NamedTuple):
     association_mispaired: np.ndarray | None = None
     landmarks_created: np.ndarray | None = None
     association_truncated: np.ndarray | None = None
+    landmarks_seen: np.ndarray | None = None
+    true_count_seen: np.ndarray | None = None
+    landmark_count: np.ndarray | None = None
 
 
 def scenario_source(scenario: Scenario, key, max_obs: int | None = None) -> RunSource:
@@ -117,8 +123,15 @@ def _chunk_filter(spec: FilterSpec, initial_cov):
                 landmarks_created=jnp.sum(out.created & obs.valid).astype(jnp.int32),
                 association_truncated=jnp.sum(out.truncated).astype(jnp.int32),
             )
+        if getattr(out, "landmark_count", None) is not None:
+            extra["landmark_count"] = out.landmark_count
+        seen = jnp.zeros((controls.shape[0], landmarks.shape[0] + 1), bool)
+        seen = seen.at[jnp.arange(controls.shape[0])[:, None], jnp.where(obs.valid & (obs.label >= 0), obs.label, landmarks.shape[0])].set(True, mode="drop")
+        seen = jax.lax.cummax(seen[:, :-1].astype(jnp.int32), axis=0).astype(bool)
         return dict(
             **extra,
+            landmarks_seen=seen[-1],
+            true_count_seen=jnp.sum(seen, axis=1).astype(jnp.int32),
             pose_mean=out.pose_mean[:, :3],
             pose_cov=out.pose_cov[:, :3, :3],
             nis=out.nis,
@@ -218,8 +231,24 @@ def _prepare_chunk_dir(out_dir: str, fingerprint: dict | None, chunk: int) -> st
     return chunk_dir
 
 
-def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: float, confidence: float = 0.95) -> dict:
-    """The study's summary.json content (accuracy and consistency need truth)."""
+GOSPA_DEFAULTS = {"c": 20.0, "p": 2, "alpha": 2}
+"""Final-map GOSPA settings of the summaries (cut-off c [m], order p, alpha)."""
+
+
+def final_map_gospa(result: StudyResult, c: float = 20.0, p: int = 2, alpha: int = 2) -> dict:
+    """GOSPA of each run's final map against the true landmarks it observed:
+    {"distance", "localisation", "missed", "false"} arrays (R,) (distance [m], parts [m^p])."""
+    g = gospa_batch(result.landmarks, result.landmarks_seen, result.map_means, result.map_active, c=c, p=p, alpha=alpha)
+    return {"distance": g.distance, "localisation": g.localisation, "missed": g.missed, "false": g.false}
+
+
+def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: float, confidence: float = 0.95, gospa: dict | None = None) -> dict:
+    """The study's summary.json content (accuracy and consistency need truth).
+
+    With true landmarks: `gospa_final` (mean over runs of the final-map GOSPA,
+    settings `gospa` or GOSPA_DEFAULTS), `gospa_parts_final` and, for filters
+    that estimate it, `landmark_count_final` {"estimated", "true"} (means over runs).
+    """
     runs, steps = result.pose_mean.shape[:2]
     summary = {"filter": filter_name, "scenario": scenario, "runs": int(runs), "steps": int(steps), "wall_s": float(wall_s)}
     summary["overflow_observations"] = int(result.overflow.sum())
@@ -248,6 +277,14 @@ def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: f
     else:
         cons = consistency_summary(np.full(result.nis.shape, np.nan), result.nis, result.nis_dof, confidence=confidence)
         summary.update(anis=cons["anis"], frac_inside_nis=cons["frac_inside_nis"])
+    if result.landmarks is not None and result.landmarks_seen is not None:
+        settings = {**GOSPA_DEFAULTS, **(gospa or {})}
+        g = final_map_gospa(result, **settings)
+        summary["gospa_final"] = float(g["distance"].mean())
+        summary["gospa_parts_final"] = {k: float(g[k].mean()) for k in ("localisation", "missed", "false")}
+        summary["gospa_settings"] = settings
+        if result.landmark_count is not None:
+            summary["landmark_count_final"] = {"estimated": float(result.landmark_count[:, -1].mean()), "true": float(result.true_count_seen[:, -1].mean())}
     summary["log_likelihood_per_run"] = float(result.log_likelihood.sum(-1).mean())
     return summary
 

@@ -166,3 +166,26 @@ def test_bad_association_requests_are_clear_errors():
         make_filter("ideal", scenario.motion, scenario.sensor, 20, scenario.dt, scenario.control_cov, scenario.meas_cov, association="nn")
     with pytest.raises(ValueError, match="EKF association must be one of"):
         make_filter("ekf", scenario.motion, scenario.sensor, 20, scenario.dt, scenario.control_cov, scenario.meas_cov, association="greedy")
+
+
+def test_innovation_blocks_and_lazy_vehicle_rows_equal_the_full_products():
+    from jaxslam.filters.ekf_association import innovation_blocks
+
+    rng = np.random.default_rng(1)
+    L, d = 5, 3
+    n = d + 2 * L
+    mean = jnp.array(np.concatenate([[0.5, -0.2, 0.3], rng.uniform(-6, 6, 2 * L)]))
+    a = rng.normal(size=(n, n))
+    cov = a @ a.T / n
+    rows = rng.normal(size=(d, n))
+    rows[:, :d] = rows[:, :d] @ rows[:, :d].T  # a symmetric vehicle block
+    full = cov.copy()
+    full[:d], full[:, :d] = rows, rows.T
+    active = jnp.array([True, False, True, True, True])
+    sensor = RangeBearing()
+    zhat, c = map_predictions(mean, jnp.array(full), active, sensor, d, L)
+    zhat_lazy, c_lazy = map_predictions(mean, jnp.array(cov), active, sensor, d, L, vehicle_rows=jnp.array(rows))
+    zhat_diag, c_diag = innovation_blocks(mean, jnp.array(cov), active, sensor, d, L, vehicle_rows=jnp.array(rows))
+    np.testing.assert_allclose(zhat_lazy, zhat) and np.testing.assert_allclose(zhat_diag, zhat)
+    np.testing.assert_allclose(c_lazy, c, atol=1e-12)
+    np.testing.assert_allclose(c_diag, c[np.arange(L), np.arange(L)], atol=1e-12)

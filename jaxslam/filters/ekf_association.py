@@ -64,38 +64,66 @@ class AssociationConfig:
             raise ValueError("max_misses and confirm_after must be >= 0, jcbb_max_nodes >= 1")
 
 
-def map_predictions(mean, cov, active, sensor, d: int, num_landmarks: int):
-    """Predicted observations of all map slots and their cross-covariance.
-
-    Returns zhat (L, 2) and C (L, L, 2, 2) = H_i P H_j^T (zero for inactive slots).
-    """
+def _observation_jacobians(mean, active, sensor, d: int, num_landmarks: int):
+    """zhat (L, 2), Hx (L, 2, D), Hm (L, 2, 2) of every map slot at `mean` (zero Jacobians for inactive slots)."""
     x = mean[:d]
     m = mean[d:].reshape(num_landmarks, 2)
     zhat = jax.vmap(sensor.h, (None, 0))(x, m)
     hx, hm = jax.vmap(sensor.jacobians, (None, 0))(x, m)  # (L, 2, D), (L, 2, 2)
-    w = active.astype(cov.dtype)[:, None, None]
-    hx, hm = hx * w, hm * w
+    w = active.astype(mean.dtype)[:, None, None]
+    return zhat, hx * w, hm * w
+
+
+def innovation_blocks(mean, cov, active, sensor, d: int, num_landmarks: int, vehicle_rows=None):
+    """Predicted observations and their own covariances without the cross terms, O(L D^2).
+
+    cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given (a
+    prediction written lazily). Returns zhat (L, 2) and C_ii (L, 2, 2) = H_i P H_i^T.
+    """
+    zhat, hx, hm = _observation_jacobians(mean, active, sensor, d, num_landmarks)
+    rows = cov[:d] if vehicle_rows is None else vehicle_rows
+    p_vv = rows[:, :d]
+    p_vm = rows[:, d:].reshape(d, num_landmarks, 2).transpose(1, 0, 2)  # (L, D, 2)
+    p_mm = jnp.einsum("iaib->iab", cov[d:, d:].reshape(num_landmarks, 2, num_landmarks, 2))
+    cross = jnp.einsum("iad,idb,icb->iac", hx, p_vm, hm)
+    c = jnp.einsum("iad,de,ice->iac", hx, p_vv, hx) + cross + cross.transpose(0, 2, 1) + jnp.einsum("iab,ibe,ice->iac", hm, p_mm, hm)
+    return zhat, c
+
+
+def map_predictions(mean, cov, active, sensor, d: int, num_landmarks: int, vehicle_rows=None):
+    """Predicted observations of all map slots and their cross-covariance.
+
+    cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given.
+    Returns zhat (L, 2) and C (L, L, 2, 2) = H_i P H_j^T (zero for inactive slots).
+    """
+    zhat, hx, hm = _observation_jacobians(mean, active, sensor, d, num_landmarks)
     n = cov.shape[0]
+    rows = cov[:d] if vehicle_rows is None else vehicle_rows
+    map_rows = cov[d:] if vehicle_rows is None else cov[d:].at[:, :d].set(vehicle_rows[:, d:].T)
     # rows H_i P (L, 2, n), then C_ij = (H_i P)_vehicle Hx_j^T + (H_i P)_landmark j Hm_j^T
-    hp = jnp.einsum("iad,dn->ian", hx, cov[:d]) + jnp.einsum("iab,ibn->ian", hm, cov[d:].reshape(num_landmarks, 2, n))
+    hp = jnp.einsum("iad,dn->ian", hx, rows) + jnp.einsum("iab,ibn->ian", hm, map_rows.reshape(num_landmarks, 2, n))
     c = jnp.einsum("iad,jcd->iajc", hp[:, :, :d], hx)
     c = c + jnp.einsum("iajb,jcb->iajc", hp[:, :, d:].reshape(num_landmarks, 2, num_landmarks, 2), hm)
     return zhat, c.transpose(0, 2, 1, 3)
 
 
-def associate(params, mean, cov, active, obs, sensor, d: int, num_landmarks: int, acfg: AssociationConfig):
+def associate(params, mean, cov, active, obs, sensor, d: int, num_landmarks: int, acfg: AssociationConfig, vehicle_rows=None):
     """Labels (K,) for the scan `obs` (labels ignored), and (overflow (), truncated ()).
 
-    Paired -> landmark slot, NEW -> next free slot, rejected or no room -> -1.
+    cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given (the
+    prediction). Paired -> landmark slot, NEW -> next free slot, rejected or
+    no room -> -1. Nearest neighbour needs only each landmark's own
+    innovation covariance (O(L)); JCBB all their cross-covariances.
     """
-    zhat, c = map_predictions(mean, cov, active, sensor, d, num_landmarks)
     r = params.meas_cov
     if acfg.method == "nn":
-        s_diag = c[jnp.arange(num_landmarks), jnp.arange(num_landmarks)] + r
+        zhat, c_diag = innovation_blocks(mean, cov, active, sensor, d, num_landmarks, vehicle_rows)
+        s_diag = c_diag + r
         d2 = mahalanobis_sq(obs.z, obs.valid, zhat, s_diag, active, sensor.residual)
         assoc = nearest_neighbour(d2, obs.valid, acfg.gate_accept, acfg.gate_new)
         truncated = jnp.zeros((), bool)
     else:
+        zhat, c = map_predictions(mean, cov, active, sensor, d, num_landmarks, vehicle_rows)
         res = jcbb(
             obs.z,
             obs.valid,

@@ -14,12 +14,22 @@ per step-and-run times. `peak_rss_mb` is the process's peak resident memory.
 known association (one key per run; the reference
 `jaxslam.baselines.numpy_fastslam` draws its noise from NumPy), and adds
 the keys "filter" and "particles".
+
+`bench_rbphd` (RB-PHD-SLAM) and `bench_mhfastslam` (MH-FastSLAM) filter a
+cluttered `bench`: detection probability 0.95 and Poisson clutter of mean 2
+points per scan, uniform over the field of view. The scenario keeps the K = 8
+nearest detections per scan and gives clutter only the slots the detections
+leave free, so a scan holds at most 8 measurements. Both ignore the labels
+(no known association). The reference of RB-PHD-SLAM is
+`jaxslam.baselines.numpy_rbphd`; MH-FastSLAM has none, and its
+"numpy_us_per_step_run" and "speedup_vs_numpy" are None.
 """
 
 from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
 import functools
 import json
 import resource
@@ -28,9 +38,9 @@ import time
 import jax
 import numpy as np
 
-from jaxslam.baselines import numpy_ekf, numpy_fastslam
+from jaxslam.baselines import numpy_ekf, numpy_fastslam, numpy_rbphd
 from jaxslam.batching import map_runs
-from jaxslam.filters import ekf, fastslam
+from jaxslam.filters import ekf, fastslam, mh_fastslam, rbphd
 from jaxslam.sim import SimData, get_scenario, simulate
 from jaxslam.types import Gaussian, Observations
 
@@ -51,6 +61,13 @@ BENCH_KEYS = (
 DEFAULT_CHUNK = 50
 FASTSLAM_VERSIONS = {"fastslam1": 1, "fastslam2": 2}
 FASTSLAM_BENCH_KEYS = BENCH_KEYS + ("filter", "particles")
+CLUTTERED_FILTERS = ("mhfastslam", "rbphd")
+CLUTTER_DETECTION_PROB = 0.95
+CLUTTER_RATE = 2.0
+"""Mean clutter points per scan of the cluttered `bench` (see the module docstring)."""
+RBPHD_BIRTH_WEIGHT = 0.01
+HYPOTHESES_PER_PARTICLE = 10
+"""MH-FastSLAM keeps M = 10 N hypotheses per scan by default."""
 
 
 def _ekf_pose_track(config, params, prior, controls, observations):
@@ -133,15 +150,15 @@ def _check_positive(name: str, value) -> int:
 
 
 def _result(compile_s, wall_s, numpy_s, runs, numpy_runs, steps, landmarks, dtype) -> dict:
-    """The benchmark keys (BENCH_KEYS) from the measured times [s]."""
+    """The benchmark keys (BENCH_KEYS) from the measured times [s]; numpy_s None: no reference (its keys are None)."""
     us = wall_s / (runs * steps) * 1e6
-    numpy_us = numpy_s / (numpy_runs * steps) * 1e6
+    numpy_us = None if numpy_s is None else numpy_s / (numpy_runs * steps) * 1e6
     return {
         "compile_s": compile_s,
         "wall_s": wall_s,
         "us_per_step_run": us,
         "numpy_us_per_step_run": numpy_us,
-        "speedup_vs_numpy": numpy_us / us,
+        "speedup_vs_numpy": None if numpy_us is None else numpy_us / us,
         "runs": runs,
         "steps": steps,
         "landmarks": landmarks,
@@ -204,16 +221,62 @@ def bench_ekf(runs: int, steps: int, landmarks: int = 20, dtype: str = "f64", nu
     return _result(compile_s, wall_s, numpy_s, runs, numpy_runs, steps, landmarks, dtype)
 
 
-def _fastslam_pose_track(config, params, prior, controls, observations, key_data):
-    """Pose means (T, D) and covariances (T, D, D) of one FastSLAM run; key_data: raw key (uint32) of the run."""
-    _, out = fastslam.run(params, prior, controls, observations, jax.random.wrap_key_data(key_data), config=config)
+def _particle_pose_track(run, config, params, prior, controls, observations, key_data):
+    """Pose means (T, D) and covariances (T, D, D) of one particle-filter run; key_data: raw key (uint32) of the run."""
+    _, out = run(params, prior, controls, observations, jax.random.wrap_key_data(key_data), config=config)
     return out.pose_mean, out.pose_cov
 
 
 @functools.lru_cache(maxsize=16)
-def _fastslam_track_fn(config: fastslam.FastSLAMConfig):
-    """One function object per config, so that `map_runs` reuses its compiled program."""
-    return functools.partial(_fastslam_pose_track, config)
+def _particle_track_fn(run, config):
+    """One function object per (filter, config), so that `map_runs` reuses its compiled program."""
+    return functools.partial(_particle_pose_track, run, config)
+
+
+def _check_particle_bench(particles, runs, steps, landmarks, dtype, chunk, caller: str):
+    """Checked (particles, runs, steps, landmarks, chunk) of a particle-filter bench."""
+    particles = _check_positive("particles", particles)
+    runs, steps, landmarks = _check_positive("runs", runs), _check_positive("steps", steps), _check_positive("landmarks", landmarks)
+    if landmarks < 2:
+        raise ValueError(f"the bench scenario needs at least 2 landmarks, got {landmarks}")
+    if dtype not in DTYPES:
+        raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+    chunk = DEFAULT_CHUNK if chunk is None else _check_positive("chunk", chunk)
+    if not jax.config.jax_enable_x64:
+        raise ValueError(f"{caller} needs float64 enabled (jax.config.update('jax_enable_x64', True)); dtype selects the filter's precision")
+    return particles, runs, steps, landmarks, chunk
+
+
+def _check_numpy_runs(numpy_runs, runs: int, default: int) -> int:
+    """Runs given to the NumPy reference: min(runs, default) when None."""
+    numpy_runs = min(runs, default) if numpy_runs is None else _check_positive("numpy_runs", numpy_runs)
+    if numpy_runs > runs:
+        raise ValueError(f"numpy_runs ({numpy_runs}) cannot exceed runs ({runs})")
+    return numpy_runs
+
+
+def _time_particle_filter(run, config, params, scenario, data: SimData, dtype: str, chunk: int, seed: int):
+    """(compile_s, wall_s) of a particle filter `run` on all runs of `data` (one key per run from `seed` + 1), as in `bench_ekf`."""
+    runs, real = data.runs, DTYPES[dtype]
+    params = jax.tree.map(lambda a: np.asarray(a, real), params)
+    priors = Gaussian(data.initial_pose.astype(real, copy=False), np.broadcast_to(scenario.initial_cov.astype(real), (runs, 3, 3)))
+    controls = data.controls.astype(real, copy=False)
+    observations = Observations(data.z.astype(real, copy=False), data.valid, data.label.astype(np.int32, copy=False))
+    keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(seed + 1), runs)))
+    batched_params = jax.tree.map(lambda a: np.broadcast_to(a, (runs,) + a.shape), params)
+    track = _particle_track_fn(run, config)
+
+    def filter_first(count):
+        first = lambda a: a[:count]  # noqa: E731
+        args = jax.tree.map(first, (batched_params, priors, controls, observations, keys))
+        return jax.block_until_ready(map_runs(track, *args, chunk=chunk))
+
+    t0 = time.perf_counter()
+    filter_first(min(runs, chunk * len(jax.local_devices())))
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    filter_first(runs)
+    return compile_s, time.perf_counter() - t0
 
 
 def bench_fastslam(name: str, particles: int, runs: int, steps: int, landmarks: int = 20, dtype: str = "f64", numpy_runs: int | None = None, chunk: int | None = None, seed: int = 0) -> dict:
@@ -225,42 +288,15 @@ def bench_fastslam(name: str, particles: int, runs: int, steps: int, landmarks: 
     """
     if name not in FASTSLAM_VERSIONS:
         raise ValueError(f"unknown FastSLAM variant {name!r}; known: {', '.join(FASTSLAM_VERSIONS)}")
-    particles = _check_positive("particles", particles)
-    runs, steps, landmarks = _check_positive("runs", runs), _check_positive("steps", steps), _check_positive("landmarks", landmarks)
-    if landmarks < 2:
-        raise ValueError(f"the bench scenario needs at least 2 landmarks, got {landmarks}")
-    if dtype not in DTYPES:
-        raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
-    numpy_runs = min(runs, 2) if numpy_runs is None else _check_positive("numpy_runs", numpy_runs)
-    if numpy_runs > runs:
-        raise ValueError(f"numpy_runs ({numpy_runs}) cannot exceed runs ({runs})")
-    chunk = DEFAULT_CHUNK if chunk is None else _check_positive("chunk", chunk)
-    if not jax.config.jax_enable_x64:
-        raise ValueError("bench_fastslam needs float64 enabled (jax.config.update('jax_enable_x64', True)); dtype selects the filter's precision")
+    particles, runs, steps, landmarks, chunk = _check_particle_bench(particles, runs, steps, landmarks, dtype, chunk, "bench_fastslam")
+    numpy_runs = _check_numpy_runs(numpy_runs, runs, 2)
 
     version = FASTSLAM_VERSIONS[name]
     scenario = get_scenario("bench", steps=steps, num_landmarks=landmarks)
     data = _simulate_in_chunks(scenario, runs, jax.random.key(seed))
-    real = DTYPES[dtype]
     config = fastslam.FastSLAMConfig(scenario.motion, scenario.sensor, landmarks, float(scenario.dt), num_particles=particles, version=version)
-    params = fastslam.FastSLAMParams(scenario.control_cov.astype(real), scenario.meas_cov.astype(real))
-    priors = Gaussian(data.initial_pose.astype(real, copy=False), np.broadcast_to(scenario.initial_cov.astype(real), (runs, 3, 3)))
-    controls = data.controls.astype(real, copy=False)
-    observations = Observations(data.z.astype(real, copy=False), data.valid, data.label.astype(np.int32, copy=False))
-    keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(seed + 1), runs)))
-    batched_params = jax.tree.map(lambda a: np.broadcast_to(a, (runs,) + a.shape), params)
-
-    def filter_first(count):
-        first = lambda a: a[:count]  # noqa: E731
-        args = jax.tree.map(first, (batched_params, priors, controls, observations, keys))
-        return jax.block_until_ready(map_runs(_fastslam_track_fn(config), *args, chunk=chunk))
-
-    t0 = time.perf_counter()
-    filter_first(min(runs, chunk * len(jax.local_devices())))
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    filter_first(runs)
-    wall_s = time.perf_counter() - t0
+    params = fastslam.FastSLAMParams(scenario.control_cov, scenario.meas_cov)
+    compile_s, wall_s = _time_particle_filter(fastslam.run, config, params, scenario, data, dtype, chunk, seed)
 
     with single_threaded_blas():
         t0 = time.perf_counter()
@@ -278,27 +314,105 @@ def bench_fastslam(name: str, particles: int, runs: int, steps: int, landmarks: 
     }
 
 
+@functools.lru_cache(maxsize=8)
+def cluttered_bench(steps: int, landmarks: int = 20):
+    """The cluttered `bench` of `bench_rbphd` and `bench_mhfastslam`: P_D = 0.95, clutter rate 2 per scan (K = 8 nearest measurements kept).
+
+    One object per (steps, landmarks), so that the simulator's compiled program is reused.
+    """
+    return dataclasses.replace(get_scenario("bench", steps=steps, num_landmarks=landmarks), detection_prob=CLUTTER_DETECTION_PROB, clutter_rate=CLUTTER_RATE)
+
+
+def bench_rbphd(particles: int, runs: int, steps: int, landmarks: int = 20, dtype: str = "f64", numpy_runs: int | None = None, chunk: int | None = None, seed: int = 0) -> dict:
+    """Time RB-PHD-SLAM (N = `particles`) on R runs of T steps of the cluttered `bench` with L landmarks (`cluttered_bench`).
+
+    The filter knows the scenario's P_D and clutter rate; mixture capacity
+    C = 2 L, birth weight 0.01, empty-map weighting, the other options
+    `RBPHDConfig`'s defaults. The reference is `jaxslam.baselines.numpy_rbphd`
+    (noise from NumPy); otherwise as `bench_fastslam` (numpy_runs defaults to
+    min(runs, 2)). Returns a dict with the keys of `FASTSLAM_BENCH_KEYS`.
+    """
+    particles, runs, steps, landmarks, chunk = _check_particle_bench(particles, runs, steps, landmarks, dtype, chunk, "bench_rbphd")
+    numpy_runs = _check_numpy_runs(numpy_runs, runs, 2)
+    scenario = cluttered_bench(steps, landmarks)
+    config = rbphd.RBPHDConfig(scenario.motion, scenario.sensor, float(scenario.dt), num_particles=particles, capacity=2 * landmarks)
+    params = rbphd.make_params(scenario.control_cov, scenario.meas_cov, scenario.detection_prob, scenario.clutter_rate, RBPHD_BIRTH_WEIGHT, config)
+    data = _simulate_in_chunks(scenario, runs, jax.random.key(seed))
+    compile_s, wall_s = _time_particle_filter(rbphd.run, config, params, scenario, data, dtype, chunk, seed)
+
+    with single_threaded_blas():
+        t0 = time.perf_counter()
+        numpy_rbphd.filter_runs(
+            data.controls[:numpy_runs], data.z[:numpy_runs], data.valid[:numpy_runs], data.initial_pose[:numpy_runs],
+            scenario.initial_cov, scenario.control_cov, scenario.meas_cov,
+            detection_prob=scenario.detection_prob, clutter_rate=scenario.clutter_rate, birth_weight=RBPHD_BIRTH_WEIGHT, num_particles=particles,
+            motion=scenario.motion, sensor=scenario.sensor, dt=scenario.dt, capacity=config.capacity, prune_threshold=config.prune_threshold,
+            merge_threshold=config.merge_threshold, ess_threshold=config.ess_threshold, seed=seed,
+        )  # fmt: skip
+        numpy_s = time.perf_counter() - t0
+
+    return {
+        **_result(compile_s, wall_s, numpy_s, runs, numpy_runs, steps, landmarks, dtype),
+        "filter": "rbphd",
+        "particles": particles,
+    }
+
+
+def bench_mhfastslam(particles: int, runs: int, steps: int, landmarks: int = 20, dtype: str = "f64", chunk: int | None = None, seed: int = 0, max_hypotheses: int | None = None) -> dict:
+    """Time MH-FastSLAM (N = `particles`) on R runs of T steps of the cluttered `bench` with L landmarks (`cluttered_bench`).
+
+    The filter knows the scenario's P_D and clutter rate; map capacity 2 L
+    per particle, M = `max_hypotheses` (default 10 N) hypotheses per scan,
+    the other options `MHFastSLAMConfig`'s defaults. There is no NumPy
+    reference: "numpy_us_per_step_run" and "speedup_vs_numpy" are None.
+    Otherwise as `bench_fastslam`; returns a dict with the keys of
+    `FASTSLAM_BENCH_KEYS`.
+    """
+    particles, runs, steps, landmarks, chunk = _check_particle_bench(particles, runs, steps, landmarks, dtype, chunk, "bench_mhfastslam")
+    max_hypotheses = HYPOTHESES_PER_PARTICLE * particles if max_hypotheses is None else _check_positive("max_hypotheses", max_hypotheses)
+    scenario = cluttered_bench(steps, landmarks)
+    config = mh_fastslam.MHFastSLAMConfig(
+        scenario.motion, scenario.sensor, 2 * landmarks, float(scenario.dt), num_particles=particles, max_hypotheses=max_hypotheses,
+        detection_prob=scenario.detection_prob, clutter_rate=scenario.clutter_rate,
+    )  # fmt: skip
+    params = mh_fastslam.make_params(scenario.control_cov, scenario.meas_cov, config)
+    data = _simulate_in_chunks(scenario, runs, jax.random.key(seed))
+    compile_s, wall_s = _time_particle_filter(mh_fastslam.run, config, params, scenario, data, dtype, chunk, seed)
+    return {
+        **_result(compile_s, wall_s, None, runs, None, steps, landmarks, dtype),
+        "filter": "mhfastslam",
+        "particles": particles,
+    }
+
+
 def add_bench_arguments(parser) -> None:
     """Options of `jaxslam bench FILTER`: --runs, --steps, --landmarks, --particles, --dtype, --chunk, --numpy-runs, --json."""
-    parser.add_argument("filter", choices=["ekf", *FASTSLAM_VERSIONS], help="the filter to time")
+    parser.add_argument("filter", choices=["ekf", *FASTSLAM_VERSIONS, *CLUTTERED_FILTERS], help="the filter to time (mhfastslam and rbphd on the cluttered bench)")
     parser.add_argument("--runs", type=int, required=True, help="Monte-Carlo runs R")
     parser.add_argument("--steps", type=int, required=True, help="steps T per run")
     parser.add_argument("--landmarks", type=int, default=20, help="landmarks L of the bench scenario (default 20)")
-    parser.add_argument("--particles", type=int, default=100, help="particles N of FastSLAM (default 100)")
+    parser.add_argument("--particles", type=int, default=100, help="particles N of the particle filters (default 100)")
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="f64", help="precision of the filter (default f64)")
     parser.add_argument("--chunk", type=int, default=None, help=f"runs vmapped together (default {DEFAULT_CHUNK})")
-    parser.add_argument("--numpy-runs", type=int, default=None, help="runs given to the NumPy reference (default min(R, 10); FastSLAM: min(R, 2))")
+    parser.add_argument("--numpy-runs", type=int, default=None, help="runs given to the NumPy reference (default min(R, 10); particle filters: min(R, 2); mhfastslam has none)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
 
 def run_bench_command(args) -> dict:
     """Run `jaxslam bench` from parsed arguments; prints a table (or JSON with --json) and returns the result."""
     jax.config.update("jax_enable_x64", True)  # the reference and the f64 filter need it; --dtype sets the filter's precision
-    options = dict(landmarks=args.landmarks, dtype=args.dtype, numpy_runs=args.numpy_runs, chunk=args.chunk)
-    if args.filter in FASTSLAM_VERSIONS:
-        result = bench_fastslam(args.filter, getattr(args, "particles", 100), args.runs, args.steps, **options)
+    options = dict(landmarks=args.landmarks, dtype=args.dtype, chunk=args.chunk)
+    particles = getattr(args, "particles", 100)
+    if args.filter == "mhfastslam":
+        if args.numpy_runs is not None:
+            raise ValueError("mhfastslam has no NumPy reference; drop --numpy-runs")
+        result = bench_mhfastslam(particles, args.runs, args.steps, **options)
+    elif args.filter == "rbphd":
+        result = bench_rbphd(particles, args.runs, args.steps, numpy_runs=args.numpy_runs, **options)
+    elif args.filter in FASTSLAM_VERSIONS:
+        result = bench_fastslam(args.filter, particles, args.runs, args.steps, numpy_runs=args.numpy_runs, **options)
     else:
-        result = bench_ekf(args.runs, args.steps, **options)
+        result = bench_ekf(args.runs, args.steps, numpy_runs=args.numpy_runs, **options)
     print(json.dumps(result) if args.json else format_table(result))
     return result
 
@@ -306,13 +420,14 @@ def run_bench_command(args) -> dict:
 def format_table(result: dict) -> str:
     """The bench result as a small human-readable table."""
     name = f"{result['filter']}, {result['particles']} particles" if "particles" in result else "EKF-SLAM"
+    numpy_us, speedup = result["numpy_us_per_step_run"], result["speedup_vs_numpy"]
     rows = [
         ("filter", f"{name}, {result['runs']} runs x {result['steps']} steps, {result['landmarks']} landmarks, {result['dtype']}, {result['devices']} device(s)"),
         ("compile (first call)", f"{result['compile_s']:.2f} s"),
         ("filtering", f"{result['wall_s']:.3f} s"),
         ("JAX", f"{result['us_per_step_run']:.2f} us per step and run"),
-        ("NumPy reference", f"{result['numpy_us_per_step_run']:.2f} us per step and run"),
-        ("speedup vs NumPy", f"{result['speedup_vs_numpy']:.1f}x"),
+        ("NumPy reference", "none" if numpy_us is None else f"{numpy_us:.2f} us per step and run"),
+        ("speedup vs NumPy", "n/a" if speedup is None else f"{speedup:.1f}x"),
         ("peak memory", f"{result['peak_rss_mb']:.0f} MB"),
     ]
     width = max(len(name) for name, _ in rows)

@@ -1,4 +1,5 @@
-"""Resampling schemes, ESS, adaptive and stop-gradient resampling."""
+"""Particle machinery: resampling schemes, ESS, adaptive and stop-gradient resampling; Gaussian
+sampling, weighted pose estimates, landmark EKFs and the scan over a sequence."""
 
 from typing import NamedTuple
 
@@ -6,20 +7,37 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.special import logsumexp
+from scipy.stats import multivariate_normal
 
+from jaxslam.models import RandomWalk, RelativePosition
 from jaxslam.particles import (
     RESAMPLERS,
     adaptive,
     effective_sample_size,
+    filter_sequence,
     get_resampler,
+    innovation,
+    inverse_2x2,
+    landmark_init,
+    landmark_posterior,
     log_mean_weight,
+    log_normal_2d,
     multinomial,
+    new_landmark_log_likelihood,
     normalize_log_weights,
     resample,
     residual,
+    sample_motion,
+    sample_motions,
+    sample_normal,
+    sampling_factor,
     stop_gradient_resample,
     stratified,
     systematic,
+    uniform_log_weights,
+    weighted_estimate,
+    weighted_pose,
 )
 
 SCHEMES = sorted(RESAMPLERS)
@@ -359,3 +377,153 @@ def test_schemes_reject_bad_inputs(name):
         scheme(key, jnp.zeros(3), 2.5)
     with pytest.raises(ValueError, match="static"):
         jax.jit(scheme)(key, jnp.zeros(3), 3)
+
+
+def test_uniform_log_weights():
+    log_w = uniform_log_weights(4, jnp.float32)
+    assert log_w.shape == (4,) and log_w.dtype == jnp.float32
+    np.testing.assert_allclose(np.exp(np.asarray(log_w, np.float64)), 0.25, rtol=1e-6)
+
+
+# --- Gaussian sampling -------------------------------------------------------
+
+def _rank_deficient_cov():
+    a = np.array([[1.0, 0.5], [0.2, -1.0], [1.2, -0.5]])
+    return a @ a.T, np.linalg.svd(a.T)[2][-1]  # rank 2, and its null vector
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.0])
+def test_sampling_factor_of_a_singular_covariance_reproduces_it(scale):
+    cov, _ = _rank_deficient_cov()
+    cov = scale * cov
+    factor = np.asarray(sampling_factor(jnp.asarray(cov)))
+    assert np.all(np.isfinite(factor)) and np.allclose(np.triu(factor, 1), 0.0)
+    np.testing.assert_allclose(factor @ factor.T, cov, atol=1e-12)
+
+
+def test_sample_normal_has_the_moments_and_stays_in_the_range_of_the_covariance():
+    cov, null = _rank_deficient_cov()
+    mean = np.array([1.0, -2.0, 0.3])
+    x = np.asarray(sample_normal(jax.random.PRNGKey(0), jnp.asarray(mean), jnp.asarray(cov), 20000))
+    assert x.shape == (20000, 3)
+    np.testing.assert_allclose(x.mean(0), mean, atol=0.05)
+    np.testing.assert_allclose(np.cov(x.T), cov, atol=0.08)
+    assert np.max(np.abs((x - mean) @ null)) < 1e-6  # no spread along the null direction
+    assert sample_normal(jax.random.PRNGKey(0), jnp.zeros(3, jnp.float32), jnp.eye(3, dtype=jnp.float32), 2).dtype == jnp.float32
+
+
+def test_sample_motion_perturbs_the_control_and_sample_motions_splits_the_key():
+    motion, q = RandomWalk(), jnp.diag(jnp.array([0.1, 0.2, 0.05])) ** 2
+    pose, control = jnp.array([1.0, 2.0, 0.5]), jnp.array([0.3, -0.1, 0.02])
+    np.testing.assert_allclose(sample_motion(motion, pose, control, jnp.zeros((3, 3)), 1.0, jax.random.PRNGKey(1)), pose + control, atol=1e-14)
+    draws = jax.jit(jax.vmap(lambda k: sample_motion(motion, pose, control, q, 1.0, k)))(jax.random.split(jax.random.PRNGKey(2), 20000))
+    scale = np.sqrt(np.diag(q))
+    np.testing.assert_allclose(np.cov(np.asarray(draws).T) / np.outer(scale, scale), np.eye(3), atol=0.05)  # 5 / sqrt(draws)
+    poses = jnp.stack([pose, pose + 1.0])
+    batch = sample_motions(motion, poses, control, q, 1.0, jax.random.PRNGKey(3))
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    for i in range(2):
+        np.testing.assert_array_equal(batch[i], sample_motion(motion, poses[i], control, q, 1.0, keys[i]))
+
+
+# --- weighted estimates ------------------------------------------------------
+
+
+def test_weighted_pose_averages_the_heading_on_the_circle():
+    poses = np.array([[0.0, 1.0, np.pi - 0.1], [2.0, 0.0, -np.pi + 0.2], [1.0, 3.0, np.pi - 0.05]])
+    covs = np.stack([np.diag([0.1, 0.2, 0.01]) * (i + 1) for i in range(3)])
+    w = np.array([0.5, 0.3, 0.2])
+    mean, cov = weighted_pose(jnp.asarray(poses), jnp.asarray(covs), jnp.log(jnp.asarray(w)), 0)
+    # reference: complex mean of the headings about particle 0, deviations wrapped
+    th = poses[0, 2] + np.angle(np.sum(w * np.exp(1j * (poses[:, 2] - poses[0, 2]))))
+    want_mean = np.append(w @ poses[:, :2], th)
+    dev = poses - want_mean
+    dev[:, 2] = np.angle(np.exp(1j * dev[:, 2]))
+    want_cov = np.einsum("n,ni,nj->ij", w, dev, dev) + np.einsum("n,nij->ij", w, covs)
+    np.testing.assert_allclose(mean, want_mean, rtol=1e-12)
+    np.testing.assert_allclose(cov, want_cov, rtol=1e-12, atol=1e-15)
+    assert abs(float(mean[2]) - np.pi) < 0.1  # not the naive average near 0
+    _, point_cov = weighted_pose(jnp.asarray(poses), None, jnp.log(jnp.asarray(w)), 0)
+    np.testing.assert_allclose(point_cov, want_cov - np.einsum("n,nij->ij", w, covs), rtol=1e-12, atol=1e-15)
+
+
+def test_weighted_estimate_normalises_and_picks_the_heaviest_particle():
+    rng = np.random.default_rng(4)
+    poses, log_w = rng.normal(size=(6, 3)), rng.normal(size=6) - 3.0
+    est = weighted_estimate(jnp.asarray(log_w), jnp.asarray(poses))
+    np.testing.assert_allclose(est.log_likelihood, logsumexp(log_w), rtol=1e-12)
+    np.testing.assert_allclose(est.log_weights, log_w - logsumexp(log_w), rtol=1e-12)
+    assert int(est.best) == int(np.argmax(log_w))
+    mean, cov = weighted_pose(jnp.asarray(poses), jnp.zeros((6, 3, 3)), est.log_weights, est.best)
+    np.testing.assert_allclose(est.pose_mean, mean, rtol=1e-12)
+    np.testing.assert_allclose(est.pose_cov, cov, rtol=1e-12)
+
+
+# --- landmark EKF ------------------------------------------------------------
+
+WORLD = RelativePosition(frame="world")  # z = m - p: linear, so the EKF is the Kalman filter
+R_2 = np.array([[0.04, 0.01], [0.01, 0.09]])
+
+
+def test_inverse_2x2_and_log_normal_2d():
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(4, 2, 2))
+    s = a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(2)
+    inv, det = inverse_2x2(jnp.asarray(s))
+    np.testing.assert_allclose(inv, np.linalg.inv(s), rtol=1e-10)
+    np.testing.assert_allclose(det, np.linalg.det(s), rtol=1e-12)
+    x = rng.normal(size=2)
+    maha = x @ np.linalg.inv(s[0]) @ x
+    np.testing.assert_allclose(log_normal_2d(maha, np.log(np.linalg.det(s[0]))), multivariate_normal(np.zeros(2), s[0]).logpdf(x), rtol=1e-12)
+    v = np.array([0.2, 0.3])
+    d = v * np.sqrt(5.0 / (v @ np.linalg.solve(R_2, v)))  # at squared Mahalanobis distance 5
+    np.testing.assert_allclose(new_landmark_log_likelihood(jnp.asarray(R_2), 5.0), multivariate_normal(np.zeros(2), R_2).logpdf(d), rtol=1e-12)
+
+
+@pytest.mark.parametrize("pose_known", [True, False])
+def test_landmark_ekf_is_the_kalman_filter_for_a_linear_sensor(pose_known):
+    pose, m, p, z = np.array([1.0, -1.0, 0.4]), np.array([3.0, 2.0]), np.array([[0.3, 0.05], [0.05, 0.2]]), np.array([2.2, 2.9])
+    sigma = np.diag([0.02, 0.03, 0.01])
+    inn = innovation(WORLD, jnp.asarray(pose), None if pose_known else jnp.asarray(sigma), jnp.asarray(m), jnp.asarray(p), jnp.asarray(R_2), jnp.asarray(z))
+    nu = z - (m - pose[:2])
+    s = p + R_2 + (0.0 if pose_known else sigma[:2, :2])  # Hx = [-I 0], Hm = I
+    np.testing.assert_allclose(inn.nu, nu, rtol=1e-12)
+    np.testing.assert_allclose(inn.nis, nu @ np.linalg.solve(s, nu), rtol=1e-10)
+    np.testing.assert_allclose(inn.log_lik, multivariate_normal(np.zeros(2), s).logpdf(nu), rtol=1e-10)
+    if pose_known:
+        m_post, p_post = landmark_posterior(inn, jnp.asarray(m), jnp.asarray(p), jnp.asarray(R_2))
+        gain = p @ np.linalg.inv(p + R_2)
+        np.testing.assert_allclose(m_post, m + gain @ nu, rtol=1e-10)
+        np.testing.assert_allclose(p_post, np.linalg.inv(np.linalg.inv(p) + np.linalg.inv(R_2)), rtol=1e-10)
+    m_new, p_new = landmark_init(WORLD, jnp.asarray(pose), jnp.asarray(R_2), jnp.asarray(z))
+    np.testing.assert_allclose(m_new, pose[:2] + z, rtol=1e-12)
+    np.testing.assert_allclose(p_new, R_2, rtol=1e-12)
+
+
+# --- sequence ----------------------------------------------------------------
+
+
+class _Toy(NamedTuple):
+    z: jax.Array
+    valid: jax.Array
+
+
+def test_filter_sequence_equals_a_loop_over_the_steps():
+    controls = jnp.arange(5.0)[:, None] * jnp.ones((5, 2))
+    obs = _Toy(jnp.arange(10.0).reshape(5, 2), jnp.arange(5) % 2 == 0)
+
+    def init(k):
+        return jax.random.normal(k, (2,))
+
+    def step(state, u, o, k):
+        state = state + u + jnp.where(o.valid, o.z, 0.0) + jax.random.normal(k, (2,))
+        return state, 2.0 * state
+
+    final, outs = filter_sequence(init, step, controls, obs, jax.random.PRNGKey(6))
+    k_init, k_steps = jax.random.split(jax.random.PRNGKey(6))
+    state, want = init(k_init), []
+    for t, k in enumerate(jax.random.split(k_steps, 5)):
+        state, out = step(state, controls[t], jax.tree.map(lambda a: a[t], obs), k)
+        want.append(out)
+    np.testing.assert_allclose(final, state, rtol=1e-12)
+    np.testing.assert_allclose(outs, np.stack(want), rtol=1e-12)

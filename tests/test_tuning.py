@@ -89,3 +89,43 @@ def test_tune_command_writes_tuned_json(tmp_path):
     tuned = json.loads((out / "tuned.json").read_text())
     assert tuned["initial"]["sigma_r"] == 0.3 and set(tuned["tuned"]) >= {"sigma_r"} and len(tuned["loss_history"]) == 5
     assert tuned["tuned"]["sigma_r"] < 0.3 and (out / "tuning.png").stat().st_size > 1000
+
+
+def test_particle_score_with_stop_gradient_resampling_approaches_the_kalman_score():
+    """Linear-Gaussian SLAM (random walk, world-frame relative positions): EKF-SLAM is
+    the Kalman filter, so its log-likelihood gradient is the exact score; FastSLAM's
+    log likelihood estimate with stop-gradient resampling gives an estimate of it."""
+    from jaxslam.filters import ekf
+    from jaxslam.models import RandomWalk, RelativePosition
+    from jaxslam.types import Gaussian, Observations
+
+    rng = np.random.default_rng(5)
+    steps, lms = 6, rng.uniform(-3, 3, (3, 2))
+    q, r = np.diag([0.2, 0.2, 0.05]) ** 2, np.diag([0.3, 0.3]) ** 2
+    pose, controls, zs = np.zeros(3), [], []
+    for _ in range(steps):
+        u = np.array([0.3, -0.2, 0.0])
+        pose = pose + u + rng.normal(0, [0.2, 0.2, 0.05])
+        controls.append(u)
+        zs.append(lms - pose[:2] + rng.normal(0, 0.3, (3, 2)))
+    obs = Observations(jnp.array(np.stack(zs)), jnp.ones((steps, 3), bool), jnp.tile(jnp.arange(3, dtype=jnp.int32), (steps, 1)))
+    controls, prior = jnp.array(np.stack(controls)), Gaussian(jnp.zeros(3), jnp.zeros((3, 3)))
+    motion, sensor = RandomWalk(), RelativePosition(frame="world")
+
+    def kalman_nll(log_scales):
+        config = ekf.EKFConfig(motion, sensor, 3, 1.0)
+        params = ekf.EKFParams(jnp.exp(2 * log_scales[0]) * q, jnp.exp(2 * log_scales[1]) * r)
+        return -ekf.run(params, prior, controls, obs, config=config)[1].log_likelihood.sum()
+
+    spec = make_filter("fastslam1", motion, sensor, 3, 1.0, q, r, particles=400, stop_gradient=True, ess_threshold=1.0)
+
+    def particle_nll(log_scales, key):
+        params = spec.params._replace(control_cov=jnp.exp(2 * log_scales[0]) * q, meas_cov=jnp.exp(2 * log_scales[1]) * r)
+        return -spec.run(params, prior, controls, obs, key)[1].log_likelihood.sum()
+
+    at = jnp.array([0.2, -0.1])
+    want = jax.grad(kalman_nll)(at)
+    grads = np.asarray(jax.jit(jax.vmap(jax.grad(particle_nll), (None, 0)))(at, jax.random.split(jax.random.PRNGKey(0), 64)))
+    mean, se = grads.mean(0), grads.std(0, ddof=1) / np.sqrt(len(grads))
+    assert np.all(se < 0.1 * np.linalg.norm(want)), (mean, se, want)  # precise enough to tell a wrong score apart
+    assert np.all(np.abs(mean - np.asarray(want)) < 3.5 * se), (mean, se, want)

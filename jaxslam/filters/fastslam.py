@@ -74,22 +74,21 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.special import logsumexp
 
-from jaxslam.linalg import cholesky, joseph_update, symmetrize, wrap_angle
+from jaxslam.linalg import joseph_update, symmetrize
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
-from jaxslam.particles.resampling import adaptive, effective_sample_size, get_resampler, resample
+from jaxslam.particles.estimate import weighted_estimate
+from jaxslam.particles.gaussian import sample_motion, sample_normal, sampling_factor
+from jaxslam.particles.landmarks import Innovation, innovation, landmark_init, landmark_posterior, new_landmark_log_likelihood
+from jaxslam.particles.resampling import adaptive, effective_sample_size, get_resampler, resample, uniform_log_weights
+from jaxslam.particles.sequence import filter_sequence
 from jaxslam.types import Gaussian, Observations
 from jaxslam.validation import check_covariance
-
-_HEADING = 2  # index of the heading in every motion model's state
-_LOG_2PI = math.log(2.0 * math.pi)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,53 +224,6 @@ def make_params(control_cov, meas_cov, config: FastSLAMConfig) -> FastSLAMParams
     return FastSLAMParams(jnp.asarray(q), jnp.asarray(r))
 
 
-def _sampling_factor(cov):
-    """Lower factor L with L L^T = cov + jitter, for sampling from a PSD cov (..., n, n).
-
-    jitter = diag(100 eps cov_ii + eps^2) (eps the machine epsilon), so a
-    rank-deficient or zero covariance has a finite factor.
-    """
-    cov = symmetrize(cov)
-    eps = jnp.finfo(cov.dtype).eps
-    diag = jnp.diagonal(cov, axis1=-2, axis2=-1)
-    jitter = 100.0 * eps * jnp.abs(diag) + eps * eps
-    return cholesky(cov + jitter[..., None] * jnp.eye(cov.shape[-1], dtype=cov.dtype))
-
-
-def _inverse_2x2(s):
-    """Inverse and determinant of a symmetric positive-definite (2, 2) matrix, closed form."""
-    a, b, c = s[0, 0], 0.5 * (s[0, 1] + s[1, 0]), s[1, 1]
-    det = a * c - b * b
-    return jnp.array([[c, -b], [-b, a]]) / det, det
-
-
-class _Innovation(NamedTuple):
-    nu: jax.Array  # (2,) residual z - h(pose, m)
-    meas_term: jax.Array  # (2, 2) Z = Hm P Hm^T + R
-    s_inv: jax.Array  # (2, 2) inverse of S = Hx Sigma Hx^T + Z (S = Z for a known pose)
-    hx: jax.Array  # (2, D)
-    hm: jax.Array  # (2, 2)
-    nis: jax.Array  # () nu^T S^-1 nu
-    log_lik: jax.Array  # () log N(nu; 0, S)
-
-
-def _innovation(sensor: SensorModel, pose, pose_cov, m, p, r, z) -> _Innovation:
-    """Predictive innovation of z for landmark (m (2,), p (2, 2)); pose_cov None: pose known."""
-    hx, hm = sensor.jacobians(pose, m)
-    nu = sensor.residual(z, sensor.h(pose, m))
-    meas_term = hm @ p @ hm.T + r
-    s = meas_term if pose_cov is None else meas_term + hx @ pose_cov @ hx.T
-    s_inv, det = _inverse_2x2(s)
-    nis = nu @ s_inv @ nu
-    return _Innovation(nu, meas_term, s_inv, hx, hm, nis, -0.5 * (nis + jnp.log(det) + 2.0 * _LOG_2PI))
-
-
-def new_landmark_log_likelihood(meas_cov, gate):
-    """log p0 = log N(d; 0, R) at d^T R^-1 d = gate: the ML score of making a new landmark."""
-    _, det = _inverse_2x2(meas_cov)
-    return -0.5 * (gate + jnp.log(det) + 2.0 * _LOG_2PI)
-
-
 def _associate(config: FastSLAMConfig, particle: Particles, pose, pose_cov, used, z, valid, label, r, log_p0):
     """Choose the landmark slot of one observation.
 
@@ -279,17 +231,17 @@ def _associate(config: FastSLAMConfig, particle: Particles, pose, pose_cov, used
     the chosen landmark's innovation; log factor for an unexplained observation).
     """
     L = config.num_landmarks
-    innovation = functools.partial(_innovation, config.sensor, pose, pose_cov, r=r, z=z)
+    predict = functools.partial(innovation, config.sensor, pose, pose_cov, r=r, z=z)
     if config.association == "known":
         j = jnp.clip(label, 0, L - 1)
         fresh = valid & (label >= 0) & (label < L) & ~used[j]
         is_update = fresh & particle.active[j]
         is_new = fresh & ~particle.active[j]
         dropped = valid & (label >= L)
-        chosen = innovation(particle.means[j], particle.covs[j])
+        chosen = predict(particle.means[j], particle.covs[j])
         unexplained = jnp.zeros((), r.dtype)
     else:
-        every = jax.vmap(innovation)(particle.means, particle.covs)
+        every = jax.vmap(predict)(particle.means, particle.covs)
         score = jnp.where(particle.active & ~used, every.log_lik, -jnp.inf)
         j = jnp.argmax(score)
         is_update = valid & (score[j] >= log_p0)
@@ -341,55 +293,31 @@ def _scan_observations(config: FastSLAMConfig, particle: Particles, pose, pose_c
     return mu, sigma, update, inn
 
 
-def _landmark_posterior(inn: _Innovation, m, p, r):
-    """EKF update of one landmark (m (2,), p (2, 2)) from its innovation at a known pose (Joseph form)."""
-    gain = p @ inn.hm.T @ inn.s_inv
-    return m + gain @ inn.nu, joseph_update(p, gain, inn.hm, r)
+def apply_update(config: FastSLAMConfig, particle: Particles, target, is_new, obs: Observations, r, innovations: Innovation | None = None) -> Particles:
+    """The map of one particle after one scan, at the particle's pose.
 
-
-def _landmark_init(sensor: SensorModel, pose, r, z):
-    """New landmark from z at a known pose: mean inverse(pose, z), cov Gz R Gz^T."""
-    _, gz = sensor.inverse_jacobians(pose, z)
-    return sensor.inverse(pose, z), symmetrize(gz @ r @ gz.T)
-
-
-def particle_step(params: FastSLAMParams, particle: Particles, control, obs: Observations, key, config: FastSLAMConfig):
-    """One particle (leaves without the N axis) through one control and scan.
-
-    Returns (particle, ParticleUpdate).
+    target (K,) int32: landmark slot of each observation (L when none);
+    is_new (K,) bool: the observation creates its landmark (else it updates
+    it); r (2, 2): meas_cov; innovations: those of the K observations for
+    their targets at this pose (stacked `Innovation`), None to compute them.
+    Landmark EKF updates, new landmarks from the inverse sensor model,
+    sightings and, with ML association and min_seen > 0, misses and deletion
+    of tentative landmarks (see the module docstring).
     """
-    motion, sensor, L = config.motion, config.sensor, config.num_landmarks
-    r = params.meas_cov
-    log_p0 = new_landmark_log_likelihood(r, config.new_landmark_gate)
-    if config.version == 1:
-        eps = jax.random.normal(key, (motion.control_dim,), particle.pose.dtype)
-        pose = motion(particle.pose, control + _sampling_factor(params.control_cov) @ eps, config.dt)
-        _, _, update, inn = _scan_observations(config, particle, pose, None, obs, r, log_p0)
-        pose_cov = particle.pose_cov
-    else:
-        f, g = motion.jacobians(particle.pose, control, config.dt)
-        prior_cov = symmetrize(f @ particle.pose_cov @ f.T + g @ params.control_cov @ g.T)
-        prior_mean = motion(particle.pose, control, config.dt)
-        mu, sigma, update, _ = _scan_observations(config, particle, prior_mean, prior_cov, obs, r, log_p0)
-        observed = jnp.any(update.is_update | update.is_new)
-        sample = mu + _sampling_factor(sigma) @ jax.random.normal(key, mu.shape, mu.dtype)
-        pose = jnp.where(observed, sample, mu)
-        pose_cov = jnp.where(observed, jnp.zeros_like(sigma), sigma)
-
-    # landmark EKFs at the final pose (version 1: the innovations of the scan)
-    j = jnp.minimum(update.target, L - 1)
+    sensor, L, pose = config.sensor, config.num_landmarks, particle.pose
+    j = jnp.minimum(target, L - 1)
     m_old, p_old = particle.means[j], particle.covs[j]
-    if config.version == 2:
-        inn = jax.vmap(functools.partial(_innovation, sensor, pose, None, r=r))(m_old, p_old, z=obs.z)
-    m_upd, p_upd = jax.vmap(_landmark_posterior, (0, 0, 0, None))(inn, m_old, p_old, r)
-    m_new, p_new = jax.vmap(functools.partial(_landmark_init, sensor, pose, r))(obs.z)
-    m_slot = jnp.where(update.is_new[:, None], m_new, m_upd)
-    p_slot = jnp.where(update.is_new[:, None, None], p_new, p_upd)
-    means = particle.means.at[update.target].set(m_slot, mode="drop")
-    covs = particle.covs.at[update.target].set(p_slot, mode="drop")
-    active = particle.active.at[update.target].set(True, mode="drop")
+    if innovations is None:
+        innovations = jax.vmap(functools.partial(innovation, sensor, pose, None, r=r))(m_old, p_old, z=obs.z)
+    m_upd, p_upd = jax.vmap(landmark_posterior, (0, 0, 0, None))(innovations, m_old, p_old, r)
+    m_new, p_new = jax.vmap(functools.partial(landmark_init, sensor, pose, r))(obs.z)
+    m_slot = jnp.where(is_new[:, None], m_new, m_upd)
+    p_slot = jnp.where(is_new[:, None, None], p_new, p_upd)
+    means = particle.means.at[target].set(m_slot, mode="drop")
+    covs = particle.covs.at[target].set(p_slot, mode="drop")
+    active = particle.active.at[target].set(True, mode="drop")
 
-    hit = jnp.zeros(L, bool).at[update.target].set(True, mode="drop")
+    hit = jnp.zeros(L, bool).at[target].set(True, mode="drop")
     created = hit & ~particle.active
     seen = jnp.where(created, 1, particle.seen + hit)
     missed = particle.missed
@@ -400,7 +328,31 @@ def particle_step(params: FastSLAMParams, particle: Particles, control, obs: Obs
         active, seen, missed = active & keep, seen * keep, missed * keep
         means = means * keep[:, None]
         covs = covs * keep[:, None, None]
-    particle = Particles(pose, pose_cov, means, covs, active, seen.astype(jnp.int32), missed.astype(jnp.int32))
+    return particle._replace(means=means, covs=covs, active=active, seen=seen.astype(jnp.int32), missed=missed.astype(jnp.int32))
+
+
+def particle_step(params: FastSLAMParams, particle: Particles, control, obs: Observations, key, config: FastSLAMConfig):
+    """One particle (leaves without the N axis) through one control and scan.
+
+    Returns (particle, ParticleUpdate).
+    """
+    motion, r = config.motion, params.meas_cov
+    log_p0 = new_landmark_log_likelihood(r, config.new_landmark_gate)
+    if config.version == 1:
+        pose = sample_motion(motion, particle.pose, control, params.control_cov, config.dt, key)
+        _, _, update, inn = _scan_observations(config, particle, pose, None, obs, r, log_p0)
+        pose_cov = particle.pose_cov
+    else:
+        f, g = motion.jacobians(particle.pose, control, config.dt)
+        prior_cov = symmetrize(f @ particle.pose_cov @ f.T + g @ params.control_cov @ g.T)
+        prior_mean = motion(particle.pose, control, config.dt)
+        mu, sigma, update, _ = _scan_observations(config, particle, prior_mean, prior_cov, obs, r, log_p0)
+        observed = jnp.any(update.is_update | update.is_new)
+        sample = mu + sampling_factor(sigma) @ jax.random.normal(key, mu.shape, mu.dtype)
+        pose = jnp.where(observed, sample, mu)
+        pose_cov = jnp.where(observed, jnp.zeros_like(sigma), sigma)
+        inn = None  # the landmark updates linearise at the sampled pose, not at the proposal
+    particle = apply_update(config, particle._replace(pose=pose, pose_cov=pose_cov), update.target, update.is_new, obs, r, inn)
     return particle, update
 
 
@@ -415,7 +367,7 @@ def init(params: FastSLAMParams, prior: Gaussian, config: FastSLAMConfig, key) -
     dtype = jnp.result_type(prior.mean, prior.cov, float)
     mean, cov = jnp.asarray(prior.mean, dtype), jnp.asarray(prior.cov, dtype)
     if config.version == 1:
-        pose = mean + jax.random.normal(key, (n, d), dtype) @ _sampling_factor(cov).T
+        pose = sample_normal(key, mean, cov, n)
         pose_cov = jnp.zeros((n, d, d), dtype)
     else:
         pose = jnp.broadcast_to(mean, (n, d))
@@ -423,8 +375,7 @@ def init(params: FastSLAMParams, prior: Gaussian, config: FastSLAMConfig, key) -
     counts = jnp.zeros((n, L), jnp.int32)
     means, covs = jnp.zeros((n, L, 2), dtype), jnp.zeros((n, L, 2, 2), dtype)
     particles = Particles(pose, pose_cov, means, covs, jnp.zeros((n, L), bool), counts, counts)
-    log_weights = jnp.full((n,), -math.log(n), dtype)
-    return FastSLAMState(particles, log_weights, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+    return FastSLAMState(particles, uniform_log_weights(n, dtype), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
 def step(params: FastSLAMParams, state: FastSLAMState, control, obs: Observations, key, *, config: FastSLAMConfig):
@@ -439,38 +390,27 @@ def step(params: FastSLAMParams, state: FastSLAMState, control, obs: Observation
     particles, update = jax.vmap(per_particle, (None, 0, None, None, 0))(
         params, state.particles, control, obs, jax.random.split(k_sample, n)
     )
-    log_w = state.log_weights + update.log_weight
-    log_lik = logsumexp(log_w)
-    log_w = log_w - log_lik
-    best = jnp.argmax(log_w)
-    pose_mean, pose_cov = _weighted_pose(particles.pose, particles.pose_cov, log_w, best)
-
+    est = weighted_estimate(state.log_weights + update.log_weight, particles.pose, particles.pose_cov)
     resampler = adaptive(get_resampler(config.resampler), config.ess_threshold, config.stop_gradient)
-    ancestors, new_log_w, resampled = resampler(k_resample, log_w, n)
-    map_index = jnp.argmax(log_w[ancestors]).astype(jnp.int32)
+    ancestors, new_log_w, resampled = resampler(k_resample, est.log_weights, n)
+    map_index = jnp.argmax(est.log_weights[ancestors]).astype(jnp.int32)
     overflow = state.overflow + jnp.max(update.dropped)
     state = FastSLAMState(resample(particles, ancestors), new_log_w, map_index, overflow)
-    ess = effective_sample_size(log_w)
-    out = FastSLAMOutput(pose_mean, pose_cov, map_index, ess, resampled, update.nis[best], update.nis_dof[best], log_lik)
+    ess = effective_sample_size(est.log_weights)
+    nis, nis_dof = update.nis[est.best], update.nis_dof[est.best]
+    out = FastSLAMOutput(est.pose_mean, est.pose_cov, map_index, ess, resampled, nis, nis_dof, est.log_likelihood)
     return state, out
 
 
-def _weighted_pose(poses, pose_covs, log_weights, reference):
-    """Weighted mean (D,) and covariance (D, D) of particle poses (N, D), own covs (N, D, D).
-
-    The heading is averaged on the circle around the heading of particle
-    `reference` (so the mean stays on its unwrapped branch) and its
-    deviations are wrapped.
-    """
-    w = jnp.exp(log_weights)
-    th = poses[:, _HEADING]
-    rel = wrap_angle(th - th[reference])
-    mean_th = th[reference] + jnp.arctan2(w @ jnp.sin(rel), w @ jnp.cos(rel))
-    mean = (w @ poses).at[_HEADING].set(mean_th)
-    dev = poses - mean
-    dev = dev.at[:, _HEADING].set(wrap_angle(dev[:, _HEADING]))
-    cov = jnp.einsum("n,ni,nj->ij", w, dev, dev) + jnp.einsum("n,nij->ij", w, pose_covs)
-    return mean, symmetrize(cov)
+def check_run_inputs(motion: MotionModel, controls, observations: Observations):
+    """controls as an array (T, m), or a ValueError naming the bad shape (observations.z must be (T, K, 2))."""
+    controls = jnp.asarray(controls)
+    if controls.ndim != 2 or controls.shape[1] != motion.control_dim:
+        raise ValueError(f"controls must have shape (T, {motion.control_dim}), got {controls.shape}")
+    z = observations.z
+    if z.ndim != 3 or z.shape[0] != controls.shape[0] or z.shape[2] != 2:
+        raise ValueError(f"observations.z must have shape ({controls.shape[0]}, K, 2), got {z.shape}")
+    return controls
 
 
 def run(params: FastSLAMParams, prior: Gaussian, controls, observations: Observations, key, *, config: FastSLAMConfig):
@@ -478,20 +418,9 @@ def run(params: FastSLAMParams, prior: Gaussian, controls, observations: Observa
 
     Returns (final state, FastSLAMOutput stacked over T).
     """
-    controls = jnp.asarray(controls)
-    if controls.ndim != 2 or controls.shape[1] != config.motion.control_dim:
-        raise ValueError(f"controls must have shape (T, {config.motion.control_dim}), got {controls.shape}")
-    z = observations.z
-    if z.ndim != 3 or z.shape[0] != controls.shape[0] or z.shape[2] != 2:
-        raise ValueError(f"observations.z must have shape ({controls.shape[0]}, K, 2), got {z.shape}")
-    k_init, k_steps = jax.random.split(key)
-    state = init(params, prior, config, k_init)
-
-    def body(state, inputs):
-        u, obs, k = inputs
-        return step(params, state, u, obs, k, config=config)
-
-    return jax.lax.scan(body, state, (controls, observations, jax.random.split(k_steps, controls.shape[0])))
+    controls = check_run_inputs(config.motion, controls, observations)
+    start = functools.partial(init, params, prior, config)
+    return filter_sequence(start, functools.partial(step, params, config=config), controls, observations, key)
 
 
 def final_map(state: FastSLAMState):

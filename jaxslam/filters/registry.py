@@ -18,6 +18,8 @@ Particle filters: "fastslam1", "fastslam2" (options `particles`,
 `association` = "known" | "ml", see `jaxslam.filters.fastslam.make_spec`).
 "mhfastslam": multiple-hypothesis FastSLAM, branching each particle over the
 associations of every observation (`jaxslam.filters.mh_fastslam.make_spec`).
+"rbphd": RB-PHD-SLAM, a GM-PHD map per trajectory particle, no association
+(`jaxslam.filters.rbphd.make_spec`).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from typing import Any, Callable
 
 import jax.numpy as jnp
 
-from jaxslam.filters import ekf, fastslam, mh_fastslam
+from jaxslam.filters import ekf, fastslam, mh_fastslam, rbphd
 from jaxslam.filters.ekf_association import AssociationConfig
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
@@ -75,8 +77,8 @@ def _make_fej(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, josep
     return _ekf_spec("fej", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, jacobians="fej", association=association)
 
 
-def _make_ideal(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False):
-    return _ekf_spec("ideal", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, jacobians="ideal")
+def _make_ideal(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False, association=None):
+    return _ekf_spec("ideal", motion, sensor, num_landmarks, dt, control_cov, meas_cov, joseph, jacobians="ideal", association=association)
 
 
 def _make_iekf(motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False, iterations=3, association=None):
@@ -91,8 +93,9 @@ FILTERS: dict[str, Callable[..., FilterSpec]] = {
     "fastslam1": functools.partial(fastslam.make_spec, "fastslam1"),
     "fastslam2": functools.partial(fastslam.make_spec, "fastslam2"),
     "mhfastslam": functools.partial(mh_fastslam.make_spec, "mhfastslam"),
+    "rbphd": functools.partial(rbphd.make_spec, "rbphd"),
 }
-PARTICLE_FILTERS = ("fastslam1", "fastslam2", "mhfastslam")
+PARTICLE_FILTERS = ("fastslam1", "fastslam2", "mhfastslam", "rbphd")
 
 
 def make_filter(

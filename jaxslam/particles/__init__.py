@@ -1,5 +1,18 @@
-"""Particle machinery shared by the particle filters: resampling and weights."""
+"""Particle machinery shared by the particle filters: resampling, Gaussian sampling,
+weighted estimates, per-particle landmark EKFs and the scan over a sequence."""
 
+from jaxslam.particles.estimate import HEADING, WeightedEstimate, weighted_estimate, weighted_pose
+from jaxslam.particles.gaussian import sample_motion, sample_motions, sample_normal, sampling_factor
+from jaxslam.particles.landmarks import (
+    Innovation,
+    adjugate_2x2,
+    innovation,
+    inverse_2x2,
+    landmark_init,
+    landmark_posterior,
+    log_normal_2d,
+    new_landmark_log_likelihood,
+)
 from jaxslam.particles.resampling import (
     RESAMPLERS,
     AdaptiveResampler,
@@ -16,22 +29,42 @@ from jaxslam.particles.resampling import (
     stop_gradient_resample,
     stratified,
     systematic,
+    uniform_log_weights,
 )
+from jaxslam.particles.sequence import filter_sequence
 
 __all__ = [
+    "HEADING",
     "RESAMPLERS",
     "AdaptiveResampler",
+    "Innovation",
     "Resampler",
+    "WeightedEstimate",
     "WeightedResampler",
     "adaptive",
+    "adjugate_2x2",
     "effective_sample_size",
+    "filter_sequence",
     "get_resampler",
+    "innovation",
+    "inverse_2x2",
+    "landmark_init",
+    "landmark_posterior",
     "log_mean_weight",
+    "log_normal_2d",
     "multinomial",
+    "new_landmark_log_likelihood",
     "normalize_log_weights",
     "resample",
     "residual",
+    "sample_motion",
+    "sample_motions",
+    "sample_normal",
+    "sampling_factor",
     "stop_gradient_resample",
     "stratified",
     "systematic",
+    "uniform_log_weights",
+    "weighted_estimate",
+    "weighted_pose",
 ]

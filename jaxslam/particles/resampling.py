@@ -77,7 +77,7 @@ def _check_count(n) -> int:
     return int(n)
 
 
-def _uniform_log_weights(n: int, dtype) -> jax.Array:
+def uniform_log_weights(n: int, dtype) -> jax.Array:
     """log(1/n) repeated n times, in `dtype`."""
     return jnp.full((n,), -math.log(n), dtype=dtype)
 
@@ -175,7 +175,7 @@ def _uniform_resample(resampler: Resampler) -> WeightedResampler:
 
     def resample_uniform(key, log_weights, n):
         ancestors = resampler(key, log_weights, n)
-        return ancestors, _uniform_log_weights(n, log_weights.dtype)
+        return ancestors, uniform_log_weights(n, log_weights.dtype)
 
     return resample_uniform
 
@@ -204,7 +204,7 @@ def stop_gradient_resample(resampler: Resampler) -> WeightedResampler:
         ancestors = resampler(key, lax.stop_gradient(log_weights), n)
         picked = log_weights[ancestors]
         score_carrier = picked - lax.stop_gradient(picked)
-        return ancestors, _uniform_log_weights(n, log_weights.dtype) + score_carrier
+        return ancestors, uniform_log_weights(n, log_weights.dtype) + score_carrier
 
     return resample_stop_gradient
 

@@ -1,0 +1,419 @@
+"""RB-PHD-SLAM: Rao-Blackwellised PHD SLAM (Mullane, Vo, Adams and Vo 2011,
+as presented in Adams, Vo, Mahler and Mullane, "SLAM gets a PHD", Sec. VII).
+
+The SLAM posterior factorises into a trajectory posterior and a map
+conditioned on the trajectory (Eq. 18): N trajectory particles, each a pose
+and a Gaussian-mixture PHD of the map (`jaxslam.filters.gmphd`, capacity C
+components). No data association and no map management: measurements are a
+random finite set with detection probability P_D and Poisson clutter.
+Shapes: N particles, D vehicle state size, m control size, C mixture
+capacity, K observation slots.
+
+One step (a control and a scan), for every particle (one code path,
+`jax.vmap` over particles):
+1. Pose prediction: the control perturbed by N(0, Q) is pushed through the
+   motion model (the trajectory is sampled, as in FastSLAM 1.0).
+2. At a scan, i.e. a step with at least one valid slot (a step whose slots
+   are all empty is no scan: maps and weights stay as they are):
+   a. map prediction (Eq. 20): the map is static, so v_k|k-1 = v_k-1 + b_k
+      with b_k the birth GM of the previous scan's measurements Z_k-1 at the
+      pose where this particle took them, weight `birth_weight` each;
+   b. GM-PHD correction at the sampled pose (Eq. 21), P_D at each component
+      mean from the field of view and range, clutter intensity
+      c(z) = clutter_rate / |FoV| uniform over the field of view in
+      measurement space (Eq. 22);
+   c. particle weight, the likelihood g(Z_k | Z^k-1, X^k) of Eq. 23 for a
+      chosen map M_k (any choice is exact for the exact posterior):
+      - weighting="empty_map" (M_k = {}, Eqs. 24-28):
+            g = prod_z c(z) exp(m_k|k - m_k|k-1 - lambda),
+        lambda = clutter_rate = int c(z) dz, m_k|k-1 and m_k|k the predicted
+        and updated PHD masses (Eq. 29: the relative weight is
+        exp(m_k|k - m_k|k-1), the clutter factor is common to all particles);
+      - weighting="single_feature" (M_k = {m*}, m* the mean of the heaviest
+        updated component):
+            g = g(Z | {m*}) v_k|k-1(m*) / v_k|k(m*) exp(m_k|k - m_k|k-1),
+            g(Z | {m}) = exp(-lambda) prod_z c(z) [1 - P_D(m) + P_D(m) sum_z g(z | m) / c(z)],
+        with v the PHD densities before reduction; a particle whose PHD is
+        empty uses the empty map;
+   d. reduction of the updated PHD: prune, greedy merge, cap at C.
+3. Normalise the weights; resample (`jaxslam.particles.adaptive`) when the
+   effective sample size falls below `ess_threshold` N.
+
+Estimates (`map_estimate`, `eap_estimate`): the MAP map is the PHD of the
+highest-weight particle; the EAP map is the particle-weighted average PHD
+sum_i W_i v_i, reduced like a particle's map. Either gives round(mass)
+landmarks at the means of its heaviest components (tutorial Sec. VII-F).
+Per-step outputs use the weighted particles before resampling.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jax.scipy.special import logsumexp
+
+from jaxslam.filters import gmphd
+from jaxslam.filters.gmphd import GaussianMixture
+from jaxslam.models.motion import MotionModel
+from jaxslam.models.sensors import SensorModel, clutter_intensity, detection_probability
+from jaxslam.particles.estimate import weighted_estimate
+from jaxslam.particles.gaussian import sample_motions, sample_normal
+from jaxslam.particles.resampling import adaptive, effective_sample_size, get_resampler, resample, uniform_log_weights
+from jaxslam.particles.sequence import filter_sequence
+from jaxslam.types import Gaussian, Observations
+from jaxslam.validation import check_covariance, check_filter_inputs, is_concrete
+
+WEIGHTINGS = ("empty_map", "single_feature")
+
+
+@dataclasses.dataclass(frozen=True)
+class RBPHDConfig:
+    """Static choices of RB-PHD-SLAM (hashable; changing them recompiles).
+
+    motion, sensor: the models (the sensor needs a bounded field of view for
+    the clutter intensity); dt: step [s]; num_particles: N; capacity: C
+    mixture components per particle; weighting: "empty_map" or
+    "single_feature"; prune_threshold: components of weight <= it are
+    dropped; merge_threshold: squared Mahalanobis distance of the greedy
+    merge; resampler: scheme name (`jaxslam.particles.RESAMPLERS`);
+    ess_threshold: resample when ESS < ess_threshold N; stop_gradient:
+    stop-gradient resampling (Scibior and Wood 2021).
+    """
+
+    motion: MotionModel
+    sensor: SensorModel
+    dt: float
+    num_particles: int = 50
+    capacity: int = 40
+    weighting: str = "empty_map"
+    prune_threshold: float = 1e-5
+    merge_threshold: float = 4.0
+    resampler: str = "systematic"
+    ess_threshold: float = 0.75
+    stop_gradient: bool = False
+
+    def __post_init__(self):
+        for name in ("num_particles", "capacity"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
+        if not (isinstance(self.dt, (int, float)) and self.dt > 0):
+            raise ValueError(f"dt must be a positive number [s], got {self.dt!r}")
+        for name in ("prune_threshold", "merge_threshold"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not hasattr(self.sensor, "measurement_space_volume"):
+            raise ValueError(f"RB-PHD-SLAM needs a sensor with a clutter model (a measurement-space field of view), got {type(self.sensor).__name__}")
+        self.sensor.measurement_space_volume()  # raises for an unbounded range
+        adaptive(get_resampler(self.resampler), self.ess_threshold)  # raises on a bad scheme or threshold
+
+
+class RBPHDParams(NamedTuple):
+    """Differentiable parameters: control_cov (m, m), meas_cov (2, 2),
+    detection_prob () in (0, 1] inside the field of view, clutter_rate () > 0
+    mean clutter points per scan, birth_weight () > 0 PHD weight of each
+    birth component."""
+
+    control_cov: jax.Array
+    meas_cov: jax.Array
+    detection_prob: jax.Array
+    clutter_rate: jax.Array
+    birth_weight: jax.Array
+
+
+class PHDParticles(NamedTuple):
+    """Every leaf has a leading particle axis N.
+
+    pose (N, D); scan_pose (N, D): the pose at the last scan, where the next
+    birth comes from; phd: GaussianMixture with weights (N, C), means
+    (N, C, 2) [m], covs (N, C, 2, 2).
+    """
+
+    pose: jax.Array
+    scan_pose: jax.Array
+    phd: GaussianMixture
+
+
+class RBPHDState(NamedTuple):
+    """particles; log_weights (N,) normalised; map_index () int32: the
+    highest-weight particle; last_z (K, 2), last_valid (K,): the last scan
+    (the next birth); overflow () int32: merged components of weight >= 0.5
+    (`gmphd.LANDMARK_WEIGHT`) dropped by the capacity cap (per step, the most
+    any particle dropped). Lighter components dropped by the cap are part of
+    the GM-PHD reduction and not counted."""
+
+    particles: PHDParticles
+    log_weights: jax.Array
+    map_index: jax.Array
+    last_z: jax.Array
+    last_valid: jax.Array
+    overflow: jax.Array
+
+
+class RBPHDOutput(NamedTuple):
+    """Per-step summary.
+
+    pose_mean (D,), pose_cov (D, D): weighted particle estimate (heading
+    averaged on the circle); map_index () int32: highest-weight particle
+    (index into the state after resampling); ess (): effective sample size
+    of the updated weights; resampled () bool; nis (), nis_dof (): always 0
+    (the PHD update associates no measurement with a landmark, so there is
+    no innovation to normalise); log_likelihood (): log sum_i W_i g_i, the
+    particle estimate of log p(Z_k | Z_1:k-1) (0 without a scan);
+    landmark_count () int32: round(PHD mass) of the MAP particle's map.
+    """
+
+    pose_mean: jax.Array
+    pose_cov: jax.Array
+    map_index: jax.Array
+    ess: jax.Array
+    resampled: jax.Array
+    nis: jax.Array
+    nis_dof: jax.Array
+    log_likelihood: jax.Array
+    landmark_count: jax.Array
+
+
+class Correction(NamedTuple):
+    """What one particle's map did with one scan: log_weight () log g(Z_k | Z^k-1, X^k);
+    predicted_mass (), updated_mass (): m_k|k-1 and m_k|k (before reduction);
+    capped_landmarks () int32: heavy components dropped by the cap."""
+
+    log_weight: jax.Array
+    predicted_mass: jax.Array
+    updated_mass: jax.Array
+    capped_landmarks: jax.Array
+
+
+def _check_rates(detection_prob, clutter_rate, birth_weight):
+    pd, rate, wb = (float(np.asarray(v)) for v in (detection_prob, clutter_rate, birth_weight))
+    if not 0.0 < pd <= 1.0:
+        raise ValueError(f"detection_prob must lie in (0, 1], got {pd}")
+    if not (math.isfinite(rate) and rate > 0.0):
+        raise ValueError(f"clutter_rate must be a finite number > 0 (mean clutter points per scan; the particle weights need a clutter intensity), got {rate}")
+    if not (math.isfinite(wb) and wb > 0.0):
+        raise ValueError(f"birth_weight must be a finite number > 0, got {wb}")
+
+
+def make_params(control_cov, meas_cov, detection_prob, clutter_rate, birth_weight, config: RBPHDConfig) -> RBPHDParams:
+    """Checked params: control_cov (m, m) PSD, meas_cov (2, 2) PD, detection_prob in
+    (0, 1], clutter_rate > 0 [points per scan], birth_weight > 0."""
+    q = check_covariance("control_cov", control_cov, dim=config.motion.control_dim, allow_semidefinite=True)
+    r = check_covariance("meas_cov", meas_cov, dim=2)
+    for name, value in (("detection_prob", detection_prob), ("clutter_rate", clutter_rate), ("birth_weight", birth_weight)):
+        if np.ndim(value) != 0:
+            raise ValueError(f"{name} must be a scalar, got shape {np.shape(value)}")
+    _check_rates(detection_prob, clutter_rate, birth_weight)
+    return RBPHDParams(*(jnp.asarray(v, float) for v in (q, r, detection_prob, clutter_rate, birth_weight)))
+
+
+def empty_map_log_likelihood(num_measurements, predicted_mass, updated_mass, log_clutter, clutter_rate):
+    """log g(Z | Z^k-1, X^k) with the empty map (Eq. 28):
+    |Z| log c - lambda + m_k|k - m_k|k-1 (uniform clutter, c constant)."""
+    return num_measurements * log_clutter - clutter_rate + updated_mass - predicted_mass
+
+
+def single_feature_log_likelihood(
+    params: RBPHDParams, pose, obs: Observations, predicted: GaussianMixture, updated: gmphd.PHDUpdate, log_clutter, config: RBPHDConfig
+):
+    """log g(Z | Z^k-1, X^k) with the one-feature map {m*}, m* the mean of the
+    heaviest updated component (the empty map when the PHD is empty).
+
+    predicted: the J predicted components; updated: their GM-PHD update;
+    log_clutter: log c(z)."""
+    sensor = config.sensor
+    n_z = jnp.sum(obs.valid)
+    empty = empty_map_log_likelihood(n_z, updated.predicted_mass, updated.updated_mass, log_clutter, params.clutter_rate)
+    w = updated.mixture.weights
+    j = jnp.argmax(w)
+    present = w[j] > 0
+    m_star = updated.mixture.means[j]
+    pd = detection_probability(sensor, pose, m_star, params.detection_prob)
+    log_g = jax.vmap(gmphd.measurement_log_likelihood, (None, None, None, 0, None))(sensor, pose, m_star, obs.z, params.meas_cov)
+    miss_pd = jnp.where(pd < 1, pd, 0.0)
+    log_miss = jnp.where(pd < 1, jnp.log1p(-miss_pd), jnp.where(n_z > 0, -jnp.inf, 0.0))
+    hit_pd = jnp.where(pd > 0, pd, 1.0)
+    log_hit = jnp.where(obs.valid & (pd > 0), jnp.log(hit_pd) + log_g - log_clutter, -jnp.inf)
+    log_set = n_z * log_clutter - params.clutter_rate + logsumexp(jnp.concatenate([log_miss[None], log_hit]))
+    log_pred = jnp.where(present, gmphd.log_density(predicted, m_star), 0.0)
+    log_upd = jnp.where(present, gmphd.log_density(updated.mixture, m_star), 0.0)
+    single = log_set + log_pred - log_upd + updated.updated_mass - updated.predicted_mass
+    return jnp.where(present, single, empty)
+
+
+def correct(params: RBPHDParams, pose, scan_pose, phd: GaussianMixture, last_z, last_valid, obs: Observations, config: RBPHDConfig):
+    """One particle's map through one scan: birth from the last scan at
+    `scan_pose`, GM-PHD update at `pose`, weight, reduction.
+
+    pose, scan_pose (D,); phd with C components; last_z (K', 2), last_valid
+    (K',); obs with K slots. Returns (reduced phd (C components), Correction).
+    """
+    sensor, r = config.sensor, params.meas_cov
+    born = gmphd.birth_mixture(sensor, scan_pose, last_z, last_valid, r, params.birth_weight)
+    predicted = gmphd.concatenate(phd, born)
+    kappa = clutter_intensity(sensor, params.clutter_rate)
+    updated = gmphd.update(sensor, pose, predicted, obs.z, obs.valid, r, params.detection_prob, kappa)
+    log_clutter = jnp.log(kappa)
+    if config.weighting == "empty_map":
+        log_w = empty_map_log_likelihood(jnp.sum(obs.valid), updated.predicted_mass, updated.updated_mass, log_clutter, params.clutter_rate)
+    else:
+        log_w = single_feature_log_likelihood(params, pose, obs, predicted, updated, log_clutter, config)
+    reduced = gmphd.reduce(updated.mixture, config.capacity, config.prune_threshold, config.merge_threshold)
+    return reduced.mixture, Correction(log_w, updated.predicted_mass, updated.updated_mass, reduced.capped_landmarks)
+
+
+def init(params: RBPHDParams, prior: Gaussian, config: RBPHDConfig, key, slots: int) -> RBPHDState:
+    """N poses sampled from the prior (mean (D,), cov (D, D)) with `key`, empty
+    maps, equal weights, no previous scan; `slots` K of the scans to come."""
+    del params
+    n = config.num_particles
+    dtype = jnp.result_type(prior.mean, prior.cov, float)
+    mean, cov = jnp.asarray(prior.mean, dtype), jnp.asarray(prior.cov, dtype)
+    pose = sample_normal(key, mean, cov, n)
+    phd = jax.tree.map(lambda leaf: jnp.broadcast_to(leaf, (n,) + leaf.shape), gmphd.empty_mixture(config.capacity, dtype))
+    particles = PHDParticles(pose, pose, phd)
+    zero = jnp.zeros((), jnp.int32)
+    return RBPHDState(particles, uniform_log_weights(n, dtype), zero, jnp.zeros((slots, 2), dtype), jnp.zeros(slots, bool), zero)
+
+
+def step(params: RBPHDParams, state: RBPHDState, control, obs: Observations, key, *, config: RBPHDConfig):
+    """One control (m,) and one scan (z (K, 2), valid (K,); label ignored).
+
+    `key` is split into the particles' motion-noise keys and the resampling
+    key. Returns (state, RBPHDOutput).
+    """
+    n = config.num_particles
+    k_motion, k_resample = jax.random.split(key)
+    particles = state.particles
+    poses = sample_motions(config.motion, particles.pose, control, params.control_cov, config.dt, k_motion)
+    scan = jnp.any(obs.valid)
+    dtype = state.log_weights.dtype
+
+    def observe(_):
+        per_particle = functools.partial(correct, config=config)
+        return jax.vmap(per_particle, (None, 0, 0, 0, None, None, None))(params, poses, particles.scan_pose, particles.phd, state.last_z, state.last_valid, obs)
+
+    def skip(_):
+        mass = gmphd.mixture_mass(particles.phd)
+        return particles.phd, Correction(jnp.zeros(n, dtype), mass, mass, jnp.zeros(n, jnp.int32))
+
+    phd, correction = lax.cond(scan, observe, skip, None)
+    est = weighted_estimate(state.log_weights + correction.log_weight, poses)
+    log_w = est.log_weights
+    landmark_count = jnp.round(gmphd.mixture_mass(jax.tree.map(lambda leaf: leaf[est.best], phd))).astype(jnp.int32)
+
+    resampler = adaptive(get_resampler(config.resampler), config.ess_threshold, config.stop_gradient)
+    ancestors, new_log_w, resampled = resampler(k_resample, log_w, n)
+    map_index = jnp.argmax(log_w[ancestors]).astype(jnp.int32)
+    particles = PHDParticles(poses, jnp.where(scan, poses, particles.scan_pose), phd)
+    state = RBPHDState(
+        resample(particles, ancestors),
+        new_log_w,
+        map_index,
+        jnp.where(scan, obs.z.astype(state.last_z.dtype), state.last_z),
+        jnp.where(scan, obs.valid, state.last_valid),
+        state.overflow + jnp.max(correction.capped_landmarks),
+    )
+    zero = jnp.zeros((), dtype)
+    out = RBPHDOutput(est.pose_mean, est.pose_cov, map_index, effective_sample_size(log_w), resampled, zero, zero, est.log_likelihood, landmark_count)
+    return state, out
+
+
+def run(params: RBPHDParams, prior: Gaussian, controls, observations: Observations, key, *, config: RBPHDConfig):
+    """Filter a whole sequence: controls (T, m), observations with leading axis T.
+
+    Returns (final state, RBPHDOutput stacked over T).
+    """
+    check_filter_inputs(
+        state_dim=config.motion.dim,
+        control_dim=config.motion.control_dim,
+        covariances={"control_cov": (params.control_cov, config.motion.control_dim), "meas_cov": (params.meas_cov, 2)},
+        prior=prior,
+        controls=controls,
+        observations=observations,
+    )
+    rates = (params.detection_prob, params.clutter_rate, params.birth_weight)
+    if all(is_concrete(v) for v in rates):
+        _check_rates(*rates)
+    start = functools.partial(init, params, prior, config, slots=observations.z.shape[1])
+    return filter_sequence(start, functools.partial(step, params, config=config), jnp.asarray(controls), observations, key)
+
+
+def map_estimate(state: RBPHDState):
+    """The MAP map: (means (C, 2), covs (C, 2, 2), weights (C,), active (C,)) of
+    the highest-weight particle's PHD; active marks its round(mass) heaviest components."""
+    phd = jax.tree.map(lambda leaf: leaf[state.map_index], state.particles.phd)
+    return phd.means, phd.covs, phd.weights, gmphd.extract(phd)
+
+
+def eap_estimate(state: RBPHDState, config: RBPHDConfig):
+    """The EAP map: the average PHD sum_i W_i v_i over the particles, reduced
+    (prune, merge, cap at C) with the config's thresholds: (means (C, 2),
+    covs (C, 2, 2), weights (C,), active (C,)) as in `map_estimate`."""
+    phd = state.particles.phd
+    n, c = phd.weights.shape
+    pooled = GaussianMixture((jnp.exp(state.log_weights)[:, None] * phd.weights).reshape(n * c), phd.means.reshape(n * c, 2), phd.covs.reshape(n * c, 2, 2))
+    reduced = gmphd.reduce(pooled, config.capacity, config.prune_threshold, config.merge_threshold).mixture
+    return reduced.means, reduced.covs, reduced.weights, gmphd.extract(reduced)
+
+
+def final_map(state: RBPHDState):
+    """(means (C, 2), covs (C, 2, 2), active (C,), None): the MAP map (no joint covariance)."""
+    means, covs, _, active = map_estimate(state)
+    return means, covs, active, None
+
+
+def make_spec(
+    name: str,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+    control_cov,
+    meas_cov,
+    *,
+    particles: int = 50,
+    capacity: int | None = None,
+    detection_prob: float = 0.95,
+    clutter_rate: float = 1.0,
+    birth_weight: float = 0.01,
+    weighting: str = "empty_map",
+    prune_threshold: float = 1e-5,
+    merge_threshold: float = 4.0,
+    resampler: str = "systematic",
+    ess_threshold: float = 0.75,
+    stop_gradient: bool = False,
+):
+    """The `FilterSpec` of "rbphd" (options as in `RBPHDConfig` and `RBPHDParams`;
+    the mixture capacity defaults to 2 num_landmarks)."""
+    from jaxslam.filters.registry import FilterSpec  # the registry imports this module
+
+    if name != "rbphd":
+        raise ValueError(f"unknown RB-PHD variant {name!r}; known: rbphd")
+    if isinstance(num_landmarks, bool) or not isinstance(num_landmarks, int) or num_landmarks < 1:
+        raise ValueError(f"num_landmarks must be a positive int, got {num_landmarks!r}")
+    config = RBPHDConfig(
+        motion,
+        sensor,
+        float(dt),
+        num_particles=particles,
+        capacity=2 * num_landmarks if capacity is None else capacity,
+        weighting=weighting,
+        prune_threshold=prune_threshold,
+        merge_threshold=merge_threshold,
+        resampler=resampler,
+        ess_threshold=ess_threshold,
+        stop_gradient=stop_gradient,
+    )
+    params = make_params(control_cov, meas_cov, detection_prob, clutter_rate, birth_weight, config)
+    return FilterSpec(name, config, params, functools.partial(run, config=config), final_map)

@@ -1,0 +1,86 @@
+"""The EKF of one point landmark (2,) seen from a pose: the per-particle maps of Rao-Blackwellised SLAM.
+
+A landmark is a Gaussian, mean m (2,) [m] and covariance P (2, 2), observed
+through z = h(pose, m) + N(0, R) with R (2, 2). The pieces below are shared
+by FastSLAM, MH-FastSLAM and the GM-PHD map (one component is one landmark).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxslam.linalg import joseph_update, symmetrize
+from jaxslam.models.sensors import SensorModel
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def adjugate_2x2(s):
+    """Adjugate (..., 2, 2) and determinant (...) of symmetric (..., 2, 2) matrices (inverse = adj / det)."""
+    a, b, c = s[..., 0, 0], 0.5 * (s[..., 0, 1] + s[..., 1, 0]), s[..., 1, 1]
+    det = a * c - b * b
+    return jnp.stack([jnp.stack([c, -b], -1), jnp.stack([-b, a], -1)], -2), det
+
+
+def inverse_2x2(s):
+    """Inverse and determinant of symmetric positive-definite (..., 2, 2) matrices, closed form."""
+    adj, det = adjugate_2x2(s)
+    return adj / det[..., None, None], det
+
+
+def log_normal_2d(maha, log_det):
+    """log N of a 2-D residual from its squared Mahalanobis distance and the log-determinant of its covariance."""
+    return -0.5 * (maha + log_det + 2.0 * _LOG_2PI)
+
+
+def new_landmark_log_likelihood(meas_cov, gate):
+    """log p0 = log N(d; 0, R) at d^T R^-1 d = gate: the ML score of making a new landmark."""
+    _, det = inverse_2x2(meas_cov)
+    return log_normal_2d(gate, jnp.log(det))
+
+
+class Innovation(NamedTuple):
+    """The predictive innovation of one observation for one landmark.
+
+    nu (2,): residual z - h(pose, m); meas_term (2, 2): Z = Hm P Hm^T + R;
+    s_inv (2, 2): inverse of S = Hx Sigma Hx^T + Z (S = Z for a known pose);
+    hx (2, D), hm (2, 2): Jacobians; nis (): nu^T S^-1 nu; log_lik (): log N(nu; 0, S).
+    """
+
+    nu: jax.Array
+    meas_term: jax.Array
+    s_inv: jax.Array
+    hx: jax.Array
+    hm: jax.Array
+    nis: jax.Array
+    log_lik: jax.Array
+
+
+def innovation(sensor: SensorModel, pose, pose_cov, m, p, r, z) -> Innovation:
+    """Predictive innovation of z (2,) for landmark (m (2,), p (2, 2)) from pose (D,).
+
+    pose_cov (D, D): covariance of a pose not yet sampled; None: pose known.
+    """
+    hx, hm = sensor.jacobians(pose, m)
+    nu = sensor.residual(z, sensor.h(pose, m))
+    meas_term = hm @ p @ hm.T + r
+    s = meas_term if pose_cov is None else meas_term + hx @ pose_cov @ hx.T
+    s_inv, det = inverse_2x2(s)
+    nis = nu @ s_inv @ nu
+    return Innovation(nu, meas_term, s_inv, hx, hm, nis, log_normal_2d(nis, jnp.log(det)))
+
+
+def landmark_posterior(inn: Innovation, m, p, r):
+    """EKF update of one landmark (m (2,), p (2, 2)) from its innovation at a known pose (Joseph form)."""
+    gain = p @ inn.hm.T @ inn.s_inv
+    return m + gain @ inn.nu, joseph_update(p, gain, inn.hm, r)
+
+
+def landmark_init(sensor: SensorModel, pose, r, z):
+    """New landmark from z (2,) at a known pose (D,): mean inverse(pose, z) (2,), cov Gz R Gz^T (2, 2)."""
+    _, gz = sensor.inverse_jacobians(pose, z)
+    return sensor.inverse(pose, z), symmetrize(gz @ r @ gz.T)

@@ -1,0 +1,158 @@
+"""`jaxslam bench rbphd|mhfastslam` and the NumPy RB-PHD-SLAM reference against `rbphd.run`."""
+
+import argparse
+import functools
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxslam.baselines import numpy_rbphd
+from jaxslam.bench import FASTSLAM_BENCH_KEYS, add_bench_arguments, bench_mhfastslam, bench_rbphd, cluttered_bench, format_table, run_bench_command
+from jaxslam.cli import main
+from jaxslam.filters import rbphd
+from jaxslam.sim import simulate
+from jaxslam.types import Gaussian, Observations
+
+STEPS, PARTICLES, CAPACITY = 15, 4, 40
+PD, RATE, BIRTH = 0.95, 2.0, 0.1
+
+
+SCENARIO = cluttered_bench(STEPS)
+CONFIG = rbphd.RBPHDConfig(SCENARIO.motion, SCENARIO.sensor, SCENARIO.dt, num_particles=PARTICLES, capacity=CAPACITY)
+run_jit = jax.jit(rbphd.run, static_argnames="config")
+
+
+@functools.lru_cache(maxsize=None)
+def scene():
+    """(scenario, SimData) of one run of the cluttered bench, STEPS steps."""
+    return SCENARIO, simulate(SCENARIO, 1, jax.random.key(2))
+
+
+def jax_draws(key):
+    """The standard normals and resampling uniforms `rbphd.run` draws from `key` (its key splitting)."""
+    k_init, k_steps = jax.random.split(key)
+    init_noise = jax.random.normal(k_init, (PARTICLES, 3), jnp.float64)
+
+    def per_step(k):
+        k_motion, k_resample = jax.random.split(k)
+        eps = jax.vmap(lambda kk: jax.random.normal(kk, (2,), jnp.float64))(jax.random.split(k_motion, PARTICLES))
+        return eps, jax.random.uniform(k_resample, (), jnp.float64)
+
+    eps, uniforms = jax.vmap(per_step)(jax.random.split(k_steps, STEPS))
+    return np.asarray(init_noise), np.asarray(eps), np.asarray(uniforms)
+
+
+def both_filters(control_cov, prior_cov, key, draws):
+    """(final state, outputs) of `rbphd.run` and the `RBPHDResult` of the reference on the scene."""
+    scenario, data = scene()
+    params = rbphd.make_params(control_cov, scenario.meas_cov, PD, RATE, BIRTH, CONFIG)
+    obs = Observations(*(a[0] for a in data.observations))
+    final, out = run_jit(params, Gaussian(data.initial_pose[0], prior_cov), data.controls[0], obs, key, config=CONFIG)
+    ref = numpy_rbphd.rbphd(
+        data.controls[0], data.z[0], data.valid[0], data.initial_pose[0], prior_cov, control_cov, scenario.meas_cov, PD, RATE, BIRTH, *draws,
+        motion=scenario.motion, sensor=scenario.sensor, dt=scenario.dt, capacity=CAPACITY,
+    )  # fmt: skip
+    return final, out, ref
+
+
+def assert_same_maps_and_weights(final, out, ref):
+    phd = final.particles.phd
+    np.testing.assert_allclose(ref.weights.sum(1), np.sum(phd.weights, 1), rtol=0, atol=1e-9)  # PHD masses
+    np.testing.assert_allclose(ref.weights, phd.weights, rtol=0, atol=1e-9)  # component weights, heaviest first
+    np.testing.assert_allclose(ref.means, phd.means, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ref.covs, phd.covs, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ref.log_likelihood, out.log_likelihood, rtol=0, atol=1e-9)  # the empty-map weights of every step
+    np.testing.assert_allclose(ref.log_weights, final.log_weights, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ref.pose_mean, out.pose_mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ref.pose_cov, out.pose_cov, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(ref.resampled, out.resampled)
+
+
+def test_reference_matches_the_jax_filter_without_control_noise():
+    # no control noise and a known start: every particle follows the controls, so the draws do not matter
+    _, data = scene()
+    clutter = data.valid[0] & (data.label[0] < 0)
+    assert clutter.sum() > 5 and np.all(data.valid[0].sum(1) > 0)  # a cluttered scan at every step
+    zero = np.zeros((3, 3))
+    final, out, ref = both_filters(np.zeros((2, 2)), zero, jax.random.key(0), (np.zeros((PARTICLES, 3)), np.zeros((STEPS, PARTICLES, 2)), np.zeros(STEPS)))
+    assert_same_maps_and_weights(final, out, ref)
+    masses = ref.weights.sum(1)
+    assert np.all(masses > 1.5) and np.all((ref.weights > 0).sum(1) > masses)  # landmarks mapped, light components kept
+    assert not ref.resampled.any()
+
+
+def test_reference_matches_the_jax_filter_given_the_same_draws():
+    # large control noise: the particles' maps and weights differ, and adaptive resampling takes both branches
+    scenario, _ = scene()
+    key = jax.random.key(5)
+    final, out, ref = both_filters(400.0 * scenario.control_cov, np.diag([0.1, 0.1, 0.01]), key, jax_draws(key))
+    assert 0 < int(ref.resampled.sum()) < STEPS
+    masses = ref.weights.sum(1)
+    assert np.ptp(masses) > 0.1
+    assert_same_maps_and_weights(final, out, ref)
+    np.testing.assert_allclose(ref.poses, final.particles.pose, rtol=0, atol=1e-9)
+
+
+def test_reference_rejects_an_unsupported_sensor_and_no_clutter():
+    scenario, data = scene()
+    args = (data.controls[0], data.z[0], data.valid[0], np.zeros(3), np.zeros((3, 3)), scenario.control_cov, scenario.meas_cov, PD)
+    noise = numpy_rbphd.draw_noise(np.random.default_rng(0), STEPS, 2)
+    common = dict(motion=scenario.motion, dt=scenario.dt, capacity=8)
+    with pytest.raises(ValueError, match="sensor"):
+        numpy_rbphd.rbphd(*args, RATE, BIRTH, *noise, sensor=object(), **common)
+    with pytest.raises(ValueError, match="clutter_rate"):
+        numpy_rbphd.rbphd(*args, 0.0, BIRTH, *noise, sensor=scenario.sensor, **common)
+
+
+def test_bench_rbphd_has_the_keys_of_the_fastslam_bench():
+    result = bench_rbphd(particles=4, runs=2, steps=20, numpy_runs=1)
+    assert tuple(result) == FASTSLAM_BENCH_KEYS
+    assert (result["filter"], result["particles"], result["runs"], result["steps"], result["landmarks"], result["dtype"]) == ("rbphd", 4, 2, 20, 20, "f64")
+    assert result["compile_s"] > 0 and result["wall_s"] > 0 and result["numpy_us_per_step_run"] > 0
+    np.testing.assert_allclose(result["us_per_step_run"], result["wall_s"] / 40 * 1e6)
+    np.testing.assert_allclose(result["speedup_vs_numpy"], result["numpy_us_per_step_run"] / result["us_per_step_run"])
+    assert "rbphd, 4 particles" in format_table(result)
+
+
+def test_cli_bench_rbphd_prints_json(capsys):
+    assert main(["bench", "rbphd", "--particles", "4", "--runs", "2", "--steps", "20", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert tuple(printed) == FASTSLAM_BENCH_KEYS
+    assert (printed["filter"], printed["particles"], printed["runs"], printed["steps"]) == ("rbphd", 4, 2, 20)
+    assert printed["us_per_step_run"] > 0 and printed["speedup_vs_numpy"] > 0
+
+
+def bench_parser():
+    parser = argparse.ArgumentParser()
+    add_bench_arguments(parser)
+    return parser
+
+
+@pytest.mark.slow  # compiles MH-FastSLAM (about 15 s)
+def test_bench_mhfastslam_has_no_reference(capsys):
+    result = run_bench_command(bench_parser().parse_args(["mhfastslam", "--particles", "2", "--runs", "2", "--steps", "6", "--landmarks", "4", "--json"]))
+    printed = json.loads(capsys.readouterr().out)
+    assert tuple(result) == tuple(printed) == FASTSLAM_BENCH_KEYS
+    assert (printed["filter"], printed["particles"], printed["runs"], printed["steps"], printed["landmarks"]) == ("mhfastslam", 2, 2, 6, 4)
+    assert printed["numpy_us_per_step_run"] is None and printed["speedup_vs_numpy"] is None and printed["us_per_step_run"] > 0
+    assert "none" in format_table(result)
+
+
+def test_bench_mhfastslam_rejects_numpy_runs():
+    with pytest.raises(ValueError, match="no NumPy reference"):
+        run_bench_command(bench_parser().parse_args(["mhfastslam", "--runs", "2", "--steps", "6", "--numpy-runs", "1"]))
+
+
+@pytest.mark.parametrize("bad", [dict(particles=0), dict(runs=0), dict(steps=-1), dict(dtype="f16"), dict(numpy_runs=5), dict(landmarks=1), dict(chunk=0)])
+def test_bench_rbphd_rejects_bad_arguments(bad):
+    with pytest.raises(ValueError):
+        bench_rbphd(**(dict(particles=3, runs=2, steps=5) | bad))
+
+
+@pytest.mark.parametrize("bad", [dict(particles=0), dict(runs=0), dict(dtype="f16"), dict(max_hypotheses=0), dict(particles=4, max_hypotheses=3)])
+def test_bench_mhfastslam_rejects_bad_arguments(bad):
+    with pytest.raises(ValueError):
+        bench_mhfastslam(**(dict(particles=3, runs=2, steps=5) | bad))

@@ -1,0 +1,456 @@
+"""GM-PHD map (against the Kalman filter, Eq. 21 and the plain greedy reduction) and RB-PHD-SLAM."""
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxslam import mc
+from jaxslam.filters import gmphd
+from jaxslam.filters import rbphd as rb
+from jaxslam.filters.gmphd import GaussianMixture
+from jaxslam.filters.registry import PARTICLE_FILTERS, make_filter
+from jaxslam.models import RandomWalk, RangeBearing, RelativePosition
+from jaxslam.models.sensors import clutter_intensity
+from jaxslam.sim import get_scenario
+from jaxslam.types import Gaussian, Observations
+
+SENSOR = RangeBearing(max_range=10.0)
+R = np.diag([0.1, math.radians(1.0)]) ** 2
+reduce_jit = jax.jit(gmphd.reduce, static_argnums=1)
+update_jit = jax.jit(gmphd.update, static_argnums=0)
+
+
+def random_covs(rng, n, scale):
+    a = rng.normal(size=(n, 2, 2))
+    return scale * (a @ np.swapaxes(a, -1, -2) + 0.2 * np.eye(2))
+
+
+def random_mixture(rng, n, spread=3.0, scale=0.05, empty=0):
+    """n components in a spread x spread box, a few with weight below 1e-3 and `empty` empty slots."""
+    w = rng.exponential(0.3, n) * (rng.random(n) > 0.15)
+    mu, p = rng.uniform(0.0, spread, (n, 2)), random_covs(rng, n, scale)
+    w[n - empty :], mu[n - empty :], p[n - empty :] = 0.0, 0.0, 0.0
+    return GaussianMixture(jnp.asarray(w), jnp.asarray(mu), jnp.asarray(p))
+
+
+def reference_reduce(mixture, capacity, prune, merge):
+    """Vo and Ma's pruning and merging, written plainly (NumPy): (weights, means, covs) padded to capacity."""
+    w, mu, p = (np.asarray(a) for a in mixture)
+    remaining = [i for i in range(len(w)) if w[i] > prune]
+    merged = []
+    while remaining:
+        j = max(remaining, key=lambda i: (w[i], -i))  # the heaviest, the first on ties
+        close = [i for i in remaining if (mu[i] - mu[j]) @ np.linalg.solve(p[i], mu[i] - mu[j]) <= merge]
+        weight = w[close].sum()
+        mean = (w[close, None] * mu[close]).sum(0) / weight
+        dev = mean - mu[close]
+        cov = (w[close, None, None] * (p[close] + dev[:, :, None] * dev[:, None, :])).sum(0) / weight
+        merged.append((weight, mean, cov))
+        remaining = [i for i in remaining if i not in close]
+    merged = sorted(merged, key=lambda c: -c[0])[:capacity]  # stable: the earlier pick on ties
+    out = (np.zeros(capacity), np.zeros((capacity, 2)), np.zeros((capacity, 2, 2)))
+    for k, (weight, mean, cov) in enumerate(merged):
+        out[0][k], out[1][k], out[2][k] = weight, mean, cov
+    return out
+
+
+def test_certain_detection_without_clutter_is_the_kalman_update():
+    sensor = RelativePosition(frame="world")
+    pose = jnp.array([1.0, -2.0, 0.4])
+    m0, p0 = np.array([3.0, 1.5]), np.array([[0.5, 0.1], [0.1, 0.3]])
+    r = np.array([[0.04, 0.01], [0.01, 0.09]])
+    z = np.array([2.3, 3.1])
+    prior = GaussianMixture(jnp.ones(1), jnp.asarray(m0[None]), jnp.asarray(p0[None]))
+    scan_z = jnp.zeros((3, 2)).at[1].set(z)
+    out = update_jit(sensor, pose, prior, scan_z, jnp.array([False, True, False]), jnp.asarray(r), 1.0, 0.0)
+
+    s = p0 + r
+    gain = p0 @ np.linalg.inv(s)
+    mean = m0 + gain @ (z - (m0 - np.asarray(pose[:2])))
+    cov = (np.eye(2) - gain) @ p0
+    w = np.asarray(out.mixture.weights)
+    assert w.shape == (4,) and w[0] == 0.0  # undetected part (1 - P_D) w
+    np.testing.assert_allclose(w, [0.0, 0.0, 1.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(out.mixture.means[2], mean, atol=1e-12)
+    np.testing.assert_allclose(out.mixture.covs[2], cov, atol=1e-12)
+    assert float(out.predicted_mass) == 1.0 and abs(float(out.updated_mass) - 1.0) < 1e-15
+
+
+def test_update_weights_follow_the_phd_corrector():
+    """Eq. 21 with two components (one outside the range), three measurements, P_D 0.8 and clutter."""
+    pose = jnp.array([0.5, -0.2, 0.3])
+    mu = np.array([[3.0, 1.0], [2.0, 2.5], [30.0, 0.0]])
+    p = np.stack([0.04 * np.eye(2), np.array([[0.09, 0.02], [0.02, 0.05]]), 0.04 * np.eye(2)])
+    w = np.array([0.9, 0.6, 0.7])
+    z = np.asarray(jax.vmap(SENSOR.h, (None, 0))(pose, jnp.asarray(mu[:2]))) + np.array([[0.05, -0.01], [-0.1, 0.02]])
+    z = np.concatenate([z, [[4.0, -1.0]]])
+    pd, kappa = 0.8, 0.05
+    out = update_jit(SENSOR, pose, GaussianMixture(*map(jnp.asarray, (w, mu, p))), jnp.asarray(z), jnp.ones(3, bool), jnp.asarray(R), pd, kappa)
+
+    pds = np.array([pd, pd, 0.0])  # the third component is beyond 10 m
+    q = np.zeros((3, 3))
+    for j in range(3):
+        hm = np.asarray(SENSOR.jacobians(pose, jnp.asarray(mu[j]))[1])
+        s = hm @ p[j] @ hm.T + R
+        for k in range(3):
+            nu = np.asarray(SENSOR.residual(jnp.asarray(z[k]), SENSOR.h(pose, jnp.asarray(mu[j]))))
+            q[j, k] = math.exp(-0.5 * nu @ np.linalg.solve(s, nu)) / (2 * math.pi * math.sqrt(np.linalg.det(s)))
+    detected = (pds * w)[:, None] * q / (kappa + ((pds * w)[:, None] * q).sum(0))
+    np.testing.assert_allclose(out.mixture.weights, np.concatenate([(1 - pds) * w, detected.T.ravel()]), rtol=1e-10)
+    np.testing.assert_allclose(out.updated_mass, (1 - pds) @ w + detected.sum(), rtol=1e-12)
+    assert float(out.predicted_mass) == pytest.approx(w.sum())
+
+
+def simulate_static_scans(rng, pose, landmarks, pd, rate, scans, slots):
+    """Range-bearing scans of `landmarks` from a fixed pose: detections with probability pd, Poisson clutter."""
+    noise = np.sqrt(np.diag(R))
+    for _ in range(scans):
+        zs = [np.asarray(SENSOR.h(pose, jnp.asarray(m))) + rng.normal(0.0, noise) for m in landmarks if rng.random() < pd]
+        zs += [[rng.uniform(0.0, 10.0), rng.uniform(-math.pi, math.pi)] for _ in range(rng.poisson(rate))]
+        z = np.zeros((slots, 2))
+        z[: len(zs)] = zs[:slots]
+        yield jnp.asarray(z), jnp.arange(slots) < len(zs)
+
+
+@pytest.mark.parametrize("pd,mean_tol,max_tol", [(1.0, 0.05, 0.2), (0.9, 0.3, 2.0)])
+def test_phd_mass_tracks_the_landmark_count_on_a_static_scene(pd, mean_tol, max_tol):
+    """Known static pose, five landmarks in view, two clutter points per scan.
+    With P_D = 1 every landmark holds weight 1; with P_D = 0.9 a landmark's
+    weight is 1/(1 - 0.1) after a detection and 0.1 of that after a miss,
+    1 on average, so the mass averages 5."""
+    pose = jnp.array([0.0, 0.0, 0.3])
+    landmarks = np.array([[3.0, 1.0], [-4.0, 2.0], [0.5, -6.0], [6.0, 5.0], [-2.0, -3.0]])
+    kappa = clutter_intensity(SENSOR, 2.0)
+
+    @jax.jit
+    def scan(mixture, last_z, last_valid, z, valid):
+        born = gmphd.birth_mixture(SENSOR, pose, last_z, last_valid, jnp.asarray(R), 0.01)
+        updated = gmphd.update(SENSOR, pose, gmphd.concatenate(mixture, born), z, valid, jnp.asarray(R), pd, kappa)
+        return gmphd.reduce(updated.mixture, 20, 1e-5, 4.0).mixture
+
+    mixture, last = gmphd.empty_mixture(20), (jnp.zeros((12, 2)), jnp.zeros(12, bool))
+    masses = []
+    for z, valid in simulate_static_scans(np.random.default_rng(0), pose, landmarks, pd, 2.0, 40, 12):
+        mixture, last = scan(mixture, *last, z, valid), (z, valid)
+        masses.append(float(gmphd.mixture_mass(mixture)))
+    masses = np.array(masses[5:])
+    assert abs(masses.mean() - 5.0) < mean_tol and np.abs(masses - 5.0).max() < max_tol
+    active = np.asarray(gmphd.extract(mixture))
+    assert active.sum() == round(masses[-1])
+    # the five heaviest components sit on the five landmarks (weights are sorted)
+    heaviest = np.asarray(mixture.means[:5])
+    distance = np.linalg.norm(heaviest[:, None] - landmarks[None], axis=-1)
+    assert np.all(distance.min(1) < 0.1) and len(set(distance.argmin(1))) == 5
+
+
+@pytest.mark.parametrize(
+    "seed,size,capacity,empty,loop,capped",
+    [
+        (0, 30, 30, 3, "all", False),
+        (1, 30, 6, 0, "all", True),
+        (2, 200, 60, 10, "all", False),
+        (3, 200, 8, 20, "all", True),
+        (4, 200, 30, 150, "short", False),
+        (5, 200, 12, 170, "short", True),
+    ],
+)
+def test_reduce_equals_the_plain_greedy_algorithm(seed, size, capacity, empty, loop, capped):
+    """Random mixtures (merge threshold 4, prune 1e-3) through both loops: over
+    all components (size <= 2 capacity, or more than 2 capacity survivors) and
+    over the survivors alone; with and without the capacity cap; with a tie."""
+    rng = np.random.default_rng(seed)
+    mixture = random_mixture(rng, size, empty=empty)
+    mixture = mixture._replace(weights=mixture.weights.at[5].set(mixture.weights[9]))  # a tie: the first is picked
+    survivors = int(np.sum(np.asarray(mixture.weights) > 1e-3))
+    assert (size > 2 * capacity and survivors <= 2 * capacity) == (loop == "short")
+    out = reduce_jit(mixture, capacity, 1e-3, 4.0)
+    want = reference_reduce(mixture, capacity, 1e-3, 4.0)
+    np.testing.assert_allclose(out.mixture.weights, want[0], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(out.mixture.means, want[1], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(out.mixture.covs, want[2], rtol=1e-9, atol=1e-12)
+    assert int(np.sum(want[0] > 0)) < survivors  # something was merged
+    kept_mass = np.asarray(mixture.weights)[np.asarray(mixture.weights) > 1e-3].sum()
+    np.testing.assert_allclose(float(out.capped_mass), kept_mass - want[0].sum(), atol=1e-12)
+    assert (float(out.capped_mass) > 1e-12) == capped
+
+
+def test_merge_preserves_mass_and_moments_and_prune_drops_only_light_components():
+    rng = np.random.default_rng(5)
+    # two tight clusters far apart: merging keeps each cluster's mass, mean and second moment
+    centres = np.array([[0.0, 0.0], [10.0, 5.0]])
+    mu = np.repeat(centres, 4, axis=0) + rng.normal(0.0, 0.05, (8, 2))
+    p = random_covs(rng, 8, 0.01)
+    w = rng.uniform(0.2, 1.0, 8)
+    out = reduce_jit(GaussianMixture(*map(jnp.asarray, (w, mu, p))), 5, 0.0, 16.0).mixture
+    assert np.count_nonzero(np.asarray(out.weights)) == 2
+    np.testing.assert_allclose(out.weights.sum(), w.sum(), rtol=1e-14)
+    heavier_first = [slice(0, 4), slice(4, 8)] if w[:4].sum() > w[4:].sum() else [slice(4, 8), slice(0, 4)]
+    for k, idx in enumerate(heavier_first):
+        wc, mc_, pc = w[idx], mu[idx], p[idx]
+        np.testing.assert_allclose(out.weights[k], wc.sum(), rtol=1e-14)
+        np.testing.assert_allclose(out.means[k], wc @ mc_ / wc.sum(), rtol=1e-13)
+        second = np.einsum("n,nij->ij", wc, pc + mc_[:, :, None] * mc_[:, None, :]) / wc.sum()
+        np.testing.assert_allclose(out.covs[k] + np.outer(out.means[k], out.means[k]), second, rtol=1e-11)
+
+    # far-apart components, nothing merges: exactly those above the threshold stay
+    mu = np.stack([np.arange(8) * 10.0, np.zeros(8)], 1)
+    w = np.array([0.5, 1e-4, 0.2, 2e-3, 1e-3, 0.9, 0.0, 5e-3])
+    out = reduce_jit(GaussianMixture(jnp.asarray(w), jnp.asarray(mu), jnp.asarray(random_covs(rng, 8, 0.01))), 8, 1e-3, 4.0).mixture
+    keep = w > 1e-3
+    np.testing.assert_array_equal(out.weights, np.concatenate([np.sort(w[keep])[::-1], np.zeros(8 - keep.sum())]))
+    np.testing.assert_array_equal(np.sort(np.asarray(out.means[: keep.sum(), 0])), mu[keep, 0])
+    assert np.all(np.asarray(out.covs[keep.sum() :]) == 0.0)
+
+
+def test_reduce_gradients_are_finite_and_match_finite_differences():
+    rng = np.random.default_rng(6)
+    mixture = random_mixture(rng, 30, empty=5)
+
+    @jax.jit
+    def loss(w, mu):
+        out = gmphd.reduce(GaussianMixture(w, mu, mixture.covs), 10, 1e-3, 4.0).mixture
+        return jnp.sum(out.weights * jnp.sin(out.means[:, 0])) + jnp.sum(out.covs[:, 0, 1] * out.weights)
+
+    gw, gm = jax.jit(jax.grad(loss, argnums=(0, 1)))(mixture.weights, mixture.means)
+    assert np.all(np.isfinite(gw)) and np.all(np.isfinite(gm))
+    assert np.all(np.asarray(gw)[-5:] == 0.0)  # empty slots
+    h = 1e-6
+    for i in (0, 3, 7):
+        e = jnp.zeros(30).at[i].set(h)
+        fd = (loss(mixture.weights + e, mixture.means) - loss(mixture.weights - e, mixture.means)) / (2 * h)
+        np.testing.assert_allclose(gw[i], fd, rtol=1e-6, atol=1e-9)
+        e = jnp.zeros((30, 2)).at[i, 0].set(h)
+        fd = (loss(mixture.weights, mixture.means + e) - loss(mixture.weights, mixture.means - e)) / (2 * h)
+        np.testing.assert_allclose(gm[i, 0], fd, rtol=1e-6, atol=1e-9)
+
+
+# ---- RB-PHD-SLAM ----
+
+MAP = np.array([[4.0, 1.0], [2.0, -3.0], [-3.0, 2.5], [-1.0, -4.0], [5.0, -2.0], [3.0, 5.0]])
+SMALL_SENSOR = RangeBearing(max_range=8.0)
+SMALL = rb.RBPHDConfig(RandomWalk(), SMALL_SENSOR, 1.0, num_particles=4, capacity=8)
+SMALL_PARAMS = rb.make_params(np.diag([0.05, 0.05, 0.01]) ** 2, R, 0.9, 1.0, 0.02, SMALL)
+
+
+def small_scans(steps=4, slots=6, seed=0):
+    """Observations of MAP from a random walk at (0.5, -0.2, 0.3) + t (0.2, 0.1, 0.05) with noise and one clutter point."""
+    rng = np.random.default_rng(seed)
+    control = np.array([0.2, 0.1, 0.05])
+    out = []
+    for t in range(steps):
+        pose = np.array([0.5, -0.2, 0.3]) + (t + 1) * control
+        seen = [m for m in MAP if rng.random() < 0.9 and bool(SMALL_SENSOR.in_view(jnp.asarray(pose), jnp.asarray(m)))][: slots - 1]
+        z = [np.asarray(SMALL_SENSOR.h(jnp.asarray(pose), jnp.asarray(m))) + rng.normal(0.0, np.sqrt(np.diag(R))) for m in seen]
+        z.append([rng.uniform(0.0, 8.0), rng.uniform(-math.pi, math.pi)])
+        padded = np.zeros((slots, 2))
+        padded[: len(z)] = z
+        out.append(Observations(jnp.asarray(padded), jnp.arange(slots) < len(z), jnp.full(slots, -1, jnp.int32)))
+    return jnp.asarray(control), out
+
+
+SMALL_PRIOR = Gaussian(jnp.array([0.5, -0.2, 0.3]), jnp.diag(jnp.array([0.01, 0.01, 1e-4])))
+SINGLE = dataclasses.replace(SMALL, weighting="single_feature")
+step_jit = jax.jit(rb.step, static_argnames="config")
+correct_one = jax.jit(rb.correct, static_argnames="config")
+birth_jit = jax.jit(gmphd.birth_mixture, static_argnums=0)
+
+
+@functools.partial(jax.jit, static_argnames="config")
+def correct_all(params, poses, state, obs, *, config):
+    """`rb.correct` vmapped over the particles of `state` at the given poses."""
+    p = state.particles
+    per_particle = functools.partial(rb.correct, config=config)
+    return jax.vmap(per_particle, (None, 0, 0, 0, None, None, None))(params, poses, p.scan_pose, p.phd, state.last_z, state.last_valid, obs)
+
+
+@functools.lru_cache(maxsize=None)
+def filtered_state(config):
+    """The filter after three scans of `small_scans` (its maps hold components)."""
+    control, scans = small_scans(3)
+    state = rb.init(SMALL_PARAMS, SMALL_PRIOR, config, jax.random.PRNGKey(0), slots=6)
+    for t, obs in enumerate(scans):
+        state, _ = step_jit(SMALL_PARAMS, state, control, obs, jax.random.PRNGKey(t), config=config)
+    return state
+
+
+def test_jit_equals_eager():
+    control, scans = small_scans(4)
+    state = filtered_state(SINGLE)
+    jit_state, jit_out = step_jit(SMALL_PARAMS, state, control, scans[3], jax.random.PRNGKey(10), config=SINGLE)
+    with jax.disable_jit():
+        eager_state, eager_out = rb.step(SMALL_PARAMS, state, control, scans[3], jax.random.PRNGKey(10), config=SINGLE)
+    for got, want in zip(jax.tree.leaves((jit_state, jit_out)), jax.tree.leaves((eager_state, eager_out))):
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+    assert np.all(np.asarray(jit_state.particles.phd.weights).sum(1) > 2.0)
+
+
+def test_vmap_over_particles_equals_a_loop_and_weights_follow_the_strategies():
+    control, scans = small_scans(4)
+    obs = scans[3]
+    state = filtered_state(SINGLE)
+    p = state.particles
+    poses = p.pose + control
+    batched = correct_all(SMALL_PARAMS, poses, state, obs, config=SINGLE)
+    for i in range(SMALL.num_particles):
+        single = correct_one(SMALL_PARAMS, poses[i], p.scan_pose[i], jax.tree.map(lambda a: a[i], p.phd), state.last_z, state.last_valid, obs, config=SINGLE)
+        for got, want in zip(jax.tree.leaves(jax.tree.map(lambda a: a[i], batched)), jax.tree.leaves(single)):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
+
+    # the weights against the formulas, from the unreduced PHDs
+    n_z, kappa, rate = int(obs.valid.sum()), float(clutter_intensity(SMALL_SENSOR, 1.0)), 1.0
+    _, empty = correct_all(SMALL_PARAMS, poses, state, obs, config=SMALL)
+    np.testing.assert_allclose(empty.log_weight, n_z * math.log(kappa) - rate + empty.updated_mass - empty.predicted_mass, rtol=1e-12)
+    _, corr = batched
+    np.testing.assert_allclose(corr.updated_mass, empty.updated_mass, rtol=1e-14)
+
+    def density(mix, x):
+        w, mu, c = (np.asarray(a) for a in mix)
+        d = x - mu
+        present = np.flatnonzero(w > 0)
+        return sum(w[k] * math.exp(-0.5 * d[k] @ np.linalg.solve(c[k], d[k])) / (2 * math.pi * math.sqrt(np.linalg.det(c[k]))) for k in present)
+
+    for i in range(SMALL.num_particles):
+        born = birth_jit(SMALL_SENSOR, p.scan_pose[i], state.last_z, state.last_valid, SMALL_PARAMS.meas_cov, SMALL_PARAMS.birth_weight)
+        predicted = gmphd.concatenate(jax.tree.map(lambda a: a[i], p.phd), born)
+        updated = update_jit(SMALL_SENSOR, poses[i], predicted, obs.z, obs.valid, SMALL_PARAMS.meas_cov, SMALL_PARAMS.detection_prob, kappa).mixture
+        m = np.asarray(updated.means[int(np.argmax(updated.weights))])
+        pd = 0.9 * bool(SMALL_SENSOR.in_view(poses[i], jnp.asarray(m)))
+        r = np.asarray(SMALL_PARAMS.meas_cov)
+        g = 0.0
+        for z in np.asarray(obs.z)[np.asarray(obs.valid)]:
+            nu = np.asarray(SMALL_SENSOR.residual(jnp.asarray(z), SMALL_SENSOR.h(poses[i], jnp.asarray(m))))
+            g += math.exp(-0.5 * nu @ np.linalg.solve(r, nu)) / (2 * math.pi * math.sqrt(np.linalg.det(r)))
+        log_set = n_z * math.log(kappa) - rate + math.log(1 - pd + pd * g / kappa)
+        ratio = math.log(density(predicted, m) / density(updated, m))
+        np.testing.assert_allclose(corr.log_weight[i], log_set + ratio + corr.updated_mass[i] - corr.predicted_mass[i], rtol=1e-9)
+
+
+def test_single_feature_weight_of_an_empty_map_is_the_empty_map_weight_and_no_scan_changes_nothing():
+    state = rb.init(SMALL_PARAMS, SMALL_PRIOR, SINGLE, jax.random.PRNGKey(0), slots=6)
+    control, scans = small_scans(1)
+    _, corr = correct_all(SMALL_PARAMS, state.particles.pose, state, scans[0], config=SINGLE)
+    n_z = int(scans[0].valid.sum())
+    np.testing.assert_allclose(corr.log_weight, n_z * math.log(float(clutter_intensity(SMALL_SENSOR, 1.0))) - 1.0, rtol=1e-12)
+
+    filtered = filtered_state(SINGLE)
+    no_scan = scans[0]._replace(valid=jnp.zeros(6, bool))
+    after, out = step_jit(SMALL_PARAMS, filtered, control, no_scan, jax.random.PRNGKey(5), config=SINGLE)
+    kept = lambda s: (s.particles.phd, s.particles.scan_pose, s.last_z, s.last_valid, s.log_weights)  # noqa: E731
+    for got, want in zip(jax.tree.leaves(kept(after)), jax.tree.leaves(kept(filtered))):
+        np.testing.assert_array_equal(got, want)
+    assert abs(float(out.log_likelihood)) < 1e-12 and not bool(out.resampled)
+
+
+def test_map_and_eap_estimates():
+    state = filtered_state(SMALL)
+    means, covs, weights, active = rb.map_estimate(state)
+    i = int(state.map_index)
+    assert float(state.log_weights[i]) == float(state.log_weights.max())
+    np.testing.assert_array_equal(weights, state.particles.phd.weights[i])
+    assert int(active.sum()) == round(float(weights.sum())) and 0 < int(active.sum()) < SMALL.capacity
+    assert float(weights[active].min()) >= float(weights[~active].max())
+    got = rb.final_map(state)
+    for a, b in zip(got[:3], (means, covs, active)):
+        np.testing.assert_array_equal(a, b)
+    assert got[3] is None
+
+    # identical particles: the expected map is every particle's map
+    copies = jax.tree.map(lambda a: jnp.broadcast_to(a[i], a.shape), state.particles)
+    same = state._replace(particles=copies, log_weights=jnp.log(jnp.array([0.1, 0.2, 0.3, 0.4])))
+    no_pruning = dataclasses.replace(SMALL, prune_threshold=0.0)
+    e_means, e_covs, e_weights, e_active = jax.jit(rb.eap_estimate, static_argnums=1)(same, no_pruning)
+    direct = reduce_jit(jax.tree.map(lambda a: a[i], state.particles.phd), SMALL.capacity, 0.0, SMALL.merge_threshold).mixture
+    np.testing.assert_allclose(e_weights, direct.weights, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(e_means, direct.means, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(e_covs, direct.covs, rtol=1e-10, atol=1e-15)
+    np.testing.assert_array_equal(e_active, gmphd.extract(direct))
+
+
+def test_gradients_of_the_log_likelihood_are_finite():
+    control, scans = small_scans(4)
+    obs = jax.tree.map(lambda *a: jnp.stack(a), *scans)
+    controls = jnp.broadcast_to(control, (4, 3))
+
+    @jax.jit
+    def total(log_scale):
+        params = SMALL_PARAMS._replace(
+            meas_cov=SMALL_PARAMS.meas_cov * jnp.exp(log_scale[0]),
+            detection_prob=0.9 * jnp.exp(log_scale[1]),
+            clutter_rate=jnp.exp(log_scale[2]),
+            birth_weight=0.02 * jnp.exp(log_scale[3]),
+        )
+        _, out = rb.run(params, SMALL_PRIOR, controls, obs, jax.random.PRNGKey(0), config=dataclasses.replace(SMALL, stop_gradient=True))
+        return jnp.sum(out.log_likelihood)
+
+    grad = jax.grad(total)(jnp.zeros(4))
+    assert np.all(np.isfinite(grad)) and np.all(grad != 0.0)
+
+
+@functools.lru_cache(maxsize=None)
+def cluttered_bench():
+    return dataclasses.replace(get_scenario("bench", steps=40), detection_prob=0.9, clutter_rate=2.0)
+
+
+def test_make_filter_runs_in_the_monte_carlo_runner_with_clutter():
+    sc = cluttered_bench()
+    assert "rbphd" in PARTICLE_FILTERS
+    spec = make_filter("rbphd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, particles=8, detection_prob=0.9, clutter_rate=2.0)
+    assert spec.name == "rbphd" and spec.config.capacity == 40 and spec.config.num_particles == 8
+    result = mc.run_monte_carlo(spec, mc.scenario_source(sc, jax.random.PRNGKey(3)), 2, initial_cov=sc.initial_cov, progress=False)
+    assert result.pose_mean.shape == (2, 40, 3) and np.all(np.isfinite(result.pose_mean))
+    assert np.all(np.isfinite(result.log_likelihood)) and np.all(result.nis == 0) and np.all(result.nis_dof == 0)
+    err = np.linalg.norm(result.pose_mean[..., :2] - result.truth_pose[..., :2], axis=-1)
+    assert err.max() < 0.5
+    assert result.map_means.shape == (2, 40, 2) and np.all(result.overflow == 0)
+    # the MAP map: each of its landmarks near a true one, about as many as were seen
+    for r in range(2):
+        est = result.map_means[r][result.map_active[r]]
+        nearest = np.linalg.norm(est[:, None] - result.landmarks[r][None], axis=-1).min(1)
+        assert len(est) >= 3 and np.median(nearest) < 0.5
+    summary = mc.summarize(result, filter_name="rbphd", scenario="bench", wall_s=0.0)
+    assert np.isfinite(summary["pos_rmse_m"])
+
+
+@pytest.mark.parametrize(
+    "options,match",
+    [
+        ({"particles": 0}, "num_particles"),
+        ({"capacity": 0}, "capacity"),
+        ({"weighting": "both"}, "weighting"),
+        ({"resampler": "bogus"}, "resampling scheme"),
+        ({"ess_threshold": 1.5}, "threshold"),
+        ({"prune_threshold": -1.0}, "prune_threshold"),
+        ({"merge_threshold": math.inf}, "merge_threshold"),
+        ({"detection_prob": 0.0}, "detection_prob"),
+        ({"detection_prob": 1.5}, "detection_prob"),
+        ({"clutter_rate": 0.0}, "clutter_rate"),
+        ({"birth_weight": -0.1}, "birth_weight"),
+    ],
+)
+def test_bad_options_are_clear_errors(options, match):
+    sc = cluttered_bench()
+    with pytest.raises(ValueError, match=match):
+        make_filter("rbphd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, **options)
+
+
+def test_bad_models_and_inputs_are_clear_errors():
+    sc = cluttered_bench()
+    with pytest.raises(ValueError, match="finite max_range"):
+        rb.make_spec("rbphd", sc.motion, RangeBearing(), 20, sc.dt, sc.control_cov, sc.meas_cov)
+    with pytest.raises(ValueError, match="clutter model"):
+        rb.make_spec("rbphd", sc.motion, RelativePosition(), 20, sc.dt, sc.control_cov, sc.meas_cov)
+    with pytest.raises(ValueError, match="unknown RB-PHD variant"):
+        rb.make_spec("phd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov)
+    with pytest.raises(ValueError, match="meas_cov"):
+        rb.make_spec("rbphd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, np.zeros((2, 2)))
+    control, scans = small_scans(2)
+    obs = jax.tree.map(lambda *a: jnp.stack(a), *scans)
+    with pytest.raises(ValueError, match=r"controls must have shape \(T, 3\)"):
+        rb.run(SMALL_PARAMS, SMALL_PRIOR, jnp.zeros((2, 2)), obs, jax.random.PRNGKey(0), config=SMALL)
+    with pytest.raises(ValueError, match="clutter_rate"):
+        rb.run(SMALL_PARAMS._replace(clutter_rate=jnp.asarray(0.0)), SMALL_PRIOR, jnp.zeros((2, 3)), obs, jax.random.PRNGKey(0), config=SMALL)

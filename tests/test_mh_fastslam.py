@@ -271,6 +271,7 @@ def test_vmap_over_runs_equals_single_runs():
         np.testing.assert_allclose(final.log_weights, -math.log(10), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_jit_equals_eager():
     config = CLEAN
     params = PARAMS._replace(control_cov=jnp.diag(jnp.array([0.03, 0.03, 0.01])) ** 2)

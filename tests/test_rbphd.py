@@ -278,6 +278,7 @@ def filtered_state(config):
     return state
 
 
+@pytest.mark.slow
 def test_jit_equals_eager():
     control, scans = small_scans(4)
     state = filtered_state(SINGLE)

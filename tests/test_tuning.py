@@ -91,6 +91,7 @@ def test_tune_command_writes_tuned_json(tmp_path):
     assert tuned["tuned"]["sigma_r"] < 0.3 and (out / "tuning.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_particle_score_with_stop_gradient_resampling_approaches_the_kalman_score():
     """Linear-Gaussian SLAM (random walk, world-frame relative positions): EKF-SLAM is
     the Kalman filter, so its log-likelihood gradient is the exact score; FastSLAM's

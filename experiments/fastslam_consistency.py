@@ -5,18 +5,25 @@ resampling depletes the path history).
 
 Monte-Carlo runs of fastslam1 and fastslam2 (100 particles, known and
 maximum-likelihood association) and EKF-SLAM (known association), and of
-fastslam1 / fastslam2 with 10, 100 and 1000 particles (known association).
-For every study: the pose ANEES over time with its 95 % chi-square bounds
-(3 dof), and the time at which the ANEES leaves its bounds: the first step
-from which it stays above the upper bound for `--persist` seconds (a single
-step outside the bounds happens by chance at 5 % of the steps).
+fastslam1 / fastslam2 with 10, 100 and 1000 particles (known association,
+over the first `--sweep-steps` steps). For every study: the pose ANEES over
+time with its 95 % chi-square bounds (3 dof), the time at which the ANEES
+leaves its bounds (the first step from which it stays above the upper bound
+for `--persist` seconds; a single step outside the bounds happens by chance
+at 5 % of the steps), and the filter's own position variance (trace of the
+2x2 position covariance, averaged over runs) against the EKF's: a particle
+filter with enough particles follows the EKF's covariance, and its
+degeneracy shows as a covariance that stops growing while the error does.
 
 Writes into --out:
   fastslam_anees.png          pose ANEES over time, one panel per association
-                              and one for the particle counts;
+                              and one for the particle counts, and the
+                              position variance of the particle counts;
   fastslam_consistency.json   per study: time-averaged ANEES, fraction of
                               steps inside the bounds, departure time [s],
-                              the ANEES curve.
+                              the ANEES and position-variance curves;
+  runs/                       finished chunks of runs (an interrupted study
+                              run again resumes from them).
 
     python experiments/fastslam_consistency.py --quick --out results/fastslam_consistency
     python experiments/fastslam_consistency.py --out results/fastslam_consistency
@@ -42,14 +49,21 @@ from jaxslam.sim import get_scenario
 POSE_DOF = 3
 
 
-def study(name, scenario, runs, *, particles, association, seed, chunk, progress):
-    """Monte-Carlo study of one filter: (pose NEES (R, T), wall seconds)."""
+def study(name, scenario, runs, *, particles, association, seed, chunk, progress, out):
+    """Monte-Carlo study of one filter: (pose NEES (R, T), position variance
+    (T,) averaged over runs [m^2], wall seconds); chunks kept under out/runs."""
     options = {} if name == "ekf" else {"particles": particles, "association": association}
     spec = make_filter(name, scenario.motion, scenario.sensor, len(scenario.landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, **options)
     source = mc.scenario_source(scenario, jax.random.PRNGKey(seed))
+    tag = f"{name}_{association}_{particles or 0}_{len(scenario.controls)}"
+    fingerprint = {"filter": name, "particles": particles, "association": association, "steps": len(scenario.controls), "runs": runs, "seed": seed}
     t0 = time.perf_counter()
-    result = mc.run_monte_carlo(spec, source, runs, initial_cov=scenario.initial_cov, key=jax.random.PRNGKey(seed + 1), chunk=chunk, progress=progress)
-    return result.nees_pose, time.perf_counter() - t0
+    result = mc.run_monte_carlo(
+        spec, source, runs, initial_cov=scenario.initial_cov, key=jax.random.PRNGKey(seed + 1), chunk=chunk, progress=progress,
+        out_dir=os.path.join(out, "runs", tag), fingerprint=fingerprint,
+    )
+    variance = np.trace(result.pose_cov[..., :2, :2], axis1=-2, axis2=-1).mean(axis=0)
+    return result.nees_pose, variance, time.perf_counter() - t0
 
 
 def departure_time(anees, hi, dt, persist_steps):
@@ -63,8 +77,9 @@ def departure_time(anees, hi, dt, persist_steps):
     return None if first.size == 0 else float((first[0] + 1) * dt)
 
 
-def summarise(nees, dt, persist_steps, confidence=0.95):
-    """ANEES curve (T,) (NaN where some run has no NEES), bounds, time average, fraction inside, departure time."""
+def summarise(nees, variance, dt, persist_steps, confidence=0.95):
+    """ANEES curve (T,) (NaN where some run has no NEES), bounds, time average,
+    fraction inside, departure time, and the position-variance curve (T,)."""
     runs = nees.shape[0]
     complete = np.all(np.isfinite(nees), axis=0)
     anees = np.where(complete, np.mean(np.where(complete, nees, 0.0), axis=0), np.nan)
@@ -76,16 +91,18 @@ def summarise(nees, dt, persist_steps, confidence=0.95):
         "departure_s": departure_time(anees, np.full_like(anees, hi), dt, persist_steps),
         "bounds": [lo, hi],
         "anees": [None if not np.isfinite(a) else float(a) for a in anees],
+        "position_variance": [float(v) for v in variance],
     }
 
 
 def plot(results, dt, bounds, path):
-    """Three panels: known association, ML association, particle counts (known)."""
-    fig = Figure(figsize=(8, 10), constrained_layout=True)
+    """Four panels: known association, ML association, particle counts
+    (known; ANEES, then position variance against the EKF's)."""
+    fig = Figure(figsize=(8, 13), constrained_layout=True)
     FigureCanvasAgg(fig)
     panels = [("known association, 100 particles", "main", "known"), ("ML association, 100 particles", "main", "ml"), ("particle count (known association)", "particles", "known")]
     for i, (title, group, association) in enumerate(panels):
-        ax = fig.add_subplot(len(panels), 1, i + 1)
+        ax = fig.add_subplot(len(panels) + 1, 1, i + 1)
         for label, row in results[group].items():
             if row["association"] != association:
                 continue
@@ -95,6 +112,14 @@ def plot(results, dt, bounds, path):
             ax.axhline(b, color="k", ls="--", lw=0.8)
         ax.set(title=title, xlabel="time [s]", ylabel="pose ANEES")
         ax.legend(fontsize=8)
+    ax = fig.add_subplot(len(panels) + 1, 1, len(panels) + 1)
+    rows = results["particles"] | {"ekf known": results["main"]["ekf known"]}
+    horizon = max(len(row["anees"]) for row in results["particles"].values())
+    for label, row in rows.items():
+        variance = np.asarray(row["position_variance"])[:horizon]
+        ax.semilogy(dt * np.arange(1, len(variance) + 1), variance, lw=1.0, color="k" if label.startswith("ekf") else None, label=label)
+    ax.set(title="the filters' own position variance (mean over runs)", xlabel="time [s]", ylabel="trace of position covariance [m$^2$]")
+    ax.legend(fontsize=8)
     fig.savefig(path, dpi=120)
 
 
@@ -103,6 +128,7 @@ def main(argv=None):
     p.add_argument("--runs", type=int, default=None, help="Monte-Carlo runs (default 50, quick 5)")
     p.add_argument("--steps", type=int, default=None, help="control steps per run (default: all of webmap; quick 1200)")
     p.add_argument("--particle-counts", type=int, nargs="+", default=None, help="particle counts of the sweep (default 10 100 1000; quick 10 100)")
+    p.add_argument("--sweep-steps", type=int, default=None, help="control steps of the particle-count sweep (default 2000; quick as --steps)")
     p.add_argument("--persist", type=float, default=1.0, help="seconds above the upper bound that count as leaving it (default 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--chunk", type=int, default=10, help="runs vmapped together (default 10)")
@@ -113,29 +139,30 @@ def main(argv=None):
     runs = args.runs or (5 if args.quick else 50)
     steps = args.steps or (1200 if args.quick else None)
     counts = args.particle_counts or ([10, 100] if args.quick else [10, 100, 1000])
-    if runs < 2 or (steps is not None and steps < 1) or min(counts) < 1 or args.persist <= 0:
-        p.error("runs must be >= 2, steps, particle counts and --persist positive")
+    sweep_steps = args.sweep_steps or (steps if args.quick else 2000)
+    if runs < 2 or (steps is not None and steps < 1) or sweep_steps < 1 or min(counts) < 1 or args.persist <= 0:
+        p.error("runs must be >= 2, steps, sweep steps, particle counts and --persist positive")
     jax.config.update("jax_enable_x64", True)
     scenario = get_scenario("webmap", steps=steps)
+    sweep_scenario = get_scenario("webmap", steps=sweep_steps)
     persist_steps = max(1, round(args.persist / scenario.dt))
     os.makedirs(args.out, exist_ok=True)
-    common = dict(seed=args.seed, chunk=args.chunk, progress=not args.no_progress)
+    common = dict(seed=args.seed, chunk=args.chunk, progress=not args.no_progress, out=args.out)
 
     plan = [("main", f"{name} {association}", name, 100, association) for association in ("known", "ml") for name in ("fastslam1", "fastslam2")]
     plan.append(("main", "ekf known", "ekf", None, "known"))
     plan += [("particles", f"{name} N={n}", name, n, "known") for name in ("fastslam1", "fastslam2") for n in counts]
-    results, done = {"main": {}, "particles": {}}, {}
+    results = {"main": {}, "particles": {}}
     for group, label, name, particles, association in plan:
-        if (name, particles, association) not in done:  # the sweep's 100 particles are the main study's
-            nees, wall = study(name, scenario, runs, particles=particles, association=association, **common)
-            done[name, particles, association] = summarise(nees, scenario.dt, persist_steps) | {"filter": name, "particles": particles, "association": association, "wall_s": wall}
-        row = results[group][label] = done[name, particles, association]
+        world = scenario if group == "main" else sweep_scenario
+        nees, variance, wall = study(name, world, runs, particles=particles, association=association, **common)
+        row = results[group][label] = summarise(nees, variance, world.dt, persist_steps) | {"filter": name, "particles": particles, "association": association, "wall_s": wall}
         depart = "never" if row["departure_s"] is None else f"{row['departure_s']:.2f} s"
         print(f"{label:<22} ANEES {row['anees_mean']:9.2f}  inside {row['frac_inside']:.2f}  leaves bounds at {depart:>9}  ({row['wall_s']:.0f} s)")
 
     bounds = chi2_bounds(runs, POSE_DOF)
     plot(results, scenario.dt, bounds, os.path.join(args.out, "fastslam_anees.png"))
-    meta = {"scenario": "webmap", "runs": runs, "steps": len(scenario.controls), "dt": scenario.dt, "persist_s": args.persist, "confidence": 0.95, "seed": args.seed}
+    meta = {"scenario": "webmap", "runs": runs, "steps": len(scenario.controls), "sweep_steps": len(sweep_scenario.controls), "dt": scenario.dt, "persist_s": args.persist, "confidence": 0.95, "seed": args.seed}
     with open(os.path.join(args.out, "fastslam_consistency.json"), "w") as f:
         json.dump(meta | results, f)
     return results

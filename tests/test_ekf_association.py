@@ -189,3 +189,22 @@ def test_innovation_blocks_and_lazy_vehicle_rows_equal_the_full_products():
     np.testing.assert_allclose(zhat_lazy, zhat) and np.testing.assert_allclose(zhat_diag, zhat)
     np.testing.assert_allclose(c_lazy, c, atol=1e-12)
     np.testing.assert_allclose(c_diag, c[np.arange(L), np.arange(L)], atol=1e-12)
+    index = jnp.array([3, 0, 4])
+    zhat_sub, c_sub = map_predictions(mean, jnp.array(cov), active, sensor, d, L, vehicle_rows=jnp.array(rows), index=index)
+    np.testing.assert_allclose(zhat_sub, zhat[index])
+    np.testing.assert_allclose(c_sub, c[np.ix_(index, index)], atol=1e-12)
+
+
+def test_jcbb_on_its_candidates_equals_jcbb_on_every_landmark():
+    scenario, data, obs = _bench_run(steps=120)
+    capacity = 2 * len(scenario.landmarks)
+    prior = Gaussian(jnp.asarray(data.initial_pose[0]), jnp.zeros((3, 3)))
+    outs = []
+    for candidates in (capacity, 6):
+        acfg = AssociationConfig(method="jcbb", jcbb_candidates=candidates)
+        spec = make_filter("ekf", scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, association=acfg)
+        outs.append(jax.jit(spec.run)(spec.params, prior, jnp.asarray(data.controls[0]), obs, None)[1])
+    every, few = outs
+    assert not bool(np.any(every.truncated)) and not bool(np.any(few.truncated))
+    np.testing.assert_array_equal(few.labels, every.labels)
+    np.testing.assert_allclose(few.pose_mean, every.pose_mean, atol=1e-10)

@@ -172,7 +172,7 @@ class EKFOutput(NamedTuple):
     With unknown association (None otherwise): labels (K,) int32 the slot each
     observation was given (-1: rejected or no room), created (K,) bool whether
     it created its landmark, truncated () bool whether JCBB's effort bound
-    stopped its search early.
+    stopped its search early or more landmarks were compatible than it searches.
     """
 
     pose_mean: jax.Array

@@ -26,7 +26,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxslam.association import BAILEY_GATE_AUGMENT, NEW, jcbb, mahalanobis_sq, nearest_neighbour
+from jaxslam.association import BAILEY_GATE_AUGMENT, NEW, jcbb, mahalanobis_sq, nearest_neighbour, unpaired_labels
 
 GATE_ACCEPT_99 = 9.210340371976184
 """chi2.ppf(0.99, 2): the default pairing gate."""
@@ -43,7 +43,10 @@ class AssociationConfig:
     gate_new: an unpaired observation farther than this from every landmark
     creates one (25.0, as Bailey's), otherwise it is ignored;
     jcbb_confidence: joint-compatibility chi-square confidence; jcbb_max_nodes:
-    search effort bound per scan; max_misses (0 = never delete) and
+    search effort bound per scan; jcbb_candidates: JCBB searches only the
+    landmarks individually compatible with some observation of the scan, at
+    most this many (those of smallest distance); the result is exact while no
+    more are compatible, and a scan with more counts as truncated; max_misses (0 = never delete) and
     confirm_after (0 = no tentative stage): landmark management, see module doc.
     """
 
@@ -52,6 +55,7 @@ class AssociationConfig:
     gate_new: float = BAILEY_GATE_AUGMENT
     jcbb_confidence: float = 0.99
     jcbb_max_nodes: int = 5000
+    jcbb_candidates: int = 24
     max_misses: int = 0
     confirm_after: int = 0
 
@@ -60,8 +64,8 @@ class AssociationConfig:
             raise ValueError(f"association method must be 'nn' or 'jcbb', got {self.method!r}")
         if not 0 < self.gate_accept <= self.gate_new:
             raise ValueError(f"gates must satisfy 0 < gate_accept <= gate_new, got {self.gate_accept}, {self.gate_new}")
-        if self.max_misses < 0 or self.confirm_after < 0 or self.jcbb_max_nodes < 1:
-            raise ValueError("max_misses and confirm_after must be >= 0, jcbb_max_nodes >= 1")
+        if self.max_misses < 0 or self.confirm_after < 0 or self.jcbb_max_nodes < 1 or self.jcbb_candidates < 1:
+            raise ValueError("max_misses and confirm_after must be >= 0, jcbb_max_nodes and jcbb_candidates >= 1")
 
 
 def _observation_jacobians(mean, active, sensor, d: int, num_landmarks: int):
@@ -90,21 +94,34 @@ def innovation_blocks(mean, cov, active, sensor, d: int, num_landmarks: int, veh
     return zhat, c
 
 
-def map_predictions(mean, cov, active, sensor, d: int, num_landmarks: int, vehicle_rows=None):
-    """Predicted observations of all map slots and their cross-covariance.
+def map_predictions(mean, cov, active, sensor, d: int, num_landmarks: int, vehicle_rows=None, index=None):
+    """Predicted observations of map slots and their cross-covariance.
 
-    cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given.
-    Returns zhat (L, 2) and C (L, L, 2, 2) = H_i P H_j^T (zero for inactive slots).
+    cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given;
+    index (M,) int: the slots to predict (default all L), O(M n D + M^2).
+    Returns zhat (M, 2) and C (M, M, 2, 2) = H_i P H_j^T (zero for inactive slots).
     """
     zhat, hx, hm = _observation_jacobians(mean, active, sensor, d, num_landmarks)
-    n = cov.shape[0]
+    index = jnp.arange(num_landmarks) if index is None else index
+    zhat, hx, hm = zhat[index], hx[index], hm[index]
+    m, n = index.shape[0], cov.shape[0]
     rows = cov[:d] if vehicle_rows is None else vehicle_rows
-    map_rows = cov[d:] if vehicle_rows is None else cov[d:].at[:, :d].set(vehicle_rows[:, d:].T)
-    # rows H_i P (L, 2, n), then C_ij = (H_i P)_vehicle Hx_j^T + (H_i P)_landmark j Hm_j^T
-    hp = jnp.einsum("iad,dn->ian", hx, rows) + jnp.einsum("iab,ibn->ian", hm, map_rows.reshape(num_landmarks, 2, n))
-    c = jnp.einsum("iad,jcd->iajc", hp[:, :, :d], hx)
-    c = c + jnp.einsum("iajb,jcb->iajc", hp[:, :, d:].reshape(num_landmarks, 2, num_landmarks, 2), hm)
+    map_rows = cov[d:].reshape(num_landmarks, 2, n)[index]  # (M, 2, n)
+    if vehicle_rows is not None:
+        map_rows = map_rows.at[:, :, :d].set(vehicle_rows[:, d:].reshape(d, num_landmarks, 2)[:, index].transpose(1, 2, 0))
+    # rows H_i P (M, 2, n), then C_ij = (H_i P)_vehicle Hx_j^T + (H_i P)_landmark j Hm_j^T
+    hp = jnp.einsum("iad,dn->ian", hx, rows) + jnp.einsum("iab,ibn->ian", hm, map_rows)
+    hp_map = hp[:, :, d:].reshape(m, 2, num_landmarks, 2)[:, :, index]  # (M, 2, M, 2)
+    c = jnp.einsum("iad,jcd->iajc", hp[:, :, :d], hx) + jnp.einsum("iajb,jcb->iajc", hp_map, hm)
     return zhat, c.transpose(0, 2, 1, 3)
+
+
+def _jcbb_candidates(d2, gate_accept: float, size: int):
+    """The `size` slots (size,) closest to any observation (by D2 (K, L)), and
+    whether more than `size` are individually compatible with some observation."""
+    closest = jnp.min(d2, axis=0, initial=jnp.inf)
+    _, index = jax.lax.top_k(-closest, size)
+    return index, jnp.sum(closest < gate_accept) > size
 
 
 def associate(params, mean, cov, active, obs, sensor, d: int, num_landmarks: int, acfg: AssociationConfig, vehicle_rows=None):
@@ -113,22 +130,24 @@ def associate(params, mean, cov, active, obs, sensor, d: int, num_landmarks: int
     cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given (the
     prediction). Paired -> landmark slot, NEW -> next free slot, rejected or
     no room -> -1. Nearest neighbour needs only each landmark's own
-    innovation covariance (O(L)); JCBB all their cross-covariances.
+    innovation covariance (O(L)); JCBB the cross-covariances of its
+    candidates (`AssociationConfig.jcbb_candidates`). `truncated` is True
+    when JCBB's search was cut short or it had too many candidates.
     """
     r = params.meas_cov
+    zhat, c_diag = innovation_blocks(mean, cov, active, sensor, d, num_landmarks, vehicle_rows)
+    d2 = mahalanobis_sq(obs.z, obs.valid, zhat, c_diag + r, active, sensor.residual)
     if acfg.method == "nn":
-        zhat, c_diag = innovation_blocks(mean, cov, active, sensor, d, num_landmarks, vehicle_rows)
-        s_diag = c_diag + r
-        d2 = mahalanobis_sq(obs.z, obs.valid, zhat, s_diag, active, sensor.residual)
         assoc = nearest_neighbour(d2, obs.valid, acfg.gate_accept, acfg.gate_new)
         truncated = jnp.zeros((), bool)
     else:
-        zhat, c = map_predictions(mean, cov, active, sensor, d, num_landmarks, vehicle_rows)
+        index, too_many = _jcbb_candidates(d2, acfg.gate_accept, min(acfg.jcbb_candidates, num_landmarks))
+        zhat_c, c = map_predictions(mean, cov, active, sensor, d, num_landmarks, vehicle_rows, index)
         res = jcbb(
             obs.z,
             obs.valid,
-            zhat,
-            active,
+            zhat_c,
+            active[index],
             c,
             r,
             residual=sensor.residual,
@@ -137,7 +156,9 @@ def associate(params, mean, cov, active, obs, sensor, d: int, num_landmarks: int
             gate_new=acfg.gate_new,
             max_nodes=acfg.jcbb_max_nodes,
         )
-        assoc, truncated = res.assoc, res.truncated
+        # NEW versus REJECT from the distances to every landmark, not only the candidates
+        assoc = jnp.where(res.assoc >= 0, index[jnp.maximum(res.assoc, 0)], unpaired_labels(d2, obs.valid, acfg.gate_new))
+        truncated = res.truncated | too_many
     return _labels_from_assignment(assoc, active) + (truncated,)
 
 

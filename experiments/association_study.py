@@ -4,7 +4,9 @@ JCBB (Neira and Tardos 2001) on simulated and real data.
 1. `webmap` (Bailey's world, clutter-free, Bailey's gates 4 / 25), R runs:
    position RMSE, pose ANEES, the fraction of observations given the right
    landmark (a first sighting declared new counts as right), the fraction
-   paired with a wrong one, landmarks created, wall time.
+   paired with a wrong one, the fraction of true-landmark detections labelled
+   right and of clutter points paired with a landmark, landmarks created,
+   wall time.
 2. `webmap_clutter` (P_D = 0.9, Poisson clutter of 5 per scan): the same,
    with tentative landmarks (deleted at their first miss until matched twice).
 3. Victoria Park, the whole run, NN and JCBB: trajectory and map over the GPS
@@ -74,6 +76,8 @@ def simulated_study(scenario, runs, *, seed, chunk, out, tentative, progress):
         row = {k: s[k] for k in ("pos_rmse_m", "heading_rmse_deg", "anees_pose", "anees_pose_bounds", "frac_inside_pose", "anis", "overflow_observations")}
         row["association_accuracy"] = s.get("association_accuracy", 1.0)
         row["association_mispaired"] = s.get("association_mispaired", 0.0)
+        row["association_accuracy_detections"] = s.get("association_accuracy_detections", 1.0)
+        row["clutter_paired"] = s.get("clutter_paired", 0.0)
         row["landmarks_created"] = s.get("landmarks_created", s["landmarks_active_final_mean"])
         row["landmarks_final"] = s["landmarks_active_final_mean"]
         row["truncated_scans"] = s.get("association_truncated_scans", 0)
@@ -81,11 +85,12 @@ def simulated_study(scenario, runs, *, seed, chunk, out, tentative, progress):
         table[method] = row
         print(f"  {scenario.name} {method}: done in {wall:.1f} s", flush=True)
     print(f"{scenario.name}: {runs} runs x {scenario.steps} steps (P_D {scenario.detection_prob}, clutter {scenario.clutter_rate}/scan)")
-    print(f"  {'assoc':<6}{'pos RMSE':>10}{'ANEES':>8}{'right':>9}{'mispaired':>11}{'created':>9}{'final':>7}{'time [s]':>10}")
+    print(f"  {'assoc':<6}{'pos RMSE':>10}{'ANEES':>8}{'right':>9}{'mispaired':>11}{'det. right':>12}{'clutter paired':>16}{'created':>9}{'final':>7}{'time [s]':>10}")
     for method, r in table.items():
         print(
             f"  {method:<6}{r['pos_rmse_m']:>10.3f}{r['anees_pose']:>8.2f}{100 * r['association_accuracy']:>8.2f}%"
-            f"{100 * r['association_mispaired']:>10.2f}%{r['landmarks_created']:>9.1f}{r['landmarks_final']:>7.1f}{r['wall_s']:>10.1f}"
+            f"{100 * r['association_mispaired']:>10.2f}%{100 * r['association_accuracy_detections']:>11.2f}%{100 * r['clutter_paired']:>15.2f}%"
+            f"{r['landmarks_created']:>9.1f}{r['landmarks_final']:>7.1f}{r['wall_s']:>10.1f}"
         )
     return table
 

@@ -191,6 +191,7 @@ def _print_summary(s: dict) -> None:
         rows.append(("landmarks created / run", f"{s['landmarks_created']:.1f}"))
     if "association_accuracy" in s:
         rows.append(("association accuracy", f"{100 * s['association_accuracy']:.2f} % ({100 * s['association_mispaired']:.2f} % mispaired)"))
+        rows.append(("detections labelled right", f"{100 * s['association_accuracy_detections']:.2f} % (clutter paired {100 * s['clutter_paired']:.2f} %)"))
     rows += [("ANIS / dof", f"{s['anis']:.3f}"), ("NIS steps inside bounds", f"{100 * s['frac_inside_nis']:.1f} %"), ("wall time [s]", f"{s['wall_s']:.2f}")]
     width = max(len(k) for k, _ in rows)
     for k, v in rows:

@@ -42,6 +42,9 @@ class StudyResult(NamedTuple):
     association_observations, association_mispaired (R,): observations
     labelled right (see `jaxslam.analysis.association`; needs labelled
     truth), in all, and paired with a wrong landmark;
+    association_detections, association_detections_right,
+    association_clutter, association_clutter_paired (R,): observations of
+    true landmarks, of which labelled right, clutter, of which paired;
     landmarks_created (R,); association_truncated (R,) scans whose search
     stopped at its effort bound. With simulated labels: landmarks_seen (R, L
     true) whether each true landmark was observed in the run, true_count_seen
@@ -65,6 +68,10 @@ class StudyResult(NamedTuple):
     association_right: np.ndarray | None = None
     association_observations: np.ndarray | None = None
     association_mispaired: np.ndarray | None = None
+    association_detections: np.ndarray | None = None
+    association_detections_right: np.ndarray | None = None
+    association_clutter: np.ndarray | None = None
+    association_clutter_paired: np.ndarray | None = None
     landmarks_created: np.ndarray | None = None
     association_truncated: np.ndarray | None = None
     landmarks_seen: np.ndarray | None = None
@@ -115,11 +122,9 @@ def _chunk_filter(spec: FilterSpec, initial_cov):
         overflow = getattr(final, "overflow", jnp.zeros((), jnp.int32))
         extra = {}
         if getattr(out, "labels", None) is not None:
-            right, total, mispaired = association_accuracy(obs.label, obs.valid, out.labels, out.created, landmarks.shape[0], means.shape[0])
+            counts = association_accuracy(obs.label, obs.valid, out.labels, out.created, landmarks.shape[0], means.shape[0])
             extra = dict(
-                association_right=jnp.sum(right),
-                association_observations=jnp.sum(total),
-                association_mispaired=jnp.sum(mispaired),
+                {f"association_{name}": jnp.sum(count) for name, count in counts._asdict().items()},
                 landmarks_created=jnp.sum(out.created & obs.valid).astype(jnp.int32),
                 association_truncated=jnp.sum(out.truncated).astype(jnp.int32),
             )
@@ -214,11 +219,15 @@ def _filter_chunk(fn, spec: FilterSpec, data: SimData, filter_key, start: int, n
     return {k: np.asarray(v) for k, v in out.items()}
 
 
+CHUNK_FORMAT = 2
+"""Version of the saved chunks' contents: chunks saved under another are recomputed."""
+
+
 def _prepare_chunk_dir(out_dir: str, fingerprint: dict | None, chunk: int) -> str:
     chunk_dir = os.path.join(out_dir, "chunks")
     os.makedirs(chunk_dir, exist_ok=True)
     manifest = os.path.join(chunk_dir, "manifest.json")
-    want = {"fingerprint": fingerprint, "chunk": chunk}
+    want = {"fingerprint": fingerprint, "chunk": chunk, "format": CHUNK_FORMAT}
     if os.path.exists(manifest):
         with open(manifest) as f:
             have = json.load(f)
@@ -245,6 +254,10 @@ def final_map_gospa(result: StudyResult, c: float = 20.0, p: int = 2, alpha: int
 def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: float, confidence: float = 0.95, gospa: dict | None = None) -> dict:
     """The study's summary.json content (accuracy and consistency need truth).
 
+    With unknown association and labelled truth: `association_accuracy`,
+    `association_mispaired` (fractions of all valid observations),
+    `association_accuracy_detections` (of the observations of true
+    landmarks), `clutter_paired` (of the clutter points).
     With true landmarks: `gospa_final` (mean over runs of the final-map GOSPA,
     settings `gospa` or GOSPA_DEFAULTS), `gospa_parts_final` and, for filters
     that estimate it, `landmark_count_final` {"estimated", "true"} (means over runs).
@@ -260,6 +273,8 @@ def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: f
             total = max(int(result.association_observations.sum()), 1)
             summary["association_accuracy"] = float(result.association_right.sum() / total)
             summary["association_mispaired"] = float(result.association_mispaired.sum() / total)
+            summary["association_accuracy_detections"] = float(result.association_detections_right.sum() / max(int(result.association_detections.sum()), 1))
+            summary["clutter_paired"] = float(result.association_clutter_paired.sum() / max(int(result.association_clutter.sum()), 1))
     if result.truth_pose is not None:
         acc = rmse_overall(result.pose_mean, result.truth_pose)
         cons = consistency_summary(result.nees_pose, result.nis, result.nis_dof, confidence=confidence)

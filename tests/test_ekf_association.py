@@ -93,7 +93,7 @@ def test_clean_data_and_generous_gates_recover_the_true_labels(method):
     assert len(creator) == len(set(creator.values())) == len(np.unique(truth[valid]))  # one slot per true landmark
     mapped = np.array([[creator.get(int(s), -99) for s in row] for row in labels])
     np.testing.assert_array_equal(mapped[valid], truth[valid])
-    right, total, mispaired = association_accuracy(truth, valid, labels, created, len(scenario.landmarks), capacity)
+    right, total, mispaired, *_ = association_accuracy(truth, valid, labels, created, len(scenario.landmarks), capacity)
     assert int(right.sum()) == int(total.sum()) == int(valid.sum()) and int(mispaired.sum()) == 0
 
 
@@ -117,13 +117,18 @@ def test_association_accuracy_counts_first_sightings_mispairings_and_clutter():
     valid = np.ones((3, 3), bool)
     labels = np.array([[0, 1, -1], [0, 0, -1], [0, 1, 2]])
     created = np.array([[True, True, False], [False, False, False], [False, False, True]])
-    right, total, mispaired = association_accuracy(truth, valid, labels, created, 5, 4)
+    counts = association_accuracy(truth, valid, labels, created, 5, 4)
+    right, total, mispaired = counts.right, counts.observations, counts.mispaired
     # step 0: new 4 right, clutter made a landmark wrong, 2 ignored wrong;
     # step 1: 4 right, 2 paired with 4's slot wrong, clutter ignored right;
     # step 2: 4 right, 2 paired with the clutter slot wrong, clutter as new wrong
     np.testing.assert_array_equal(right, [1, 2, 1])
     np.testing.assert_array_equal(total, [3, 3, 3])
     np.testing.assert_array_equal(mispaired, [0, 1, 1])
+    np.testing.assert_array_equal(counts.detections, [2, 2, 2])
+    np.testing.assert_array_equal(counts.detections_right, [1, 1, 1])
+    np.testing.assert_array_equal(counts.clutter, [1, 1, 1])
+    np.testing.assert_array_equal(counts.clutter_paired, [0, 0, 0])  # step 2's clutter made a landmark: not a pairing
 
 
 def test_landmarks_not_reobserved_are_deleted_and_their_slots_freed():
@@ -156,6 +161,7 @@ def test_summary_reports_association_accuracy_and_created_landmarks():
     result = mc.run_monte_carlo(spec, mc.scenario_source(scenario, jax.random.PRNGKey(0)), 2, initial_cov=scenario.initial_cov, progress=False, num_landmarks=40)
     s = mc.summarize(result, filter_name="fej", scenario="bench", wall_s=0.0)
     assert 0.8 < s["association_accuracy"] <= 1.0 and s["association_mispaired"] < 0.05
+    assert s["association_accuracy_detections"] == s["association_accuracy"] and s["clutter_paired"] == 0.0  # no clutter in bench
     assert s["landmarks_created"] >= 1 and s["association_truncated_scans"] == 0
     assert "anees_map_final" not in s  # slots are not the true landmarks' indices
 

@@ -1,6 +1,6 @@
 """Analysis of filter runs: consistency tests (NEES, NIS) and accuracy metrics."""
 
-from jaxslam.analysis.association import association_accuracy
+from jaxslam.analysis.association import AssociationCounts, association_accuracy
 from jaxslam.analysis.consistency import (
     Chi2Test,
     average_over_runs,
@@ -27,6 +27,7 @@ from jaxslam.analysis.metrics import (
 )
 
 __all__ = [
+    "AssociationCounts",
     "association_accuracy",
     "Chi2Test",
     "average_over_runs",

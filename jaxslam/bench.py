@@ -20,9 +20,8 @@ cluttered `bench`: detection probability 0.95 and Poisson clutter of mean 2
 points per scan, uniform over the field of view. The scenario keeps the K = 8
 nearest detections per scan and gives clutter only the slots the detections
 leave free, so a scan holds at most 8 measurements. Both ignore the labels
-(no known association). The reference of RB-PHD-SLAM is
-`jaxslam.baselines.numpy_rbphd`; MH-FastSLAM has none, and its
-"numpy_us_per_step_run" and "speedup_vs_numpy" are None.
+(no known association). Their references are
+`jaxslam.baselines.numpy_rbphd` and `jaxslam.baselines.numpy_mhfastslam`.
 """
 
 from __future__ import annotations
@@ -38,7 +37,7 @@ import time
 import jax
 import numpy as np
 
-from jaxslam.baselines import numpy_ekf, numpy_fastslam, numpy_rbphd
+from jaxslam.baselines import numpy_ekf, numpy_fastslam, numpy_mhfastslam, numpy_rbphd
 from jaxslam.batching import map_runs
 from jaxslam.filters import ekf, fastslam, mh_fastslam, rbphd
 from jaxslam.sim import SimData, get_scenario, simulate
@@ -358,18 +357,19 @@ def bench_rbphd(particles: int, runs: int, steps: int, landmarks: int = 20, dtyp
     }
 
 
-def bench_mhfastslam(particles: int, runs: int, steps: int, landmarks: int = 20, dtype: str = "f64", chunk: int | None = None, seed: int = 0, max_hypotheses: int | None = None) -> dict:
+def bench_mhfastslam(particles: int, runs: int, steps: int, landmarks: int = 20, dtype: str = "f64", chunk: int | None = None, seed: int = 0, max_hypotheses: int | None = None, numpy_runs: int | None = None) -> dict:
     """Time MH-FastSLAM (N = `particles`) on R runs of T steps of the cluttered `bench` with L landmarks (`cluttered_bench`).
 
     The filter knows the scenario's P_D and clutter rate; map capacity 2 L
     per particle, M = `max_hypotheses` (default 10 N) hypotheses per scan,
-    the other options `MHFastSLAMConfig`'s defaults. There is no NumPy
-    reference: "numpy_us_per_step_run" and "speedup_vs_numpy" are None.
-    Otherwise as `bench_fastslam`; returns a dict with the keys of
-    `FASTSLAM_BENCH_KEYS`.
+    the other options `MHFastSLAMConfig`'s defaults. The reference is
+    `jaxslam.baselines.numpy_mhfastslam` (noise from NumPy); otherwise as
+    `bench_fastslam` (numpy_runs defaults to min(runs, 2)). Returns a dict
+    with the keys of `FASTSLAM_BENCH_KEYS`.
     """
     particles, runs, steps, landmarks, chunk = _check_particle_bench(particles, runs, steps, landmarks, dtype, chunk, "bench_mhfastslam")
     max_hypotheses = HYPOTHESES_PER_PARTICLE * particles if max_hypotheses is None else _check_positive("max_hypotheses", max_hypotheses)
+    numpy_runs = _check_numpy_runs(numpy_runs, runs, 2)
     scenario = cluttered_bench(steps, landmarks)
     config = mh_fastslam.MHFastSLAMConfig(
         scenario.motion, scenario.sensor, 2 * landmarks, float(scenario.dt), num_particles=particles, max_hypotheses=max_hypotheses,
@@ -378,8 +378,20 @@ def bench_mhfastslam(particles: int, runs: int, steps: int, landmarks: int = 20,
     params = mh_fastslam.make_params(scenario.control_cov, scenario.meas_cov, config)
     data = _simulate_in_chunks(scenario, runs, jax.random.key(seed))
     compile_s, wall_s = _time_particle_filter(mh_fastslam.run, config, params, scenario, data, dtype, chunk, seed)
+
+    with single_threaded_blas():
+        t0 = time.perf_counter()
+        numpy_mhfastslam.filter_runs(
+            data.controls[:numpy_runs], data.z[:numpy_runs], data.valid[:numpy_runs], data.initial_pose[:numpy_runs],
+            scenario.initial_cov, scenario.control_cov, scenario.meas_cov, num_particles=particles, seed=seed,
+            motion=scenario.motion, sensor=scenario.sensor, num_landmarks=config.num_landmarks, dt=scenario.dt, max_hypotheses=max_hypotheses,
+            gate_confidence=config.gate_confidence, detection_prob=scenario.detection_prob, clutter_rate=scenario.clutter_rate,
+            max_misses=config.max_misses, min_seen=config.min_seen,
+        )  # fmt: skip
+        numpy_s = time.perf_counter() - t0
+
     return {
-        **_result(compile_s, wall_s, None, runs, None, steps, landmarks, dtype),
+        **_result(compile_s, wall_s, numpy_s, runs, numpy_runs, steps, landmarks, dtype),
         "filter": "mhfastslam",
         "particles": particles,
     }
@@ -394,7 +406,7 @@ def add_bench_arguments(parser) -> None:
     parser.add_argument("--particles", type=int, default=100, help="particles N of the particle filters (default 100)")
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="f64", help="precision of the filter (default f64)")
     parser.add_argument("--chunk", type=int, default=None, help=f"runs vmapped together (default {DEFAULT_CHUNK})")
-    parser.add_argument("--numpy-runs", type=int, default=None, help="runs given to the NumPy reference (default min(R, 10); particle filters: min(R, 2); mhfastslam has none)")
+    parser.add_argument("--numpy-runs", type=int, default=None, help="runs given to the NumPy reference (default min(R, 10); particle filters: min(R, 2))")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
 
@@ -404,9 +416,7 @@ def run_bench_command(args) -> dict:
     options = dict(landmarks=args.landmarks, dtype=args.dtype, chunk=args.chunk)
     particles = getattr(args, "particles", 100)
     if args.filter == "mhfastslam":
-        if args.numpy_runs is not None:
-            raise ValueError("mhfastslam has no NumPy reference; drop --numpy-runs")
-        result = bench_mhfastslam(particles, args.runs, args.steps, **options)
+        result = bench_mhfastslam(particles, args.runs, args.steps, numpy_runs=args.numpy_runs, **options)
     elif args.filter == "rbphd":
         result = bench_rbphd(particles, args.runs, args.steps, numpy_runs=args.numpy_runs, **options)
     elif args.filter in FASTSLAM_VERSIONS:

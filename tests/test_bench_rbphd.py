@@ -132,18 +132,12 @@ def bench_parser():
 
 
 @pytest.mark.slow  # compiles MH-FastSLAM (about 15 s)
-def test_bench_mhfastslam_has_no_reference(capsys):
-    result = run_bench_command(bench_parser().parse_args(["mhfastslam", "--particles", "2", "--runs", "2", "--steps", "6", "--landmarks", "4", "--json"]))
+def test_bench_mhfastslam_times_its_numpy_reference(capsys):
+    result = run_bench_command(bench_parser().parse_args(["mhfastslam", "--particles", "2", "--runs", "2", "--steps", "6", "--landmarks", "4", "--numpy-runs", "1", "--json"]))
     printed = json.loads(capsys.readouterr().out)
     assert tuple(result) == tuple(printed) == FASTSLAM_BENCH_KEYS
     assert (printed["filter"], printed["particles"], printed["runs"], printed["steps"], printed["landmarks"]) == ("mhfastslam", 2, 2, 6, 4)
-    assert printed["numpy_us_per_step_run"] is None and printed["speedup_vs_numpy"] is None and printed["us_per_step_run"] > 0
-    assert "none" in format_table(result)
-
-
-def test_bench_mhfastslam_rejects_numpy_runs():
-    with pytest.raises(ValueError, match="no NumPy reference"):
-        run_bench_command(bench_parser().parse_args(["mhfastslam", "--runs", "2", "--steps", "6", "--numpy-runs", "1"]))
+    assert printed["numpy_us_per_step_run"] > 0 and printed["speedup_vs_numpy"] > 0 and printed["us_per_step_run"] > 0
 
 
 @pytest.mark.parametrize("bad", [dict(particles=0), dict(runs=0), dict(steps=-1), dict(dtype="f16"), dict(numpy_runs=5), dict(landmarks=1), dict(chunk=0)])

@@ -1,0 +1,255 @@
+"""RB-PHD-SLAM on the published PHD-SLAM 3.0 benchmark `phdslam3`
+(Kaltiokallio et al., IEEE T-RO 40, 2024: 160 landmarks, 3999 steps of 1 s,
+P_D 0.95, Poisson clutter of 5 per scan, 150 m and +-90 deg field of view).
+
+R Monte-Carlo runs (new control noise, detections and clutter per run; one
+key for every N) of "rbphd" with N = 1, 10, 100 trajectory particles.
+Settings: mixture capacity 200 components (the PHD keeps every mapped
+landmark, also those out of view, so the capacity must hold the whole map
+of 160 plus the light birth and clutter components, which are pruned within
+about three scans: at most 14 landmarks and 38 measurements are in view at
+once; a heavy component dropped by the cap is counted as overflow and
+printed), birth weight 0.01 per measurement of the previous scan, the
+published P_D 0.95 and clutter rate 5, prune 1e-5, merge at squared
+Mahalanobis distance 4, the empty-map particle weight, systematic resampling
+below ESS 0.75 N, the MAP particle's PHD as the map; --weighting
+single_feature takes the one-feature map's particle weight instead. The runs
+of a chunk are filtered one after the other (`jax.custom_batching.
+sequential_vmap`): a vmapped batch would run every mixture reduction's while
+loop as long as its longest member. RB-PHD-SLAM samples the
+trajectory from the motion model (as FastSLAM 1.0); PHD-SLAM 3.0 draws it
+from an importance density built from the measurements.
+
+Metrics as published: position RMSE [m] and heading RMSE [deg] over all runs
+and steps, GOSPA of the final map (c = 20 m, p = 2, alpha = 2, against the
+true landmarks observed in the run); milliseconds per step of one run (jitted,
+timed on a call after the first so compilation is excluded, on the first
+--timing-steps steps) and the Monte-Carlo throughput (wall time per run and
+step, runs vmapped in chunks). Odometry alone (the noisy controls
+integrated) is given as a reference.
+
+Writes into --out: phdslam3_benchmark.json (every number), trajectory_N<N>.png
+(trajectory and map of run 0 for the largest N), rmse.png (position RMSE
+over time for every N and odometry). Finished chunks of runs are kept under
+--out/runs/<weighting>_N<N>: an interrupted benchmark run again with the same options resumes.
+
+    python experiments/phdslam3_benchmark.py --quick --out results/phdslam3
+    python experiments/phdslam3_benchmark.py --out results/phdslam3
+    python experiments/phdslam3_benchmark.py --runs-for 100=20 --out results/phdslam3
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from jaxslam import mc, plotting
+from jaxslam.analysis import rmse_over_time, rmse_overall
+from jaxslam.filters.registry import make_filter
+from jaxslam.sim.cluttered import phdslam3
+from jaxslam.sim.scenarios import integrate
+from jaxslam.sim.simulate import simulate
+from jaxslam.types import Gaussian
+
+PUBLISHED = {
+    1: {"pos_rmse_m": 3.45, "heading_rmse_deg": 0.42, "gospa_final": 46.84},
+    10: {"pos_rmse_m": 2.66, "heading_rmse_deg": 0.34, "gospa_final": 38.27},
+    100: {"pos_rmse_m": 2.18, "heading_rmse_deg": 0.29, "gospa_final": 32.12},
+}
+"""PHD-SLAM 3.0 on this set, 100 runs (Kaltiokallio et al. 2024; jaxslam/data/phdslam3_README.md)."""
+
+SETTINGS = {"capacity": 200, "birth_weight": 0.01, "prune_threshold": 1e-5, "merge_threshold": 4.0}
+
+
+def build(scenario, particles: int, weighting: str):
+    """The rbphd spec with N = `particles`, the particle weight `weighting` and the benchmark's settings."""
+    spec = make_filter(
+        "rbphd",
+        scenario.motion,
+        scenario.sensor,
+        len(scenario.landmarks),
+        scenario.dt,
+        scenario.control_cov,
+        scenario.meas_cov,
+        particles=particles,
+        detection_prob=scenario.detection_prob,
+        clutter_rate=scenario.clutter_rate,
+        weighting=weighting,
+        **SETTINGS,
+    )
+    return dataclasses.replace(spec, run=jax.custom_batching.sequential_vmap(spec.run))
+
+
+def parse_runs_for(text: str) -> dict[int, int]:
+    """"100=20,10=50" -> {100: 20, 10: 50} (runs for particular particle counts)."""
+    out = {}
+    for item in filter(None, text.split(",")):
+        n, _, r = item.partition("=")
+        if not (n.strip().isdigit() and r.strip().isdigit() and int(r) > 0):
+            raise SystemExit(f"--runs-for takes N=R pairs with positive integers, got {item!r}")
+        out[int(n)] = int(r)
+    return out
+
+
+def time_per_step(scenario, particles: int, weighting: str, steps: int, seed: int) -> float:
+    """Milliseconds per step of one run on the first `steps` steps (compiled ahead of the timed call)."""
+    short = scenario.truncated(steps)
+    spec = build(short, particles, weighting)
+    data = simulate(short, 1, jax.random.PRNGKey(seed + 1))
+    p0 = jnp.asarray(short.initial_cov)
+    fn = jax.jit(lambda params, x0, u, obs, key: spec.run(params, Gaussian(x0, p0), u, obs, key))
+    args = (spec.params, jnp.asarray(data.initial_pose[0]), jnp.asarray(data.controls[0]), jax.tree.map(lambda a: jnp.asarray(a[0]), data.observations), jax.random.PRNGKey(0))
+    fn = fn.lower(*args).compile()
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    return 1e3 * (time.perf_counter() - t0) / steps
+
+
+def odometry_runs(scenario, runs: int, key) -> np.ndarray:
+    """(R, T, 3) poses of the noisy controls integrated (no measurements)."""
+    data = simulate(scenario, runs, key)
+    return np.stack([integrate(scenario.motion, data.initial_pose[i], data.controls[i], scenario.dt) for i in range(runs)])
+
+
+def plot_rmse(path, t, curves: dict):
+    """Position RMSE over time [m], one curve per label."""
+    fig = Figure(figsize=(7.0, 4.0))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    for i, (label, y) in enumerate(curves.items()):
+        ax.plot(t, y, f"C{i}-", lw=1.0, label=label)
+    ax.set_yscale("log")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("position RMSE [m]")
+    ax.legend(loc="best", fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, format="png")
+    return path
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--particles", default="1,10,100", help="comma-separated particle counts N")
+    p.add_argument("--runs", type=int, default=None, help="Monte-Carlo runs per N (default 100, quick 3)")
+    p.add_argument("--runs-for", default="", help="runs for particular N, e.g. 100=20 (quick: 100=2)")
+    p.add_argument("--weighting", default="empty_map", choices=["empty_map", "single_feature"], help="RB-PHD-SLAM particle weight (the tutorial's empty map by default)")
+    p.add_argument("--steps", type=int, default=None, help="steps per run (default: all 3999; quick 300)")
+    p.add_argument("--timing-steps", type=int, default=None, help="steps of the timed run (default 200, quick 50)")
+    p.add_argument("--chunk-particles", type=int, default=200, help="runs per stored chunk: this many particle-runs (at least one run)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quick", action="store_true", help="small benchmark (minutes)")
+    p.add_argument("--out", default="results/phdslam3")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+
+    counts = [int(n) for n in args.particles.split(",") if n]
+    if not counts or min(counts) < 1:
+        raise SystemExit(f"--particles needs positive integers, got {args.particles!r}")
+    runs_default = args.runs or (3 if args.quick else 100)
+    runs_for = {**({100: 2} if args.quick else {}), **parse_runs_for(args.runs_for)}
+    steps = args.steps or (300 if args.quick else None)
+    timing_steps = args.timing_steps or (50 if args.quick else 200)
+    scenario = phdslam3(steps=steps)
+    os.makedirs(args.out, exist_ok=True)
+    key = jax.random.PRNGKey(args.seed)
+
+    table, results = {}, {}
+    for n in counts:
+        runs = runs_for.get(n, runs_default)
+        spec = build(scenario, n, args.weighting)
+        fingerprint = {"scenario": scenario.name, "steps": scenario.steps, "seed": args.seed, "particles": n, "weighting": args.weighting, "settings": SETTINGS}
+        t0 = time.perf_counter()
+        result = mc.run_monte_carlo(
+            spec,
+            mc.scenario_source(scenario, key),
+            runs,
+            initial_cov=scenario.initial_cov,
+            chunk=max(1, args.chunk_particles // n),
+            out_dir=os.path.join(args.out, "runs", f"{args.weighting}_N{n}"),
+            fingerprint=fingerprint,
+            progress=not args.no_progress,
+            num_landmarks=SETTINGS["capacity"],
+        )
+        wall = time.perf_counter() - t0
+        s = mc.summarize(result, filter_name="rbphd", scenario=scenario.name, wall_s=wall)
+        ms = time_per_step(scenario, n, args.weighting, min(timing_steps, scenario.steps), args.seed)
+        table[n] = {
+            "particles": n,
+            "runs": runs,
+            **{k: s[k] for k in ("pos_rmse_m", "heading_rmse_deg", "gospa_final", "gospa_parts_final", "landmark_count_final", "overflow_observations")},
+            "ms_per_step": ms,
+            "mc_ms_per_run_step": 1e3 * wall / (runs * scenario.steps),
+            "wall_s": wall,
+            "published": PUBLISHED.get(n),
+        }
+        results[n] = result
+        print(f"  N = {n}: {runs} runs in {wall:.1f} s", flush=True)
+
+    odometry = odometry_runs(scenario, max(r["runs"] for r in table.values()), key)
+    truth = results[counts[0]].truth_pose
+    odo = rmse_overall(odometry, np.broadcast_to(truth[:1], odometry.shape))
+    reference = {"pos_rmse_m": float(odo["pos_rmse_m"]), "heading_rmse_deg": float(odo["heading_rmse_deg"]), "runs": int(odometry.shape[0])}
+
+    print(f"{scenario.name}: {scenario.steps} steps, P_D {scenario.detection_prob}, clutter {scenario.clutter_rate}/scan; GOSPA c = 20 m, p = 2, alpha = 2 (final map)")
+    print(f"  {'N':>4}{'runs':>6}{'pos RMSE [m]':>14}{'head [deg]':>12}{'GOSPA [m]':>11}{'count':>7}{'true':>6}{'overflow':>9}{'ms/step':>9}{'MC ms':>8}   PHD-SLAM 3.0: pos, head, GOSPA")
+    for n, r in table.items():
+        pub = r["published"]
+        published = f"{pub['pos_rmse_m']:.2f} m, {pub['heading_rmse_deg']:.2f} deg, {pub['gospa_final']:.2f} m" if pub else "-"
+        c = r["landmark_count_final"]
+        print(
+            f"  {n:>4}{r['runs']:>6}{r['pos_rmse_m']:>14.2f}{r['heading_rmse_deg']:>12.3f}{r['gospa_final']:>11.2f}{c['estimated']:>7.1f}{c['true']:>6.1f}"
+            f"{r['overflow_observations']:>9d}{r['ms_per_step']:>9.1f}{r['mc_ms_per_run_step']:>8.1f}   {published}"
+        )
+    print(f"  odometry only ({reference['runs']} runs): {reference['pos_rmse_m']:.2f} m, {reference['heading_rmse_deg']:.3f} deg")
+
+    largest = max(counts)
+    res = results[largest]
+    t = scenario.dt * np.arange(1, scenario.steps + 1)
+    curves = {f"RB-PHD-SLAM N = {n}": np.asarray(rmse_over_time(results[n].pose_mean, results[n].truth_pose)["pos_rmse"]) for n in counts}
+    curves["odometry only"] = np.asarray(rmse_over_time(odometry, np.broadcast_to(truth[:1], odometry.shape))["pos_rmse"])
+    figures = [
+        plotting.plot_trajectory_map(
+            os.path.join(args.out, f"trajectory_N{largest}.png"),
+            res.truth_pose[0],
+            res.pose_mean[0],
+            res.landmarks[0],
+            res.map_means[0],
+            res.map_covs[0],
+            res.map_active[0],
+            title=f"phdslam3, RB-PHD-SLAM N = {largest}: run 0",
+            figsize=(8.0, 8.0),
+        ),
+        plot_rmse(os.path.join(args.out, "rmse.png"), t, curves),
+    ]
+    out = {
+        "scenario": scenario.name,
+        "steps": scenario.steps,
+        "detection_prob": scenario.detection_prob,
+        "clutter_rate": scenario.clutter_rate,
+        "noise": scenario.noise(),
+        "settings": {**SETTINGS, "weighting": args.weighting},
+        "gospa_settings": mc.GOSPA_DEFAULTS,
+        "timing_steps": min(timing_steps, scenario.steps),
+        "table": {str(n): r for n, r in table.items()},
+        "odometry_only": reference,
+        "figures": figures,
+    }
+    path = os.path.join(args.out, "phdslam3_benchmark.json")
+    with open(path, "w") as f:
+        json.dump(out, f, indent=2)
+    print(f"wrote {path} and {len(figures)} figures")
+    return out
+
+
+if __name__ == "__main__":
+    main()

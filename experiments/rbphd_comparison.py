@@ -1,0 +1,476 @@
+"""RB-PHD-SLAM against vector-based SLAM in clutter: the comparison of the
+RFS-SLAM tutorial (Adams, Vo, Mahler and Mullane, "SLAM gets a PHD", Secs.
+VIII-IX) on the simulated car park `clutter_carpark`.
+
+Four filters see the same simulated runs (one key): RB-PHD-SLAM, FastSLAM
+1.0 with per-particle maximum-likelihood association, MH-FastSLAM and
+JCBB-EKF-SLAM. Settings (M the scenario's 53 landmarks):
+- rbphd: 50 particles, mixture capacity 2 M = 106 components (the PHD keeps
+  every mapped landmark, also those out of view where P_D = 0, so the
+  capacity must exceed the whole map, not only the 27 landmarks visible at
+  once; the spare slots hold the light birth and clutter components, which
+  are pruned within a few scans; a heavy component dropped by the cap is
+  counted as overflow and printed), birth weight 0.01 per measurement of the
+  previous scan, P_D and the clutter rate of the scenario (the filter needs
+  a clutter intensity > 0: at a clutter-free scenario it assumes 0.5 points
+  per scan), prune 1e-5, merge at squared Mahalanobis distance 4, the
+  empty-map particle weight (--rbphd-weighting single_feature: the one-feature
+  map's), systematic resampling below ESS 0.75 N; the MAP
+  particle's PHD is the map, round(mass) landmarks at its heaviest components;
+- fastslam1: 50 particles, association "ml" (new landmark beyond squared
+  Mahalanobis distance 25; a landmark with 3 misses and fewer than 3
+  sightings is deleted), 3 M = 159 landmark slots per particle;
+- mhfastslam: 50 particles, at most 2000 hypotheses per scan (the
+  tutorial's limit), 99 % gate, P_D and clutter rate of the scenario, 3 M slots;
+- ekf: JCBB (99 % joint compatibility, pairing gate 9.21, new landmark beyond
+  25) with tentative landmarks confirmed after 2 matches, 3 M slots.
+
+Per filter: position and heading RMSE over all runs and steps, the final-map
+GOSPA (c = 20 m, p = 2, alpha = 2, against the true landmarks observed in the
+run) and its parts, the estimated against the true landmark count; the
+landmark count at every step (the count of the map the filter would report:
+the MAP particle's active landmarks, the EKF's active slots, RB-PHD's
+round(mass)). The map over time comes from the same pass that gives the
+final map: every filter's own `init` and `step` are scanned over the run and
+the map is kept every `--every` steps (10 scans by default) and at the last
+step (the per-step outputs equal those of the filter's `run`); GOSPA at a
+checkpoint is taken against the landmarks observed until then. Odometry
+alone (the noisy controls integrated) is given as a reference. Computation
+time per step against the clutter rate (0, 5, 10, 20 per scan): a short
+scenario, each filter jitted on one run, compiled ahead of the timed calls
+(a scan every 4 steps: RB-PHD-SLAM skips the map at the other steps, the
+vector-based filters run their fixed-shape update at every step).
+`--runs-for` gives a filter fewer runs (the first ones of the study):
+MH-FastSLAM with 2000 hypotheses costs seconds per step on a CPU.
+
+Writes into --out: rbphd_comparison.json (every number), final_maps.png
+(truth, trajectory and map of run 0, one panel per filter), gospa.png (GOSPA
+over time), landmark_count.png (estimated and true count over time),
+timing.png (milliseconds per step against the clutter rate). Finished chunks
+of runs are kept under --out/runs: an interrupted study run again with the
+same options resumes.
+
+    python experiments/rbphd_comparison.py --quick --out results/rbphd_comparison
+    python experiments/rbphd_comparison.py --out results/rbphd_comparison
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from jaxslam import mc
+from jaxslam.analysis import gospa_batch, rmse_overall
+from jaxslam.filters import ekf, fastslam, mh_fastslam, rbphd
+from jaxslam.filters.ekf_association import AssociationConfig
+from jaxslam.filters.registry import FilterSpec, make_filter
+from jaxslam.sim.cluttered import clutter_carpark
+from jaxslam.sim.scenarios import integrate
+from jaxslam.sim.simulate import simulate
+from jaxslam.types import Gaussian
+
+FILTERS = ("rbphd", "fastslam1", "mhfastslam", "ekf")
+LABELS = {"rbphd": "RB-PHD-SLAM", "fastslam1": "FastSLAM 1.0 (ML)", "mhfastslam": "MH-FastSLAM", "ekf": "JCBB-EKF-SLAM"}
+GOSPA = mc.GOSPA_DEFAULTS
+MIN_FILTER_CLUTTER = 0.5
+"""Clutter rate [points per scan] RB-PHD-SLAM assumes at a clutter-free scenario."""
+
+
+def filter_settings(name: str, scenario, particles: int, hypotheses: int, weighting: str = "empty_map") -> tuple[int, dict]:
+    """(map capacity, make_filter options) of filter `name` on `scenario` (`weighting`: RB-PHD-SLAM's particle weight)."""
+    m = len(scenario.landmarks)
+    if name == "rbphd":
+        options = dict(
+            particles=particles,
+            capacity=2 * m,
+            detection_prob=scenario.detection_prob,
+            clutter_rate=max(scenario.clutter_rate, MIN_FILTER_CLUTTER),
+            birth_weight=0.01,
+            prune_threshold=1e-5,
+            merge_threshold=4.0,
+            weighting=weighting,
+        )
+        return m, options
+    if name == "fastslam1":
+        return 3 * m, dict(particles=particles, association="ml")
+    if name == "mhfastslam":
+        return 3 * m, dict(particles=particles, max_hypotheses=hypotheses, detection_prob=scenario.detection_prob, clutter_rate=scenario.clutter_rate)
+    if name == "ekf":
+        return 3 * m, dict(association=AssociationConfig(method="jcbb", confirm_after=2))
+    raise ValueError(f"unknown filter {name!r}; known: {', '.join(FILTERS)}")
+
+
+def build(name: str, scenario, particles: int, hypotheses: int, weighting: str = "empty_map") -> tuple[FilterSpec, dict]:
+    """The filter's spec and a JSON-able description of its settings."""
+    capacity, options = filter_settings(name, scenario, particles, hypotheses, weighting)
+    spec = make_filter(name, scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, **options)
+    slots = spec.config.capacity if name == "rbphd" else capacity
+    return spec, {"map_slots": slots, **{k: (str(v) if isinstance(v, AssociationConfig) else v) for k, v in options.items()}}
+
+
+class StepOutput(NamedTuple):
+    """Per-step outputs the Monte-Carlo runner reads: the filter's pose_mean
+    (D,), pose_cov (D, D), nis (), nis_dof (), log_likelihood (); landmark_count
+    () int32 landmarks of the map the filter reports; with unknown EKF
+    association labels (K,), created (K,), truncated () (None otherwise)."""
+
+    pose_mean: jax.Array
+    pose_cov: jax.Array
+    nis: jax.Array
+    nis_dof: jax.Array
+    log_likelihood: jax.Array
+    landmark_count: jax.Array
+    labels: jax.Array | None = None
+    created: jax.Array | None = None
+    truncated: jax.Array | None = None
+
+
+class CheckpointedState(NamedTuple):
+    """The filter's final state and its maps at the S checkpoints: means (S, C, 2), active (S, C)."""
+
+    state: object
+    means: jax.Array
+    active: jax.Array
+
+    @property
+    def overflow(self):
+        return self.state.overflow
+
+
+def _init_and_step(spec: FilterSpec):
+    """init(params, prior, key, slots) and step(params, state, control, obs, key) of the spec's filter."""
+    cfg = spec.config
+    if isinstance(cfg, ekf.EKFConfig):
+        return (lambda params, prior, key, slots: ekf.init(params, prior, cfg)), (lambda params, state, u, obs, key: ekf.step(params, state, u, obs, config=cfg))
+    if isinstance(cfg, rbphd.RBPHDConfig):
+        return (lambda params, prior, key, slots: rbphd.init(params, prior, cfg, key, slots)), functools.partial(rbphd.step, config=cfg)
+    if isinstance(cfg, mh_fastslam.MHFastSLAMConfig):
+        return (lambda params, prior, key, slots: mh_fastslam.init(params, prior, cfg, key)), functools.partial(mh_fastslam.step, config=cfg)
+    if isinstance(cfg, fastslam.FastSLAMConfig):
+        return (lambda params, prior, key, slots: fastslam.init(params, prior, cfg, key)), functools.partial(fastslam.step, config=cfg)
+    raise ValueError(f"no checkpointed run for filter {spec.name!r}")
+
+
+def checkpoint_steps(steps: int, every: int) -> np.ndarray:
+    """(S,) step indices every-1, 2 every-1, ... and steps-1 after which the map is kept."""
+    if every < 1:
+        raise ValueError(f"every must be a positive number of steps, got {every}")
+    return np.unique(np.append(np.arange(every - 1, steps, every), steps - 1))
+
+
+def checkpointed(spec: FilterSpec, at: np.ndarray, steps: int) -> FilterSpec:
+    """The spec run step by step, keeping its map after the steps `at` (S,) (the last is steps-1).
+
+    Batched over runs (the Monte-Carlo runner vmaps it) it filters the runs
+    one after the other (`jax.custom_batching.sequential_vmap`): on the CPU a
+    vmapped filter pays for both branches of every `lax.cond` (RB-PHD-SLAM's
+    steps without a scan) and for the longest of every batched while loop
+    (mixture reduction, JCBB), while the filters are vectorised over
+    particles and landmarks already. Its run gives `StepOutput`s and a
+    `CheckpointedState`; its final map stacks the S maps, (S C, 2) means,
+    (S C, 2, 2) covs (zero but for the final map, the last C rows), (S C,)
+    active: `split_checkpoints` takes them apart. The random keys are split
+    as in the filters' `run`, so the outputs are those of `spec.run`.
+    """
+    slot_of_step = np.full(steps, at.size, np.int32)
+    slot_of_step[at] = np.arange(at.size)
+    init, step = _init_and_step(spec)
+
+    def run(params, prior, controls, observations, key):
+        k_init, k_steps = jax.random.split(key)
+        state = init(params, prior, k_init, observations.z.shape[1])
+        means, _, active, _ = spec.final_map(state)
+        maps = (jnp.zeros((at.size,) + means.shape, means.dtype), jnp.zeros((at.size,) + active.shape, bool))
+
+        def body(carry, inputs):
+            state, (kept_means, kept_active) = carry
+            u, obs, k, slot = inputs
+            state, out = step(params, state, u, obs, k)
+            means, _, active, _ = spec.final_map(state)
+            kept = (kept_means.at[slot].set(means, mode="drop"), kept_active.at[slot].set(active, mode="drop"))
+            extra = (out.labels, out.created, out.truncated) if getattr(out, "labels", None) is not None else ()
+            summary = StepOutput(out.pose_mean, out.pose_cov, out.nis, out.nis_dof, out.log_likelihood, jnp.sum(active).astype(jnp.int32), *extra)
+            return (state, kept), summary
+
+        inputs = (controls, observations, jax.random.split(k_steps, controls.shape[0]), jnp.asarray(slot_of_step))
+        (state, (kept_means, kept_active)), outputs = jax.lax.scan(body, (state, maps), inputs)
+        return CheckpointedState(state, kept_means, kept_active), outputs
+
+    run = jax.custom_batching.sequential_vmap(run)
+
+    def final_map(final: CheckpointedState):
+        _, covs, _, _ = spec.final_map(final.state)
+        s, c = final.active.shape
+        stacked_covs = jnp.concatenate([jnp.zeros(((s - 1) * c, 2, 2), covs.dtype), covs])
+        return final.means.reshape(s * c, 2), stacked_covs, final.active.reshape(s * c), None
+
+    return FilterSpec(spec.name, spec.config, spec.params, run, final_map)
+
+
+def split_checkpoints(result: mc.StudyResult, checkpoints: int) -> tuple[mc.StudyResult, np.ndarray, np.ndarray]:
+    """(result with the final map only, means (R, S, C, 2), active (R, S, C)) of a checkpointed study."""
+    r = result.map_means.shape[0]
+    means = result.map_means.reshape(r, checkpoints, -1, 2)
+    active = result.map_active.reshape(r, checkpoints, -1)
+    c = means.shape[2]
+    final = result._replace(map_means=means[:, -1], map_covs=result.map_covs[:, -c:], map_active=active[:, -1])
+    return final, means, active
+
+
+def filtering_time(store: str, fingerprint: dict, seconds: float) -> float:
+    """Seconds spent filtering a chunk store, summed over the completed calls that
+    filled it (kept in store/wall.json with the study's fingerprint; a call that
+    only reads finished chunks adds its few seconds)."""
+    path = os.path.join(store, "wall.json")
+    total = seconds
+    if os.path.exists(path):
+        with open(path) as f:
+            kept = json.load(f)
+        if kept["fingerprint"] == json.loads(json.dumps(fingerprint)):
+            total += kept["seconds"]
+    with open(path, "w") as f:
+        json.dump({"fingerprint": fingerprint, "seconds": total}, f)
+    return total
+
+
+def reference_runs(scenario, runs: int, key, at: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray]:
+    """From the simulated runs: seen (R, S, M) whether each true landmark was observed by
+    checkpoint step at[s], and the odometry-only poses (R, T, 3) (noisy controls integrated)."""
+    seen, odometry = [], []
+    m = len(scenario.landmarks)
+    for start in range(0, runs, chunk):
+        data = simulate(scenario, min(chunk, runs - start), key, first_run=start)
+        hit = np.zeros(data.label.shape[:2] + (m + 1,), bool)
+        label = np.where(data.valid & (data.label >= 0), data.label, m)
+        np.put_along_axis(hit, label, True, axis=2)
+        seen.append(np.maximum.accumulate(hit[:, :, :m], axis=1)[:, at])
+        odometry.extend(integrate(scenario.motion, data.initial_pose[i], data.controls[i], scenario.dt) for i in range(data.runs))
+    return np.concatenate(seen), np.stack(odometry)
+
+
+def gospa_over_time(landmarks, seen, means, active) -> np.ndarray:
+    """(S,) mean over runs of the GOSPA of the maps at the checkpoints [m]."""
+    truth = np.broadcast_to(landmarks[:, None], seen.shape + (2,))
+    return gospa_batch(truth, seen, means, active, **GOSPA).distance.mean(axis=0)
+
+
+def time_per_step(name, rate, *, steps, runs, seed, pd, particles, hypotheses, weighting) -> float:
+    """Milliseconds per step of one run of `name` on the car park with `rate` clutter points per
+    scan (mean over `runs` runs, compiled ahead of the timed calls)."""
+    scenario = clutter_carpark(steps=steps, clutter_rate=rate, detection_prob=pd)
+    spec, _ = build(name, scenario, particles, hypotheses, weighting)
+    data = simulate(scenario, runs, jax.random.PRNGKey(seed + 1))
+    p0 = jnp.asarray(scenario.initial_cov)
+    fn = jax.jit(lambda params, x0, u, obs, key: spec.run(params, Gaussian(x0, p0), u, obs, key))
+    seconds = []
+    for r in range(runs):
+        args = (spec.params, jnp.asarray(data.initial_pose[r]), jnp.asarray(data.controls[r]), jax.tree.map(lambda a: jnp.asarray(a[r]), data.observations), jax.random.PRNGKey(r))
+        if r == 0:
+            fn = fn.lower(*args).compile()
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        seconds.append(time.perf_counter() - t0)
+    return 1e3 * float(np.mean(seconds)) / steps
+
+
+def parse_runs_for(text: str, names) -> dict[str, int]:
+    """"mhfastslam=5,ekf=20" -> {"mhfastslam": 5, "ekf": 20}."""
+    out = {}
+    for item in filter(None, text.split(",")):
+        name, _, r = item.partition("=")
+        if name not in names or not (r.isdigit() and int(r) > 0):
+            raise SystemExit(f"--runs-for takes NAME=RUNS with NAME among {', '.join(names)} and RUNS a positive integer, got {item!r}")
+        out[name] = int(r)
+    return out
+
+
+def _figure(width, height, cols=1):
+    fig = Figure(figsize=(width, height))
+    FigureCanvasAgg(fig)
+    return fig, [fig.add_subplot(1, cols, i + 1) for i in range(cols)]
+
+
+def plot_final_maps(path, scenario, truths, results):
+    """Truth and each filter's trajectory and map of run 0, one panel per filter."""
+    fig, axes = _figure(4.2 * len(results), 4.4, cols=len(results))
+    truth = truths[0]
+    for ax, (name, res) in zip(axes, results.items()):
+        est = res.pose_mean[0]
+        lm = res.map_means[0][res.map_active[0]]
+        ax.plot(scenario.landmarks[:, 0], scenario.landmarks[:, 1], "ko", mfc="none", ms=6, label="true landmarks")
+        ax.plot(truth[:, 0], truth[:, 1], "g-", lw=1.2, label="true trajectory")
+        ax.plot(est[:, 0], est[:, 1], "C0--", lw=1.0, label="estimated trajectory")
+        ax.plot(lm[:, 0], lm[:, 1], "C3x", ms=5, label=f"estimated map ({len(lm)})")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(LABELS[name])
+        ax.set_xlabel("x [m]")
+        ax.legend(loc="lower left", fontsize="x-small")
+    axes[0].set_ylabel("y [m]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, format="png")
+    return path
+
+
+def plot_curves(path, x, curves: dict, xlabel, ylabel, reference=None, log=False, marker=None):
+    """One curve per filter over x; reference (x, y, label) drawn dashed black."""
+    fig, (ax,) = _figure(7.0, 4.0)
+    for i, (name, y) in enumerate(curves.items()):
+        ax.plot(x, y, f"C{i}-", marker=marker, ms=4, lw=1.0, label=LABELS[name])
+    if reference is not None:
+        ax.plot(*reference[:2], "k--", lw=1.0, label=reference[2])
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(loc="best", fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, format="png")
+    return path
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--runs", type=int, default=None, help="Monte-Carlo runs (default 50, quick 3)")
+    p.add_argument("--runs-for", default=None, help="runs of particular filters, the first runs of the study, e.g. mhfastslam=5 (quick default mhfastslam=1)")
+    p.add_argument("--steps", type=int, default=None, help="steps per run (default: the whole loop, 1320; quick 200)")
+    p.add_argument("--loops", type=int, default=1, help="loops of the car park")
+    p.add_argument("--clutter", type=float, default=5.0, help="clutter points per scan of the study")
+    p.add_argument("--pd", type=float, default=0.8, help="detection probability")
+    p.add_argument("--particles", type=int, default=50, help="particles of rbphd, fastslam1 and mhfastslam")
+    p.add_argument("--hypotheses", type=int, default=2000, help="MH-FastSLAM hypotheses kept per scan")
+    p.add_argument("--rbphd-weighting", default="empty_map", choices=["empty_map", "single_feature"], help="RB-PHD-SLAM particle weight (the tutorial's empty map by default)")
+    p.add_argument("--every", type=int, default=40, help="steps between the map checkpoints (GOSPA over time)")
+    p.add_argument("--filters", default=",".join(FILTERS), help="comma-separated filters")
+    p.add_argument("--timing-rates", default="0,5,10,20", help="clutter rates of the timing (empty: no timing)")
+    p.add_argument("--timing-steps", type=int, default=None, help="steps of a timed run (default 100, quick 40)")
+    p.add_argument("--timing-runs", type=int, default=None, help="timed runs per filter and rate (default 2, quick 1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--chunk", type=int, default=10, help="runs filtered together (finished chunks are kept under OUT/runs and reused)")
+    p.add_argument("--quick", action="store_true", help="small study (minutes)")
+    p.add_argument("--out", default="results/rbphd_comparison")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+
+    names = [n for n in args.filters.split(",") if n]
+    unknown = set(names) - set(FILTERS)
+    if unknown:
+        raise SystemExit(f"unknown filters {sorted(unknown)}; known: {', '.join(FILTERS)}")
+    runs = args.runs or (3 if args.quick else 50)
+    runs_for = parse_runs_for(args.runs_for if args.runs_for is not None else ("mhfastslam=1" if args.quick else ""), names)
+    steps = args.steps or (200 if args.quick else None)
+    scenario = clutter_carpark(steps=steps, clutter_rate=args.clutter, detection_prob=args.pd, loops=args.loops)
+    os.makedirs(args.out, exist_ok=True)
+    key = jax.random.PRNGKey(args.seed)
+    t_axis = scenario.dt * np.arange(1, scenario.steps + 1)
+
+    at = checkpoint_steps(scenario.steps, args.every)
+    most = max(runs_for.get(name, runs) for name in names)
+    seen, odometry = reference_runs(scenario, most, key, at, args.chunk)
+    table, results, counts, gospa_t, settings = {}, {}, {}, {}, {}
+    for name in names:
+        base, settings[name] = build(name, scenario, args.particles, args.hypotheses, args.rbphd_weighting)
+        spec = checkpointed(base, at, scenario.steps)
+        fingerprint = {"scenario": scenario.name, "steps": scenario.steps, "loops": args.loops, "clutter": scenario.clutter_rate, "pd": scenario.detection_prob, "seed": args.seed, "filter": name, "settings": settings[name], "checkpoints": at.tolist()}
+        n_runs = runs_for.get(name, runs)
+        store = os.path.join(args.out, "runs", name if name != "rbphd" or args.rbphd_weighting == "empty_map" else f"rbphd_{args.rbphd_weighting}")
+        t0 = time.perf_counter()
+        result = mc.run_monte_carlo(
+            spec,
+            mc.scenario_source(scenario, key),
+            n_runs,
+            initial_cov=scenario.initial_cov,
+            chunk=args.chunk,
+            out_dir=store,
+            fingerprint=fingerprint,
+            progress=not args.no_progress,
+            num_landmarks=settings[name]["map_slots"],
+        )
+        wall = filtering_time(store, {**fingerprint, "chunk": min(args.chunk, n_runs)}, time.perf_counter() - t0)
+        result, means, active = split_checkpoints(result, at.size)
+        s = mc.summarize(result, filter_name=name, scenario=scenario.name, wall_s=wall)
+        row = {k: s[k] for k in ("pos_rmse_m", "heading_rmse_deg", "gospa_final", "gospa_parts_final", "landmark_count_final", "overflow_observations")}
+        row["runs"], row["wall_s"] = n_runs, wall
+        if "association_accuracy" in s:
+            row["association_accuracy"] = s["association_accuracy"]
+        table[name], results[name] = row, result
+        counts[name] = result.landmark_count.mean(axis=0)
+        gospa_t[name] = gospa_over_time(result.landmarks, seen[:n_runs], means, active)
+        print(f"  {LABELS[name]}: {n_runs} runs, {wall:.1f} s filtering ({wall / (n_runs * scenario.steps) * 1e3:.2f} ms per run-step)", flush=True)
+
+    first = max(results.values(), key=lambda res: res.pose_mean.shape[0])
+    odo = rmse_overall(odometry, np.broadcast_to(scenario.truth_pose, odometry.shape))
+    reference = {"pos_rmse_m": float(odo["pos_rmse_m"]), "heading_rmse_deg": float(odo["heading_rmse_deg"]), "runs": most}
+    print(f"{scenario.name}: {scenario.steps} steps ({scenario.steps // scenario.obs_every} scans), P_D {scenario.detection_prob}, clutter {scenario.clutter_rate}/scan, {len(scenario.landmarks)} landmarks")
+    print(f"  GOSPA c = {GOSPA['c']:g} m, p = {GOSPA['p']}, alpha = {GOSPA['alpha']} against the landmarks observed; parts in m^2")
+    print(f"  {'filter':<19}{'runs':>5}{'pos RMSE [m]':>13}{'head [deg]':>11}{'GOSPA [m]':>10}{'loc':>8}{'missed':>8}{'false':>8}{'count':>7}{'true':>7}{'overflow':>9}{'filter [s]':>11}")
+    for name, r in table.items():
+        g, c = r["gospa_parts_final"], r["landmark_count_final"]
+        print(
+            f"  {LABELS[name]:<19}{r['runs']:>5d}{r['pos_rmse_m']:>13.3f}{r['heading_rmse_deg']:>11.3f}{r['gospa_final']:>10.2f}{g['localisation']:>8.1f}{g['missed']:>8.1f}{g['false']:>8.1f}"
+            f"{c['estimated']:>7.1f}{c['true']:>7.1f}{r['overflow_observations']:>9d}{r['wall_s']:>11.1f}"
+        )
+    print(f"  {'odometry only':<19}{most:>5d}{reference['pos_rmse_m']:>13.3f}{reference['heading_rmse_deg']:>11.3f}")
+
+    figures = [
+        plot_final_maps(os.path.join(args.out, "final_maps.png"), scenario, first.truth_pose, results),
+        plot_curves(os.path.join(args.out, "gospa.png"), scenario.dt * (at + 1), gospa_t, "time [s]", f"map GOSPA [m] (c = {GOSPA['c']:g} m, p = {GOSPA['p']})", marker="o"),
+        plot_curves(
+            os.path.join(args.out, "landmark_count.png"), t_axis, counts, "time [s]", "landmarks in the map (mean over runs)", reference=(t_axis, first.true_count_seen.mean(0), "true (observed so far)")
+        ),
+    ]
+    out = {
+        "scenario": scenario.name,
+        "runs": {name: runs_for.get(name, runs) for name in names},
+        "steps": scenario.steps,
+        "loops": args.loops,
+        "detection_prob": scenario.detection_prob,
+        "clutter_rate": scenario.clutter_rate,
+        "noise": scenario.noise(),
+        "gospa_settings": GOSPA,
+        "settings": settings,
+        "table": table,
+        "odometry_only": reference,
+        "map_over_time": "the filters' own init/step scanned over each run, the map kept at the checkpoints (one pass)",
+        "checkpoint_time_s": (scenario.dt * (at + 1)).tolist(),
+        "gospa_over_time": {k: v.tolist() for k, v in gospa_t.items()},
+        "landmark_count_over_time": {k: v.tolist() for k, v in counts.items()},
+        "true_count_over_time": first.true_count_seen.mean(0).tolist(),
+    }
+
+    rates = [float(r) for r in args.timing_rates.split(",") if r]
+    if rates:
+        t_steps = args.timing_steps or (40 if args.quick else 100)
+        t_runs = args.timing_runs or (1 if args.quick else 2)
+        timing = {name: [] for name in names}
+        for rate in rates:
+            for name in names:
+                timing[name].append(time_per_step(name, rate, steps=t_steps, runs=t_runs, seed=args.seed, pd=args.pd, particles=args.particles, hypotheses=args.hypotheses, weighting=args.rbphd_weighting))
+            print(f"  timing, clutter {rate:g}/scan: " + ", ".join(f"{LABELS[n]} {timing[n][-1]:.2f} ms" for n in names), flush=True)
+        print(f"computation time per step [ms] ({t_steps} steps, {t_runs} runs, one run at a time, compilation excluded)")
+        print(f"  {'filter':<19}" + "".join(f"{f'clutter {r:g}':>12}" for r in rates))
+        for name in names:
+            print(f"  {LABELS[name]:<19}" + "".join(f"{v:>12.2f}" for v in timing[name]))
+        out["timing_ms_per_step"] = {"clutter_rates": rates, "steps": t_steps, "runs": t_runs, "ms": timing}
+        figures.append(plot_curves(os.path.join(args.out, "timing.png"), rates, timing, "clutter rate [points per scan]", "computation time per step [ms]", log=True, marker="o"))
+
+    out["figures"] = figures
+    path = os.path.join(args.out, "rbphd_comparison.json")
+    with open(path, "w") as f:
+        json.dump(out, f, indent=2)
+    print(f"wrote {path} and {len(figures)} figures")
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -32,8 +32,10 @@ One step:
    (`jax.lax.top_k`). A hypothesis weighs its parent's weight times its
    factors; missed detections contribute no factor.
 4. The M hypothesis weights are normalised and N particles are drawn from
-   them with the resampling scheme at every step (the outputs' `resampled`
-   is always True). Only the drawn hypotheses are made into maps: a pairing
+   them with the resampling scheme at every scan (the outputs' `resampled`
+   is True at every step with an observation; a step whose slots are all
+   empty only moves the particles, and its empty slots cost nothing unless
+   the filter is vmapped, where both sides of a branch run). Only the drawn hypotheses are made into maps: a pairing
    is an EKF update of the landmark at the pose, the NEW observations of a
    hypothesis take the free slots of its parent's map in slot order (a NEW
    observation with no free slot is dropped and counted as overflow), and
@@ -248,9 +250,8 @@ def hypotheses(params: FastSLAMParams, particles: Particles, log_weights, obs: O
         jnp.zeros((m,), dtype),
     )
 
-    def body(carry, inputs):
+    def expand(carry, factor, nis, k):
         hyp, used = carry
-        factor, nis, valid, k = inputs  # factor (N, L + 2), nis (N, L)
         blocked = jnp.concatenate([used, jnp.zeros((m, 2), bool)], axis=1)
         candidates = jnp.where(blocked, -jnp.inf, hyp.log_weight[:, None] + factor[hyp.parent])
         log_w, flat = jax.lax.top_k(candidates.reshape(-1), m)
@@ -258,8 +259,12 @@ def hypotheses(params: FastSLAMParams, particles: Particles, log_weights, obs: O
         parent = hyp.parent[h]
         pairing = c < num_landmarks
         child_nis = hyp.nis[h] + jnp.where(pairing, nis[parent, jnp.minimum(c, num_landmarks - 1)], 0.0)
-        expanded = (Hypotheses(parent, hyp.assignment[h].at[:, k].set(codes[c]), log_w, child_nis), used[h] | (jnp.arange(num_landmarks) == c[:, None]))
-        return jax.tree.map(lambda new, old: jnp.where(valid, new, old), expanded, carry), None
+        return Hypotheses(parent, hyp.assignment[h].at[:, k].set(codes[c]), log_w, child_nis), used[h] | (jnp.arange(num_landmarks) == c[:, None])
+
+    def body(carry, inputs):
+        factor, nis, valid, k = inputs  # factor (N, L + 2), nis (N, L)
+        # an empty slot is skipped (a real branch unless the filter is vmapped, where both sides run)
+        return jax.lax.cond(valid, expand, lambda carry, *_: carry, carry, factor, nis, k), None
 
     inputs = (jnp.swapaxes(log_factor, 0, 1), jnp.swapaxes(pair_nis, 0, 1), obs.valid, jnp.arange(obs.z.shape[0]))
     (hyp, _), _ = jax.lax.scan(body, (start, jnp.zeros((m, num_landmarks), bool)), inputs)
@@ -297,20 +302,31 @@ def step(params: FastSLAMParams, state: FastSLAMState, control, obs: Observation
     poses = sample_motions(config.motion, state.particles.pose, control, params.control_cov, config.dt, k_motion)
     particles = state.particles._replace(pose=poses)
 
-    hyp = hypotheses(params, particles, state.log_weights, obs, config=config)
-    est = weighted_estimate(hyp.log_weight, poses[hyp.parent], particles.pose_cov[hyp.parent])
-    log_w, best = est.log_weights, est.best
+    zero = jnp.zeros((), state.log_weights.dtype)
 
-    ancestors = get_resampler(config.resampler)(k_resample, log_w, n)
-    apply = functools.partial(_apply_assignment, params, config=config)
-    drawn, dropped = jax.vmap(apply, (0, 0, None))(resample(particles, hyp.parent[ancestors]), hyp.assignment[ancestors], obs)
-    map_index = jnp.argmax(log_w[ancestors]).astype(jnp.int32)
-    state = FastSLAMState(drawn, uniform_log_weights(n, log_w.dtype), map_index, state.overflow + jnp.max(dropped))
-    nis_dof = 2.0 * jnp.sum(hyp.assignment[best] >= 0).astype(log_w.dtype)
-    out = FastSLAMOutput(
-        est.pose_mean, est.pose_cov, map_index, effective_sample_size(log_w), jnp.ones((), bool), hyp.nis[best], nis_dof, est.log_likelihood
-    )
-    return state, out
+    def observe(_):
+        hyp = hypotheses(params, particles, state.log_weights, obs, config=config)
+        est = weighted_estimate(hyp.log_weight, poses[hyp.parent], particles.pose_cov[hyp.parent])
+        log_w, best = est.log_weights, est.best
+        ancestors = get_resampler(config.resampler)(k_resample, log_w, n)
+        apply = functools.partial(_apply_assignment, params, config=config)
+        drawn, dropped = jax.vmap(apply, (0, 0, None))(resample(particles, hyp.parent[ancestors]), hyp.assignment[ancestors], obs)
+        map_index = jnp.argmax(log_w[ancestors]).astype(jnp.int32)
+        new_state = FastSLAMState(drawn, uniform_log_weights(n, log_w.dtype), map_index, state.overflow + jnp.max(dropped))
+        nis_dof = 2.0 * jnp.sum(hyp.assignment[best] >= 0).astype(log_w.dtype)
+        out = FastSLAMOutput(
+            est.pose_mean, est.pose_cov, map_index, effective_sample_size(log_w), jnp.ones((), bool), hyp.nis[best], nis_dof, est.log_likelihood
+        )
+        return new_state, out
+
+    def skip(_):
+        est = weighted_estimate(state.log_weights, poses, particles.pose_cov)
+        map_index = jnp.argmax(est.log_weights).astype(jnp.int32)
+        out = FastSLAMOutput(est.pose_mean, est.pose_cov, map_index, effective_sample_size(est.log_weights), jnp.zeros((), bool), zero, zero, est.log_likelihood)
+        return FastSLAMState(particles, est.log_weights, map_index, state.overflow), out
+
+    # a step without a scan only moves the particles (a real branch unless the filter is vmapped)
+    return jax.lax.cond(jnp.any(obs.valid), observe, skip, None)
 
 
 def run(params: FastSLAMParams, prior: Gaussian, controls, observations: Observations, key, *, config: MHFastSLAMConfig):

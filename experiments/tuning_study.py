@@ -9,7 +9,8 @@
 3. Gradient correctness: jax.grad of nll against central differences.
 4. Cost: value-and-gradient of nll over R runs x T steps against the forward pass.
 
-Writes tuning_study.json and PNGs into --out. --quick runs tiny sizes.
+Writes tuning_study.json and PNGs into --out. --quick runs tiny sizes;
+--parts runs a selection (e.g. `--parts mrclam`).
 """
 
 from __future__ import annotations
@@ -65,26 +66,76 @@ def recovery(args, out):
     return {"truth": truth, "runs": args.runs, "steps": args.steps, "fits": rows}
 
 
+def _mrclam_summaries(motion, sensor, num_landmarks, data, natural, initial_cov, robots):
+    """EKF-SLAM of every run of `data` with the noise `natural`: the summary
+    over all runs ("all", as `_evaluate`) and per robot (with the median and
+    90th percentile of the heading error [deg]); the per-step ANEES over the runs."""
+    spec = _spec(motion, sensor, num_landmarks, data.dt, natural)
+    res = mc.run_monte_carlo(spec, mc.data_source(data), data.runs, initial_cov=initial_cov, chunk=data.runs, progress=False)
+    keys = ("pos_rmse_m", "heading_rmse_deg", "anees_pose", "anees_pose_bounds", "frac_inside_pose", "anis", "frac_inside_nis")
+
+    def summary(sel):
+        part = mc.StudyResult(*(a[sel] if isinstance(a, np.ndarray) else a for a in res))
+        s = mc.summarize(part, filter_name="ekf", scenario="", wall_s=0.0)
+        out = {k: s[k] for k in keys if k in s}
+        heading = np.degrees(np.abs(np.angle(np.exp(1j * (part.pose_mean[..., 2] - part.truth_pose[..., 2])))))
+        out.update(heading_err_median_deg=float(np.median(heading)), heading_err_p90_deg=float(np.percentile(heading, 90)))
+        return out
+
+    per_robot = {f"robot{r}": summary(slice(i, i + 1)) for i, r in enumerate(robots)}
+    return {"all": summary(slice(None)), **per_robot}, np.nanmean(res.nees_pose, axis=0)
+
+
 def mrclam(args, out):
+    """Tune the four sigmas by `nll` on Robot 1 of the MRCLAM folder, from the
+    loader's hand-set values; evaluate both on Robot 1 and on Robots 2-5."""
     from jaxslam.datasets import load_mrclam
+    from jaxslam.datasets.mrclam import ODOMETRY_DELAY, TURN_SPEED_LOSS
 
     if not os.path.isdir(args.mrclam):
         print(f"MRCLAM folder {args.mrclam} not found; skipping the real-data study", file=sys.stderr)
         return None
-    train, meta, _ = load_mrclam(args.mrclam, robot=1, steps=args.mrclam_steps)
-    test, _, _ = load_mrclam(args.mrclam, robot=[2, 3, 4, 5], steps=args.mrclam_steps)
+    corrections = {"odometry_delay": ODOMETRY_DELAY, "turn_speed_loss": TURN_SPEED_LOSS} if args.mrclam_corrections else {"odometry_delay": 0.0, "turn_speed_loss": 0.0}
+    train_robots, test_robots = [1], [2, 3, 4, 5]
+    train, meta, train_report = load_mrclam(args.mrclam, robot=train_robots, steps=args.mrclam_steps, **corrections)
+    test, _, test_report = load_mrclam(args.mrclam, robot=test_robots, steps=args.mrclam_steps, **corrections)
     L = train.landmarks.shape[1]
     spec = _spec(meta.motion, meta.sensor, L, train.dt, meta.noise)
     objective = functools.partial(get_objective("nll"), spec, initial_cov=meta.initial_cov)
     t0 = time.perf_counter()
-    res = fit(lambda p, b: objective(p, b), noise_parameterisation(), meta.noise, train, key=jax.random.PRNGKey(12), steps=args.fit_steps, learning_rate=0.05, progress=not args.no_progress)
+    res = fit(lambda p, b: objective(p, b), noise_parameterisation(), meta.noise, train, key=jax.random.PRNGKey(12), steps=args.mrclam_fit_steps, learning_rate=0.05, progress=not args.no_progress)
     wall = time.perf_counter() - t0
     plotting.plot_tuning(os.path.join(out, "mrclam_tuning.png"), res.history, res.trajectory)
-    result = {"hand_set": meta.noise, "tuned": res.params, "wall_s": wall, "train_robot": 1, "test_robots": [2, 3, 4, 5], "steps": train.steps, "dt": train.dt}
-    result["before"] = _evaluate(meta.motion, meta.sensor, L, test, meta.noise, meta.initial_cov)
-    result["after"] = _evaluate(meta.motion, meta.sensor, L, test, res.params, meta.initial_cov)
-    print(f"MRCLAM: hand-set {meta.noise} -> tuned {res.params}")
-    print(f"  robots 2-5 before: {result['before']}\n  after: {result['after']}")
+    result = {
+        "folder": os.path.basename(os.path.normpath(args.mrclam)),
+        "hand_set": meta.noise,
+        "tuned": res.params,
+        "nll_hand_set": res.history[0],
+        "nll_last_step": res.history[-1],
+        "fit_steps": len(res.history),
+        "wall_s": wall,
+        "train_robots": train_robots,
+        "test_robots": test_robots,
+        "odometry_corrections": corrections,
+        "initial_cov_diag": np.diag(meta.initial_cov).tolist(),
+        "train_steps": train.steps,
+        "test_steps": test.steps,
+        "test_t0": test_report["t0"],
+        "train_t0": train_report["t0"],
+        "dt": train.dt,
+    }
+    for name, data, robots in (("train", train, train_robots), ("test", test, test_robots)):
+        before, anees_before = _mrclam_summaries(meta.motion, meta.sensor, L, data, meta.noise, meta.initial_cov, robots)
+        after, anees_after = _mrclam_summaries(meta.motion, meta.sensor, L, data, res.params, meta.initial_cov, robots)
+        result[name] = {"before": before, "after": after}
+        lo, hi = before["all"]["anees_pose_bounds"]
+        t = data.dt * np.arange(1, data.steps + 1)
+        plotting.plot_anees_comparison(os.path.join(out, f"mrclam_anees_{name}.png"), t, {"hand-set": anees_before, "tuned": anees_after}, (lo, hi), ylabel=f"pose ANEES, robots {'+'.join(map(str, robots))}")
+    print(f"MRCLAM: hand-set {meta.noise} -> tuned {res.params} ({len(res.history)} steps, {wall:.0f} s)")
+    for name in ("train", "test"):
+        for when in ("before", "after"):
+            a = result[name][when]["all"]
+            print(f"  {name} {when}: position RMSE {a['pos_rmse_m']:.3f} m, heading error median {a['heading_err_median_deg']:.2f} deg, ANEES {a['anees_pose']:.2f}, ANIS {a['anis']:.2f}")
     return result
 
 
@@ -129,27 +180,49 @@ def cost(args):
     return times
 
 
+PARTS = ("gradient", "cost", "recovery", "mrclam")
+"""The study's parts, in the order they run; each writes its entry of tuning_study.json."""
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="results/tuning_study")
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--mrclam", default=MRCLAM_DEFAULT)
+    ap.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS), help="parts to run (default: all); the JSON keeps the entries of the others")
+    ap.add_argument("--mrclam", default=MRCLAM_DEFAULT, help="MRCLAM data-set folder")
+    ap.add_argument("--mrclam-steps", type=int, default=None, help="grid steps of each MRCLAM run (default: the whole span; --quick: 3000)")
+    ap.add_argument("--mrclam-fit-steps", type=int, default=None, help="optimiser steps of the MRCLAM tuning (default: 300; --quick: 20)")
+    ap.add_argument("--mrclam-raw-odometry", dest="mrclam_corrections", action="store_false", help="take the MRCLAM odometry records as they are (no delay, no turn speed loss)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
     q = args.quick
     args.runs, args.steps, args.fit_steps = (6, 100, 20) if q else (50, 500, 300)
-    args.mrclam_steps = 3000 if q else None
+    if args.mrclam_steps is None:
+        args.mrclam_steps = 3000 if q else None
+    if args.mrclam_fit_steps is None:
+        args.mrclam_fit_steps = args.fit_steps
     args.cost_runs, args.cost_steps, args.repeats = (10, 100, 2) if q else (100, 1000, 3)
     os.makedirs(args.out, exist_ok=True)
-    report = {"quick": q}
-    report["gradient_check_relative_error"] = gradient_check(args)
-    report["cost"] = cost(args)
-    report["recovery"] = recovery(args, args.out)
-    report["mrclam"] = mrclam(args, args.out)
-    with open(os.path.join(args.out, "tuning_study.json"), "w") as f:
-        json.dump(report, f, indent=2, default=float)
-    print(f"wrote {os.path.join(args.out, 'tuning_study.json')}")
+    path = os.path.join(args.out, "tuning_study.json")
+    report = {}
+    if set(args.parts) != set(PARTS) and os.path.exists(path):
+        with open(path) as f:
+            report = json.load(f)
+    report["quick"] = q
+    runners = {
+        "gradient": ("gradient_check_relative_error", lambda: gradient_check(args)),
+        "cost": ("cost", lambda: cost(args)),
+        "recovery": ("recovery", lambda: recovery(args, args.out)),
+        "mrclam": ("mrclam", lambda: mrclam(args, args.out)),
+    }
+    for part in PARTS:
+        if part in args.parts:
+            key, run = runners[part]
+            report[key] = run()
+            with open(path, "w") as f:
+                json.dump(report, f, indent=2, default=float)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from jaxslam.datasets import (
     write_victoria_park_raw,
 )
 from jaxslam.datasets.grid import hold_means, nearest_step, pack_slots
+from jaxslam.datasets.mrclam import INITIAL_SD, ODOMETRY_DELAY, TURN_SPEED_LOSS
 from jaxslam.models.motion import Ackermann, Unicycle
 from jaxslam.models.sensors import RangeBearing
 
@@ -34,6 +35,12 @@ def _wrap(a):
 
 def _raw_table(path):
     return np.loadtxt(path, comments="#", ndmin=2)
+
+
+def _followed(odo, delay=ODOMETRY_DELAY, loss=TURN_SPEED_LOSS):
+    """Odometry records (time, v, w) as the motion the loader takes them to
+    produce: delayed, forward speed reduced by loss |w| (not below 0)."""
+    return np.stack([odo[:, 0] + delay, np.maximum(odo[:, 1] - loss * np.abs(odo[:, 2]), 0.0), odo[:, 2]], axis=1)
 
 
 # ---------------------------------------------------------------- grid
@@ -67,11 +74,12 @@ def slice1():
 def test_mrclam_slice_span_and_shapes(slice1):
     data, meta, report = slice1
     validate_data(data)
-    odo = _raw_table(MRCLAM6_SLICE / "Robot1_Odometry.dat")
+    odo = _followed(_raw_table(MRCLAM6_SLICE / "Robot1_Odometry.dat"))
     gt = _raw_table(MRCLAM6_SLICE / "Robot1_Groundtruth.dat")
     t0 = max(odo[0, 0], gt[0, 0])
     steps = int(np.floor((min(odo[-1, 0], gt[-1, 0]) - t0) / 0.02 + 1e-9))
     assert report["t0"] == t0 and report["steps"] == steps == data.steps
+    assert (report["odometry_delay"], report["turn_speed_loss"]) == (ODOMETRY_DELAY, TURN_SPEED_LOSS)
     assert data.controls.shape == (1, steps, 2) and data.truth_pose.shape == (1, steps, 3)
     assert data.landmarks.shape == (1, 15, 2) and data.dt == 0.02
     assert meta.motion == Unicycle(exact=True) and meta.sensor == RangeBearing()
@@ -82,11 +90,13 @@ def test_mrclam_slice_span_and_shapes(slice1):
 
 def test_mrclam_barcodes_map_to_landmarks(slice1):
     data, _, report = slice1
-    # first data line of the slice: 1248444630.171, barcode 70 (subject 9 -> index 3), 4.726 m, 0.058 rad
-    step = int(np.rint((1248444630.171 - report["t0"]) / 0.02)) - 1
+    # the slice's first scan (1248444630.171) precedes the span; its second holds
+    # 1248444630.406, barcode 70 (subject 9 -> index 3), 4.711 m, 0.063 rad
+    assert report["t0"] > 1248444630.171 and report["runs"][0]["outside_span"] == 2
+    step = int(np.rint((1248444630.406 - report["t0"]) / 0.02)) - 1
     slots = np.nonzero(data.valid[0, step] & (data.label[0, step] == 3))[0]
     assert slots.size == 1
-    np.testing.assert_allclose(data.z[0, step, slots[0]], [4.726, 0.058])
+    np.testing.assert_allclose(data.z[0, step, slots[0]], [4.711, 0.063])
     # every kept measurement agrees with the Vicon truth of its labelled landmark
     t, j = np.nonzero(data.valid[0])
     pose, z, lab = data.truth_pose[0, t], data.z[0, t, j], data.label[0, t, j]
@@ -125,8 +135,12 @@ def test_mrclam_truth_interpolated_at_grid_times(slice1):
         heading = gt[i, 3] + a * _wrap(gt[i + 1, 3] - gt[i, 3])
         np.testing.assert_allclose(data.truth_pose[0, k, :2], expect, atol=1e-9)
         assert abs(_wrap(data.truth_pose[0, k, 2] - heading)) < 1e-9
-    assert t_gt[0] == 0.0  # the span starts with the truth: the initial pose is its first sample
-    np.testing.assert_allclose(data.initial_pose[0], gt[0, 1:4], atol=1e-12)
+    # the span starts with the delayed odometry, after the truth's first sample
+    odo = _raw_table(MRCLAM6_SLICE / "Robot1_Odometry.dat")
+    assert report["t0"] == odo[0, 0] + ODOMETRY_DELAY and t_gt[0] < 0.0
+    i = np.searchsorted(t_gt, 0.0) - 1
+    a = -t_gt[i] / (t_gt[i + 1] - t_gt[i])
+    np.testing.assert_allclose(data.initial_pose[0, :2], (1 - a) * gt[i, 1:3] + a * gt[i + 1, 1:3], atol=1e-9)
 
 
 def _arc(pose, v, w, h):
@@ -138,10 +152,11 @@ def _arc(pose, v, w, h):
 
 
 def test_mrclam_controls_match_exact_integration_of_odometry(slice1):
-    """Each step's mean (v, w) gives exactly the records' path length and
-    heading change; its arc ends within 1e-5 m of the exact arc composition."""
+    """Each step's mean (v, w) gives exactly the (delayed, turn-corrected)
+    records' path length and heading change; its arc ends within 1e-5 m of
+    the exact arc composition."""
     data, _, report = slice1
-    odo = _raw_table(MRCLAM6_SLICE / "Robot1_Odometry.dat")
+    odo = _followed(_raw_table(MRCLAM6_SLICE / "Robot1_Odometry.dat"))
     t = odo[:, 0] - report["t0"]
     dt, worst = 0.02, 0.0
     for k in range(0, data.steps, 7):
@@ -167,7 +182,7 @@ def test_mrclam_two_robots_share_one_grid(slice1):
     validate_data(data)
     starts, ends = [], []
     for r in (1, 2):
-        odo = _raw_table(MRCLAM6_SLICE / f"Robot{r}_Odometry.dat")
+        odo = _followed(_raw_table(MRCLAM6_SLICE / f"Robot{r}_Odometry.dat"))
         gt = _raw_table(MRCLAM6_SLICE / f"Robot{r}_Groundtruth.dat")
         starts.append(max(odo[0, 0], gt[0, 0]))
         ends.append(min(odo[-1, 0], gt[-1, 0]))
@@ -176,11 +191,14 @@ def test_mrclam_two_robots_share_one_grid(slice1):
     assert [run["robot"] for run in report["runs"]] == [1, 2]
     assert report["runs"][1]["robot_measurements"] == 23 and report["runs"][1]["unknown_barcode"] == 0
     np.testing.assert_array_equal(data.landmarks[0], data.landmarks[1])
-    assert starts[0] == starts[1]  # both start with their truth, so each run is the robot alone, cut
-    for r in (0, 1):
-        alone, _, _ = load_mrclam(MRCLAM6_SLICE, robot=r + 1)
+    # a run equals its robot loaded alone, cut, where the grids start together:
+    # Robot 2's delayed odometry starts last; undelayed, both start with the truth
+    assert starts[1] > starts[0]
+    undelayed, _, _ = load_mrclam(MRCLAM6_SLICE, robot=[1, 2], odometry_delay=0.0)
+    for both, r, delay in ((data, 1, ODOMETRY_DELAY), (undelayed, 0, 0.0), (undelayed, 1, 0.0)):
+        alone, _, _ = load_mrclam(MRCLAM6_SLICE, robot=r + 1, odometry_delay=delay)
         for name in ("controls", "z", "valid", "label", "truth_pose"):
-            np.testing.assert_array_equal(getattr(data, name)[r, :, : getattr(alone, name).shape[2]], getattr(alone, name)[0, : data.steps])
+            np.testing.assert_array_equal(getattr(both, name)[r, :, : getattr(alone, name).shape[2]], getattr(alone, name)[0, : both.steps])
     assert meta.scenario == "mrclam:mrclam6_slice:robot1+2"
 
 
@@ -226,6 +244,7 @@ def _folder(tmp_path, odometry, measurements, truth, crlf=True):
 
 ODOMETRY = [(0.0, 1.0, 0.0), (0.05, 2.0, 1.0), (0.11, 0.0, 0.0), (1.0, 0.0, 0.0)]
 TRUTH = [(0.05, 0.0, 0.0, 3.0), (0.25, 0.2, 0.0, -3.0), (0.8, 0.2, 0.0, -3.0)]
+RAW = {"odometry_delay": 0.0, "turn_speed_loss": 0.0}  # the odometry records as they are
 
 
 @pytest.mark.parametrize("crlf", [True, False])
@@ -239,7 +258,7 @@ def test_mrclam_written_folder(tmp_path, crlf):
         (0.25, 5, 1.5, 0.0),  # robot 1
         (0.35, 99, 1.5, 0.0),  # unknown barcode
     ]
-    data, _, report = load_mrclam(_folder(tmp_path, ODOMETRY, measurements, TRUTH, crlf), dt=0.1)
+    data, _, report = load_mrclam(_folder(tmp_path, ODOMETRY, measurements, TRUTH, crlf), dt=0.1, **RAW)
     assert report["t0"] == pytest.approx(BASE + 0.05) and data.steps == 7  # the truth ends at 0.8 s
     run = report["runs"][0]
     assert (run["outside_span"], run["duplicate"], run["robot_measurements"], run["unknown_barcode"], run["kept"]) == (1, 2, 1, 1, 2)
@@ -255,7 +274,7 @@ def test_mrclam_written_folder(tmp_path, crlf):
 
 def test_mrclam_capacity_keeps_nearest_in_time(tmp_path):
     measurements = [(0.24, 63, 1.0, 0.1), (0.25, 81, 2.0, 0.2)]
-    data, _, report = load_mrclam(_folder(tmp_path, ODOMETRY, measurements, TRUTH), dt=0.1, max_obs=1)
+    data, _, report = load_mrclam(_folder(tmp_path, ODOMETRY, measurements, TRUTH), dt=0.1, max_obs=1, **RAW)
     assert report["runs"][0]["over_capacity"] == 1 and data.z.shape[2] == 1
     assert data.label[0, 1, 0] == 1 and tuple(data.z[0, 1, 0]) == (2.0, 0.2)
 
@@ -287,7 +306,11 @@ def test_mrclam_bad_folders_and_arguments(tmp_path):
     with pytest.raises(ValueError, match="dt must be"):
         load_mrclam(folder, dt=0.0)
     with pytest.raises(ValueError, match="steps=50 exceeds the 7 steps"):
-        load_mrclam(folder, dt=0.1, steps=50)
+        load_mrclam(folder, dt=0.1, steps=50, **RAW)
+    with pytest.raises(ValueError, match="odometry_delay must be a finite number"):
+        load_mrclam(folder, odometry_delay=float("nan"))
+    with pytest.raises(ValueError, match="turn_speed_loss must be >= 0"):
+        load_mrclam(folder, turn_speed_loss=-0.1)
     with pytest.raises(ValueError, match="robot must be"):
         load_mrclam(folder, robot=[])
     with pytest.raises(ValueError, match="max_obs must be"):
@@ -299,6 +322,74 @@ def test_mrclam_bad_folders_and_arguments(tmp_path):
     _write(folder / "Robot1_Groundtruth.dat", [(f"{BASE + 5:.3f}", 0.0, 0.0, 0.0), (f"{BASE + 6:.3f}", 0.0, 0.0, 0.0)])
     with pytest.raises(ValueError, match="share no span"):
         load_mrclam(folder, dt=0.1)
+
+
+def test_mrclam_odometry_delay_and_turn_speed_loss(tmp_path):
+    """Record i acts from t_i + delay at speed sign(v) max(|v| - loss |w|, 0)."""
+    odometry = [(0.0, 1.0, 0.0), (0.05, -2.0, 1.0), (0.11, 0.3, -1.0), (1.0, 0.0, 0.0)]
+    folder = _folder(tmp_path, odometry, [(0.3, 63, 1.0, 0.0)], TRUTH)
+    data, meta, report = load_mrclam(folder, dt=0.1, odometry_delay=0.1, turn_speed_loss=0.5)
+    # records act from 0.1 (1, 0), 0.15 (-1.5, 1), 0.21 (0, -1): t0 = 0.1, the truth ends at 0.8 s
+    assert report["t0"] == pytest.approx(BASE + 0.1) and data.steps == 7
+    assert (report["odometry_delay"], report["turn_speed_loss"]) == (0.1, 0.5)
+    np.testing.assert_allclose(data.controls[0, :3], [[-0.25, 0.5], [-0.15, -0.8], [0.0, -1.0]], atol=1e-5)
+    # the initial pose is the truth at t0 = 0.1 s (a quarter of the way from 0.05 s to 0.25 s)
+    np.testing.assert_allclose(data.initial_pose[0, :2], [0.05, 0.0], atol=1e-6)
+    np.testing.assert_allclose(meta.initial_cov, np.diag(np.square(INITIAL_SD)))
+    raw, _, _ = load_mrclam(folder, dt=0.1, **RAW)
+    np.testing.assert_allclose(raw.controls[0, :2], [[-1.08, 0.2], [0.3, -1.0]], atol=1e-5)  # from t0 = 0.05 s
+
+
+def _window_errors(data, window=0.5):
+    """rms over `window`-long pieces of each run of the mean control minus
+    the Vicon motion ((R,) forward speed [m/s], (R,) turn rate [rad/s])."""
+    n = int(round(window / data.dt))
+    k = (data.steps // n) * n
+    speed, turn = [], []
+    for r in range(data.runs):
+        pose = np.concatenate([data.initial_pose[r][None], data.truth_pose[r, :k]])
+        heading = np.unwrap(pose[:, 2])
+        mid = 0.5 * (heading[1:] + heading[:-1])
+        forward = np.cos(mid) * np.diff(pose[:, 0]) + np.sin(mid) * np.diff(pose[:, 1])
+        mean = data.controls[r, :k].reshape(-1, n, 2).mean(axis=1)
+        speed.append(np.sqrt(np.mean((mean[:, 0] - forward.reshape(-1, n).sum(axis=1) / window) ** 2)))
+        turn.append(np.sqrt(np.mean((mean[:, 1] - np.diff(heading[::n]) / window) ** 2)))
+    return np.array(speed), np.array(turn)
+
+
+def test_mrclam_slice_controls_follow_the_vicon_motion():
+    """On the slice (Robots 1 and 2, both turning at 0.4 rad/s) the corrected
+    controls follow Vicon's motion over 0.5 s: the speed error is below
+    0.007 m/s (0.013-0.014 as recorded) and the turn-rate error below
+    0.032 rad/s (0.043-0.050 as recorded); the default delay and speed loss
+    give the smallest errors among their neighbours."""
+    fixed, _, _ = load_mrclam(MRCLAM6_SLICE, robot=[1, 2])
+    speed, turn = _window_errors(fixed)
+    assert np.all(speed < 0.007) and np.all(turn < 0.032)
+    raw_speed, raw_turn = _window_errors(load_mrclam(MRCLAM6_SLICE, robot=[1, 2], **RAW)[0])
+    assert np.all(raw_speed > 0.012) and np.all(raw_turn > 0.04)
+    turn_by_delay = [_window_errors(load_mrclam(MRCLAM6_SLICE, robot=[1, 2], odometry_delay=d)[0])[1].sum() for d in (0.0, 0.1, 0.2, 0.3, 0.4)]
+    assert np.argmin(turn_by_delay) == 2 and ODOMETRY_DELAY == 0.2
+    speed_by_loss = [_window_errors(load_mrclam(MRCLAM6_SLICE, robot=[1, 2], turn_speed_loss=k)[0])[0].sum() for k in (0.0, 0.04, 0.08, 0.12)]
+    assert np.argmin(speed_by_loss) == 2 and TURN_SPEED_LOSS == 0.08
+
+
+def test_mrclam_slice_ekf_slam_is_consistent():
+    """EKF-SLAM with the loader's models, noise and initial covariance on the
+    slice: pose ANEES 1.5 and 1.0 for Robots 1 and 2 (3.3 and 3.1 from the
+    controls as recorded; 47 and 2500 with a zero initial covariance, as Robot
+    2 starts standing still), position RMSE 0.04 m (0.07 as recorded)."""
+    from jaxslam import mc
+    from jaxslam.filters.registry import make_filter
+    from jaxslam.tuning import noise_covariances
+
+    data, meta, _ = load_mrclam(MRCLAM6_SLICE, robot=[1, 2])
+    q, r = noise_covariances({k: jnp.asarray(v) for k, v in meta.noise.items()})
+    spec = make_filter("ekf", meta.motion, meta.sensor, data.landmarks.shape[1], data.dt, q, r)
+    res = mc.run_monte_carlo(spec, mc.data_source(data), data.runs, initial_cov=meta.initial_cov, chunk=data.runs, progress=False)
+    anees = np.nanmean(res.nees_pose, axis=1)
+    rmse = np.sqrt(np.mean(np.sum((res.pose_mean[..., :2] - res.truth_pose[..., :2]) ** 2, axis=-1), axis=1))
+    assert np.all(anees < 2.2) and np.all(rmse < 0.05)
 
 
 # ---------------------------------------------------------------- Victoria Park, shipped run
@@ -477,6 +568,9 @@ def test_full_mrclam_robot1_counts():
     odo = _raw_table(folder / "Robot1_Odometry.dat")
     assert odo[-1, 0] - gt[-1, 0] > 120  # the truth ends first; the span follows it
     assert report["t0"] + data.dt * data.steps <= gt[-1, 0] + 1e-6
+    # over the whole run the corrected controls follow Vicon (0.0145 m/s and 0.053 rad/s as recorded)
+    speed, turn = _window_errors(data)
+    assert speed[0] < 0.008 and turn[0] < 0.035
 
 
 def test_shipped_files_exist():

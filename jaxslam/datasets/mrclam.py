@@ -8,13 +8,27 @@ x std, y std), and per robot N: RobotN_Odometry.dat (time, v [m/s],
 w [rad/s]), RobotN_Measurement.dat (time, barcode, range [m], bearing [rad]
 in the robot frame) and RobotN_Groundtruth.dat (time, x, y, heading; Vicon).
 
+The odometry records are the robots' velocity commands, not measured
+motion. Against the Vicon truth (Dataset 6, all five robots) they differ from
+the motion in two systematic ways that the loader corrects by default:
+- they lead it by about 0.2 s (the drive's response time): over 0.5 s windows
+  the heading change of the records matches Vicon's best when the records are
+  delayed by 0.19-0.25 s (rms error 0.017 rad for Robot 1, 0.026 undelayed),
+  while the measurements match Vicon best undelayed (within 0.05 s); record i
+  is taken to act from times[i] + odometry_delay;
+- turning costs forward speed: the turn command (0.086 m/s, +-0.4 rad/s)
+  moves the robots at 0.050 m/s, straight driving (0.067 m/s) at 0.067 m/s;
+  a record (v, w) is taken to move at sign(v) max(|v| - turn_speed_loss |w|, 0),
+  turn_speed_loss fitted on Robot 1 (0.08 m/rad; 0.07-0.08 for Robots 2-5),
+  which halves the rms speed error over 2 s windows (0.0103 -> 0.0052 m/s).
+
 Merged onto a uniform grid (`jaxslam.datasets.grid`) over the time span that
-all selected robots' odometry and ground truth cover:
-- controls: the odometry records are held constant until the next record;
-  the control of a step is the time-weighted mean of the held (v, w) over the
-  step, so each step's heading change and path length equal the exact
-  integrals of the records (the end position differs from the exact arc
-  composition only at second order in the within-step change of w);
+all selected robots' (delayed) odometry and ground truth cover:
+- controls: the corrected odometry records are held constant until the next
+  record; the control of a step is the time-weighted mean of the held (v, w)
+  over the step, so each step's heading change and path length equal the
+  exact integrals of the records (the end position differs from the exact
+  arc composition only at second order in the within-step change of w);
 - measurements: binned to the step whose grid time is nearest, bearing kept
   in the robot frame; barcodes map to landmark indices 0..L-1 in the order of
   the subjects of Landmark_Groundtruth.dat (subjects 6-20 -> 0..14);
@@ -24,7 +38,9 @@ all selected robots' odometry and ground truth cover:
   the step is kept) and measurements beyond `max_obs` slots (the nearest in
   time are kept);
 - truth: ground-truth poses linearly interpolated at the grid times (heading
-  on the circle), landmark positions from Landmark_Groundtruth.dat.
+  on the circle), landmark positions from Landmark_Groundtruth.dat; the
+  initial pose is the truth at the span's start, with the Vicon's own
+  uncertainty (`INITIAL_SD`) as its covariance.
 """
 
 from __future__ import annotations
@@ -49,12 +65,30 @@ DEFAULT_DT = 0.02
 """Grid spacing [s] (50 Hz; the odometry records come at up to 100 Hz, the
 measurement scans at about 4 Hz)."""
 
+ODOMETRY_DELAY = 0.2
+"""Seconds from an odometry record's time to when the robot follows it
+(fitted on Dataset 6, Robots 1-5: 0.21, 0.20, 0.19, 0.22, 0.25 s)."""
+
+TURN_SPEED_LOSS = 0.08
+"""Forward speed lost per unit of commanded turn rate [m/s per rad/s]
+(fitted on Dataset 6 Robot 1; Robots 2-5: 0.08, 0.07, 0.08, 0.08)."""
+
+INITIAL_SD = (0.001, 0.001, 0.002)
+"""Standard deviations (m, m, rad) of the initial pose, rounded up from the
+Vicon poses' jitter while the robots stand still before their first command
+(Dataset 6: position 3e-5 to 1.6e-4 m, heading 1.5e-4 to 1.3e-3 rad). A zero
+covariance would leave the lateral position of a robot that starts standing
+still exactly known, and its pose NEES would measure only the Vicon's noise."""
+
 NOISE = {"sigma_v": 0.1, "sigma_w": 0.25, "sigma_r": 0.15, "sigma_b": math.radians(2.0)}
 """Hand-set noise standard deviations (m/s, rad/s, m, rad) at the default dt,
 rounded up from Dataset 6 Robot 1 against its ground truth: range residuals
-std 0.12 m, bearing 1.1 deg; control errors averaged over 0.5 s windows
-0.014 m/s and 0.052 rad/s, i.e. white per-step noise of 0.07 m/s and
-0.26 rad/s at dt = 0.02 s. The loader scales sigma_v and sigma_w by
+std 0.12 m, bearing 1.1 deg; errors of the corrected controls averaged over
+0.5 s windows 0.0071 m/s and 0.032 rad/s, i.e. white per-step noise of
+0.035 m/s and 0.16 rad/s at dt = 0.02 s. The control errors are correlated
+in time: averaged over 10 s windows they are 0.0034 m/s and 0.0079 rad/s,
+the size of white per-step noise of 0.077 m/s and 0.18 rad/s, which the
+values round up. The loader scales sigma_v and sigma_w by
 sqrt(DEFAULT_DT / dt), which keeps the pose-error growth per second."""
 
 
@@ -113,6 +147,14 @@ def _robot_files(folder: str, robot: int):
     measurements = _read_table(stem + "Measurement.dat", ("time", "barcode", "range", "bearing"), integer=("barcode",), allow_empty=True)
     truth = _read_table(stem + "Groundtruth.dat", ("time", "x", "y", "heading"), sorted_time=True)
     return odometry, measurements, truth
+
+
+def _follow_commands(odometry, delay: float, turn_speed_loss: float):
+    """Odometry records (N, 3) as the motion they produce: times + delay,
+    speed sign(v) max(|v| - turn_speed_loss |w|, 0), turn rate w."""
+    t, v, w = odometry[:, 0], odometry[:, 1], odometry[:, 2]
+    speed = np.sign(v) * np.maximum(np.abs(v) - turn_speed_loss * np.abs(w), 0.0)
+    return np.stack([t + delay, speed, w], axis=1)
 
 
 def _relative(table, t0):
@@ -178,19 +220,31 @@ def _measurements(meas_rel, barcode_subject, landmark_index, dt, steps, max_obs)
     return scans, counts
 
 
-def load_mrclam(folder, robot: int | Sequence[int] = 1, dt: float = DEFAULT_DT, max_obs: int | None = None, steps: int | None = None):
+def load_mrclam(
+    folder,
+    robot: int | Sequence[int] = 1,
+    dt: float = DEFAULT_DT,
+    max_obs: int | None = None,
+    steps: int | None = None,
+    odometry_delay: float = ODOMETRY_DELAY,
+    turn_speed_loss: float = TURN_SPEED_LOSS,
+):
     """Load robot(s) of an MRCLAM data-set folder as runs on one time grid.
 
     robot: a robot number N (RobotN_*.dat) or a sequence of them (one run
     each, over the span all of them cover); dt [s]: grid spacing; max_obs:
     measurement slots K (default: the fullest step's count); steps: keep the
-    first `steps` steps. Returns (SimData with R = len(robots), controls
-    (R, T, 2) = (v [m/s], w [rad/s]), truth_pose and landmarks (R, L, 2);
+    first `steps` steps; odometry_delay [s] and turn_speed_loss [m/rad]: the
+    command-to-motion corrections of the module docstring (both 0: the
+    odometry records as they are). Returns (SimData with R = len(robots),
+    controls (R, T, 2) = (v [m/s], w [rad/s]), truth_pose and landmarks
+    (R, L, 2);
     DataMeta with Unicycle(exact=True), RangeBearing(), the hand-set `NOISE`
-    (control sigmas scaled to dt) and initial_cov 0 (the initial pose is the
-    ground truth); report: a dict with the grid (t0 [Unix s], dt, steps,
-    slots) and per run the counts of kept and dropped measurements, also
-    stored in meta.extra["report"]).
+    (control sigmas scaled to dt) and initial_cov diag(INITIAL_SD)^2 (the
+    initial pose is the ground truth); report: a dict with the grid (t0
+    [Unix s], dt, steps, slots), the odometry corrections used and per run
+    the counts of kept and dropped measurements, also stored in
+    meta.extra["report"]).
     """
     folder = os.fspath(folder)
     if not os.path.isdir(folder):
@@ -200,12 +254,20 @@ def load_mrclam(folder, robot: int | Sequence[int] = 1, dt: float = DEFAULT_DT, 
         raise ValueError(f"robot must be a robot number >= 1 or a non-empty sequence of them, got {robot!r}")
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    for name, value in (("odometry_delay", odometry_delay), ("turn_speed_loss", turn_speed_loss)):
+        if not (isinstance(value, (int, float, np.integer, np.floating)) and math.isfinite(value)):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if turn_speed_loss < 0:
+        raise ValueError(f"turn_speed_loss must be >= 0 m/rad, got {turn_speed_loss!r}")
     for name, value in (("max_obs", max_obs), ("steps", steps)):
         if value is not None and not (isinstance(value, (int, np.integer)) and value >= 1):
             raise ValueError(f"{name} must be a positive integer or None, got {value!r}")
     subjects, landmarks, barcode_subject = _landmarks(folder)
     landmark_index = {int(s): i for i, s in enumerate(subjects)}
-    files = [_robot_files(folder, int(r)) for r in robots]
+    files = []
+    for r in robots:
+        odo, meas, truth = _robot_files(folder, int(r))
+        files.append((_follow_commands(odo, float(odometry_delay), float(turn_speed_loss)), meas, truth))
     t0 = max(max(odo[0, 0], truth[0, 0]) for odo, _, truth in files)
     t_end = min(min(odo[-1, 0], truth[-1, 0]) for odo, _, truth in files)
     available = int(math.floor((t_end - t0) / dt + 1e-9))
@@ -245,11 +307,13 @@ def load_mrclam(folder, robot: int | Sequence[int] = 1, dt: float = DEFAULT_DT, 
         "dt": float(dt),
         "steps": n_steps,
         "slots": k,
+        "odometry_delay": float(odometry_delay),
+        "turn_speed_loss": float(turn_speed_loss),
         "landmark_subjects": [int(s) for s in subjects],
         "runs": [counts for _, _, _, counts in runs],
     }
     name = "mrclam:" + report["folder"] + ":robot" + "+".join(str(int(r)) for r in robots)
     scale = math.sqrt(DEFAULT_DT / dt)
     noise = {**NOISE, "sigma_v": NOISE["sigma_v"] * scale, "sigma_w": NOISE["sigma_w"] * scale}
-    meta = DataMeta(Unicycle(exact=True), RangeBearing(), noise, np.zeros((3, 3)), name, {"dataset": "UTIAS MRCLAM", "report": report})
+    meta = DataMeta(Unicycle(exact=True), RangeBearing(), noise, np.diag(np.square(INITIAL_SD)), name, {"dataset": "UTIAS MRCLAM", "report": report})
     return data, meta, report

@@ -47,14 +47,17 @@ def _evaluate(motion, sensor, num_landmarks, data, natural, initial_cov):
     return {k: s[k] for k in ("pos_rmse_m", "heading_rmse_deg", "anees_pose", "anees_pose_bounds", "frac_inside_pose", "anis", "frac_inside_nis") if k in s}
 
 
-def recovery(args, out):
+def recovery(args, out, previous=None):
+    """Fits from each of args.scales times the true sigmas; the fits of other
+    scales in `previous` (an earlier report's entry of the same study) are kept."""
     s = get_scenario("bench", steps=args.steps)
     data = simulate(s, args.runs, jax.random.PRNGKey(10))
     truth = s.noise()
     spec = _spec(s.motion, s.sensor, len(s.landmarks), s.dt, truth)
     objective = functools.partial(get_objective("nll"), spec, initial_cov=s.initial_cov)
-    rows = {}
-    for scale in (5.0, 0.2):
+    same = previous is not None and (previous.get("runs"), previous.get("steps"), previous.get("truth")) == (args.runs, args.steps, truth)
+    rows = dict(previous["fits"]) if same else {}
+    for scale in args.scales:
         init = {k: v * scale for k, v in truth.items()}
         t0 = time.perf_counter()
         res = fit(lambda p, b: objective(p, b), noise_parameterisation(), init, data, key=jax.random.PRNGKey(11), steps=args.fit_steps, learning_rate=0.1, progress=not args.no_progress)
@@ -189,6 +192,7 @@ def main(argv=None):
     ap.add_argument("--out", default="results/tuning_study")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS), help="parts to run (default: all); the JSON keeps the entries of the others")
+    ap.add_argument("--scales", type=float, nargs="+", default=[5.0, 0.2], help="recovery: start the fits at these multiples of the true sigmas (default 5 0.2)")
     ap.add_argument("--mrclam", default=MRCLAM_DEFAULT, help="MRCLAM data-set folder")
     ap.add_argument("--mrclam-steps", type=int, default=None, help="grid steps of each MRCLAM run (default: the whole span; --quick: 3000)")
     ap.add_argument("--mrclam-fit-steps", type=int, default=None, help="optimiser steps of the MRCLAM tuning (default: 300; --quick: 20)")
@@ -213,7 +217,7 @@ def main(argv=None):
     runners = {
         "gradient": ("gradient_check_relative_error", lambda: gradient_check(args)),
         "cost": ("cost", lambda: cost(args)),
-        "recovery": ("recovery", lambda: recovery(args, args.out)),
+        "recovery": ("recovery", lambda: recovery(args, args.out, report.get("recovery"))),
         "mrclam": ("mrclam", lambda: mrclam(args, args.out)),
     }
     for part in PARTS:

@@ -161,6 +161,10 @@ def gradient_check(args):
 
 
 def cost(args):
+    """Seconds of the forward pass and of one value-and-gradient of nll in forward
+    and in reverse mode over cost_runs x cost_steps of `bench`. Each of `repeats`
+    rounds times the three in turn, so that a load drifting on a shared machine
+    touches them alike; reports the medians of the times and of the rounds' ratios."""
     s = get_scenario("bench", steps=args.cost_steps)
     data = simulate(s, args.cost_runs, jax.random.PRNGKey(14))
     spec = _spec(s.motion, s.sensor, len(s.landmarks), s.dt, s.noise())
@@ -168,18 +172,22 @@ def cost(args):
     p = noise_parameterisation()
     free, frozen = p.unconstrain(s.noise())
     f = lambda u, b: get_objective("nll")(spec, p.constrain(u, frozen), b, s.initial_cov)  # noqa: E731
-    fwd, vg, vg_rev = jax.jit(f), jax.jit(value_and_grad_forward(f)), jax.jit(jax.value_and_grad(f))
-    jax.block_until_ready(fwd(free, batch)), jax.block_until_ready(vg(free, batch)), jax.block_until_ready(vg_rev(free, batch))
-    times = {}
-    for name, fn in (("forward_s", fwd), ("value_and_grad_s", vg), ("value_and_grad_reverse_s", vg_rev)):
-        t0 = time.perf_counter()
-        for _ in range(args.repeats):
+    fns = {"forward_s": jax.jit(f), "value_and_grad_s": jax.jit(value_and_grad_forward(f)), "value_and_grad_reverse_s": jax.jit(jax.value_and_grad(f))}
+    for fn in fns.values():
+        jax.block_until_ready(fn(free, batch))
+    rounds = []
+    for _ in range(args.repeats):
+        row = {}
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
             jax.block_until_ready(fn(free, batch))
-        times[name] = (time.perf_counter() - t0) / args.repeats
-    times["ratio"] = times["value_and_grad_s"] / times["forward_s"]
-    times["ratio_reverse_mode"] = times["value_and_grad_reverse_s"] / times["forward_s"]
-    times.update(runs=args.cost_runs, steps=args.cost_steps)
-    print(f"cost over {args.cost_runs} runs x {args.cost_steps} steps: forward {times['forward_s']:.3f} s, value+grad {times['value_and_grad_s']:.3f} s (forward mode, ratio {times['ratio']:.2f}; reverse mode ratio {times['ratio_reverse_mode']:.2f})")
+            row[name] = time.perf_counter() - t0
+        rounds.append(row)
+    times = {name: float(np.median([r[name] for r in rounds])) for name in fns}
+    times["ratio"] = float(np.median([r["value_and_grad_s"] / r["forward_s"] for r in rounds]))
+    times["ratio_reverse_mode"] = float(np.median([r["value_and_grad_reverse_s"] / r["forward_s"] for r in rounds]))
+    times.update(runs=args.cost_runs, steps=args.cost_steps, rounds=args.repeats)
+    print(f"cost over {args.cost_runs} runs x {args.cost_steps} steps: forward {times['forward_s']:.3f} s, value+grad {times['value_and_grad_s']:.3f} s (forward mode, ratio {times['ratio']:.2f}), {times['value_and_grad_reverse_s']:.3f} s (reverse mode, ratio {times['ratio_reverse_mode']:.2f})")
     return times
 
 

@@ -36,8 +36,10 @@ no LAPACK call per run). The full covariance is then written once per step:
 P - A^T A in one fused pass, with the vehicle rows and the rows of new
 landmarks set from small row blocks; the predicted covariance is never
 materialised. Small products are written elementwise (`_small_matmul`) so
-that XLA fuses them. With `joseph=True` the update instead forms the gain and
-the dense Joseph form (costlier, more robust in float32).
+that XLA fuses them. This update lives in `jaxslam.filters.ekf_update`
+(`touched_update`), with a written derivative: gradients do not go through
+its slot scan. With `joseph=True` the update instead forms the gain and the
+dense Joseph form (costlier, more robust in float32; plain autodiff).
 
 Jacobian variants (`EKFConfig.jacobians`, one code path; Huang, Mourikis and
 Roumeliotis, "Analysis and improvement of the consistency of extended Kalman
@@ -86,6 +88,9 @@ import jax.scipy.linalg as jsl
 import numpy as np
 
 from jaxslam.filters.ekf_association import AssociationConfig, associate, landmark_bookkeeping
+from jaxslam.filters.ekf_update import small_matmul as _small_matmul
+from jaxslam.filters.ekf_update import small_matmul_t as _small_matmul_t
+from jaxslam.filters.ekf_update import touched_update
 from jaxslam.linalg import cholesky, joseph_update, symmetrize
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
@@ -270,29 +275,6 @@ def _next_lin_pose(config: EKFConfig, predicted_mean, truth_pose):
     return None
 
 
-def _small_matmul(a, b):
-    """a (..., i, k) @ b (..., k, j) for a small k, as a sum of k broadcast products.
-
-    Elementwise, so XLA fuses it with its neighbours; as a dot, every one of
-    the many tiny products of a step would be a batched kernel of its own.
-    """
-    return sum(a[..., :, i, None] * b[..., None, i, :] for i in range(a.shape[-1]))
-
-
-def _small_matmul_t(a, b):
-    """a (..., i, k) @ b (..., j, k)^T for a small k, like `_small_matmul` (no transposed copy of b)."""
-    return sum(a[..., :, i, None] * b[..., None, :, i] for i in range(a.shape[-1]))
-
-
-def _small_gram(a, b):
-    """a^T b for a (..., i), b (..., j) sharing their (few) leading entries: the sum of their outer products.
-
-    As `_small_gram(a, a)` in `p - _small_gram(a, a)` this is one fused pass
-    over p, and exactly symmetric.
-    """
-    return sum(a[k][:, None] * b[k][None, :] for k in np.ndindex(*a.shape[:-1]))
-
-
 def _write_rows(p, index, rows):
     """p with its rows and columns `index` (a slice or (r,) indices, n or more = skip) set to rows (r, n) and rows^T."""
     return p.at[index].set(rows, mode="drop").at[:, index].set(rows.T, mode="drop")
@@ -372,47 +354,6 @@ def _linearise(params: EKFParams, mean, active, obs: Observations, config: EKFCo
     return _Linearisation(hx * w[:, None, None], hm * w[:, None, None], nu * w[:, None], r, idx.reshape(-1), w)
 
 
-def _solve_lower_2x2(s, x):
-    """(L^-1 x, log det s) for the lower Cholesky factor L of a 2x2 s; x (2, m)."""
-    l00 = jnp.sqrt(s[0:1, 0:1])
-    l10 = 0.5 * (s[1:2, 0:1] + s[0:1, 1:2]) / l00
-    l11 = jnp.sqrt(s[1:2, 1:2] - l10 * l10)
-    y0 = x[0:1] / l00
-    y1 = (x[1:2] - l10 * y0) / l11
-    return jnp.concatenate([y0, y1]), 2.0 * (jnp.log(l00) + jnp.log(l11))[0, 0]
-
-
-def _sequential_factor(lin: _Linearisation, rows, d: int):
-    """The batch update factor, observation by observation, on the touched rows.
-
-    rows (t, n): the covariance rows at T = (vehicle, lin.index). Slot k uses
-    its 2x2 innovation covariance given slots 0..k-1 (the k-th diagonal block
-    of the block Cholesky factor of S) and its residual corrected by the mean
-    change so far (Jacobians stay at the prediction): the batch update, exact
-    in exact arithmetic. The scan over slots updates [P_T | dx_T] (t, n + 1);
-    its outputs are the rows of A.
-    Returns (A (K, 2, n), e (K, 2), log det S, updated rows (t, n)).
-    """
-    t, n = rows.shape
-    touched = jnp.concatenate([jnp.arange(d), lin.index])  # T as covariance columns
-    work = jnp.concatenate([rows, jnp.zeros((t, 1), rows.dtype)], axis=1)
-
-    def observe(work, slot):
-        k, h, nu, r = slot  # h = [Hx Hm] (2, D + 2)
-        own = d + 2 * k
-        hw = _small_matmul(h, jnp.concatenate([work[:d], jax.lax.dynamic_slice_in_dim(work, own, 2)]))  # H_k [P_T | dx_T]
-        own_cols = jnp.concatenate([jnp.arange(d), jax.lax.dynamic_slice_in_dim(lin.index, 2 * k, 2)])
-        s = _small_matmul_t(hw[:, own_cols], h) + r
-        u, log_det = _solve_lower_2x2(s, jnp.concatenate([hw, nu[:, None]], axis=1))
-        e = u[:, -1] - u[:, -2]  # whitened residual, corrected by the mean change of slots 0..k-1
-        u = jnp.concatenate([u[:, :-2], -e[:, None]], axis=1)
-        return work - _small_gram(u[:, touched], u), (u[:, :n], e, log_det)
-
-    slots = (jnp.arange(lin.nu.shape[0]), jnp.concatenate([lin.hx, lin.hm], axis=2), lin.nu, lin.r)
-    work, (a, e, log_det) = jax.lax.scan(observe, work, slots)
-    return a, e, jnp.sum(log_det), work[:, :n]
-
-
 def _dense_jacobian(hx, hm, idx, n):
     """Stack per-observation Jacobians into the dense (2K, n) H (Joseph form only)."""
     k_slots, _, d = hx.shape
@@ -422,7 +363,7 @@ def _dense_jacobian(hx, hm, idx, n):
 
 
 def _joseph_covariance(params: EKFParams, lin: _Linearisation, p):
-    """(cov, mean change (n,), e (2K,), log det S) of the batch update in Joseph form, p the prior cov (n, n)."""
+    """(cov, mean change (n,), NIS, log det S) of the batch update in Joseph form, p the prior cov (n, n)."""
     k2, n = lin.index.shape[0], p.shape[0]
     h = _dense_jacobian(lin.hx, lin.hm, lin.index.reshape(-1, 2), n)
     pht = p @ h.T
@@ -431,30 +372,25 @@ def _joseph_covariance(params: EKFParams, lin: _Linearisation, p):
     gain = jsl.cho_solve((chol, True), pht.T).T  # P H^T S^-1
     e = jsl.solve_triangular(chol, lin.nu.reshape(-1), lower=True)
     cov = joseph_update(p, gain, h, jnp.kron(jnp.diag(lin.w), params.meas_cov))
-    return cov, gain @ lin.nu.reshape(-1), e, 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol)))
+    return cov, gain @ lin.nu.reshape(-1), jnp.sum(e * e), 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol)))
 
 
 def _batch_update(params: EKFParams, lin: _Linearisation, cov, vehicle_rows, config: EKFConfig):
     """The update of a covariance whose vehicle rows are `vehicle_rows` (D, n) (cov's own, or predicted ones).
 
-    Returns (cov, updated vehicle rows (D, n), mean change (n,), whitened innovations e, log det S).
+    Returns (cov, updated vehicle rows (D, n), mean change (n,), NIS, log det S).
     """
     d = config.motion.dim
     if config.joseph:
         p = _write_rows(cov, slice(0, d), vehicle_rows)
-        p, dmean, e, log_det = _joseph_covariance(params, lin, p)
-        return p, p[:d], dmean, e, log_det
-    lm_rows = cov[lin.index].at[:, :d].set(vehicle_rows[:, lin.index].T)
-    a, e, log_det, rows = _sequential_factor(lin, jnp.concatenate([vehicle_rows, lm_rows]), d)
-    # one pass: P - A^T A, its stale vehicle rows then replaced by the updated ones
-    p = _write_rows(cov - _small_gram(a, a), slice(0, d), rows[:d])
-    return p, rows[:d], _small_gram(e[..., None], a)[0], e, log_det
+        p, dmean, nis, log_det = _joseph_covariance(params, lin, p)
+        return p, p[:d], dmean, nis, log_det
+    return touched_update(cov, vehicle_rows, lin.hx, lin.hm, lin.nu, lin.r, lin.index)
 
 
-def _update_statistics(e, log_det, w):
-    """(nis, nis_dof, log_likelihood) of the batch innovation from its whitened form e (2K entries) and log det S."""
+def _update_statistics(nis, log_det, w):
+    """(nis, nis_dof, log_likelihood) of the batch innovation from its NIS and log det S, w (K,) the updating slots."""
     dof = 2.0 * jnp.sum(w)
-    nis = jnp.sum(e * e)
     return nis, dof, -0.5 * (nis + log_det + dof * jnp.log(2.0 * jnp.pi))
 
 
@@ -481,7 +417,7 @@ def measurement_jacobians(state: EKFState, obs: Observations, config: EKFConfig,
 def _update(params: EKFParams, state: EKFState, mean, vehicle_rows, obs: Observations, config: EKFConfig, truth_pose, landmarks):
     """The (iterated) batch update of the prediction (mean (n,), vehicle rows (D, n), the rest of state.cov).
 
-    Returns (cov, updated vehicle rows, mean change (n,), e (2K,), log det S, w (K,)); e and
+    Returns (cov, updated vehicle rows, mean change (n,), NIS, log det S, w (K,)); NIS and
     log det S are those of the first pass.
     """
     lin = _linearise(params, mean, state.active, obs, config, _update_points(config, state, mean, truth_pose, landmarks))
@@ -505,8 +441,8 @@ def update(params: EKFParams, state: EKFState, obs: Observations, config: EKFCon
     Returns (state, nis, nis_dof, log_likelihood).
     """
     _check_step_truth(config, truth_pose, landmarks)
-    cov, _, dmean, e, log_det, w = _update(params, state, state.mean, state.cov[: config.motion.dim], obs, config, truth_pose, landmarks)
-    return (state._replace(mean=state.mean + dmean, cov=cov), *_update_statistics(e, log_det, w))
+    cov, _, dmean, nis, log_det, w = _update(params, state, state.mean, state.cov[: config.motion.dim], obs, config, truth_pose, landmarks)
+    return (state._replace(mean=state.mean + dmean, cov=cov), *_update_statistics(nis, log_det, w))
 
 
 def _new_landmarks(params: EKFParams, state: EKFState, mean, vehicle_rows, obs: Observations, config: EKFConfig, truth_pose, landmarks):
@@ -603,12 +539,12 @@ def step(params: EKFParams, state: EKFState, control, obs: Observations, key=Non
         obs, created, overflow, truncated = _associate(params, state, mean, vehicle_rows, obs, config)
         association = (obs.label, created, truncated)
     predicted = state._replace(mean=mean)
-    cov, vehicle_rows, dmean, e, log_det, w = _update(params, state, mean, vehicle_rows, obs, config, truth_pose, landmarks)
+    cov, vehicle_rows, dmean, nis, log_det, w = _update(params, state, mean, vehicle_rows, obs, config, truth_pose, landmarks)
     mean, active, index, rows, lin_lms = _new_landmarks(params, state, mean + dmean, vehicle_rows, obs, config, truth_pose, landmarks)
     state = state._replace(mean=mean, cov=_write_rows(cov, index, rows), active=active, overflow=state.overflow + overflow, lin_landmarks=lin_lms)
     if association is not None:
         state = _manage_landmarks(state, predicted, predicted.mean[: config.motion.dim], obs, association[1], config)
-    return state, _output(state, *_update_statistics(e, log_det, w), config, association)
+    return state, _output(state, *_update_statistics(nis, log_det, w), config, association)
 
 
 def _output(state: EKFState, nis, dof, loglik, config: EKFConfig, association=None) -> EKFOutput:
@@ -649,7 +585,9 @@ def run(params: EKFParams, prior: Gaussian, controls, observations: Observations
     state = init(params, prior, config)
 
     # under reverse-mode differentiation each step is recomputed from its carried
-    # state instead of storing its intermediates (3x faster gradients, less memory)
+    # state instead of storing its intermediates: as fast as storing them (with
+    # the update's written derivative) and a third of the memory (bench: 15 kB
+    # against 51 kB per run and step)
     @functools.partial(jax.checkpoint, prevent_cse=False)
     def body(state, inputs):
         u, obs, true_pose = inputs

@@ -68,10 +68,15 @@ def fit(
 
     batch_runs: runs per step (None: all training runs); holdout: fraction of
     runs kept out for early stopping (0: none); patience: stop after this many
-    evaluations without improvement of the held-out loss. mode: "forward"
-    (forward-mode Jacobian, one tangent per free number: cheapest for the
-    handful of noise parameters, no per-step storage), "reverse" (backprop
-    through the scan) or "auto" (forward for at most 16 free numbers).
+    evaluations without improvement of the held-out loss. mode: "reverse"
+    (backprop through the filter's scan, which keeps one state per step),
+    "forward" (forward-mode Jacobian, one tangent per free number, nothing
+    kept per step: for runs too long to store) or "auto" (reverse). Measured
+    for the four noise sigmas on 2 CPU cores in float64, value and gradient
+    of `nll` against the filter alone: EKF-SLAM on `bench`, 100 runs x 1000
+    steps, 6.0-7.5x in reverse mode against 9.9-11.7x in forward mode (its
+    batch update has a written derivative, `jaxslam.filters.ekf_update`);
+    FastSLAM 2.0, 10 runs x 100 steps, 5-7x against 7.5-11.6x.
     """
     if steps < 1:
         raise ValueError(f"steps must be positive, got {steps}")
@@ -91,10 +96,9 @@ def fit(
     def loss(free, batch):
         return objective(parameterisation.constrain(free, frozen), batch)
 
-    size = sum(int(np.size(u)) for u in jax.tree.leaves(free))
     if mode not in ("auto", "forward", "reverse"):
         raise ValueError(f"mode must be 'auto', 'forward' or 'reverse', got {mode!r}")
-    value_and_grad = value_and_grad_forward if mode == "forward" or (mode == "auto" and size <= 16) else jax.value_and_grad
+    value_and_grad = value_and_grad_forward if mode == "forward" else jax.value_and_grad
 
     @jax.jit
     def update(free, opt_state, batch):

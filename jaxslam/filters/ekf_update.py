@@ -1,0 +1,243 @@
+"""The batch EKF-SLAM update on the touched covariance rows, and its derivative.
+
+The update of a covariance P (n, n) with K observations stacked (m = 2K
+rows): W = P H^T, S = H W + R = L L^T (block lower L, 2x2 blocks),
+A = L^-1 W^T (m, n), e = L^-1 nu, and
+
+    P+ = P - A^T A,   mean change A^T e,   NIS e^T e,   log det S.
+
+H only touches the vehicle rows and the observed landmarks' rows T
+(t = D + 2K of them, a landmark row may repeat for slots that do not update),
+so `sequential_factor` works on P_T = P[T, :] alone: a scan over the slots,
+each with its 2x2 innovation covariance given the slots before it.
+
+Derivative. `touched_update` is a `jax.custom_jvp`: with Linv = L^-1, the
+whitened Jacobian H^ = Linv H and a tangent (dP, dH, dR, dnu),
+
+    dW^ = Linv dW^T = H^ dP + Linv dH P,
+    dS^ = Linv dS Linv^T = X + X^T + H^ dP H^^T + Linv dR Linv^T,  X = Linv dH A^T,
+    M = dW^ - dS^ A / 2,
+    dP+ = dP - M^T A - A^T M,
+    d(A^T e) = dW^^T e + A^T (Linv dnu - dS^ e),
+    dNIS = 2 e^T Linv dnu - e^T dS^ e,   d log det S = tr dS^
+
+(the first-order terms of P - W S^-1 W^T, W S^-1 nu, nu^T S^-1 nu, log det S;
+dP on the columns T where it meets H^). Its transpose, the adjoint, is
+written out in `_adjoint`: the cotangent G of P+ meets A once, A (G + G^T)
+(2K n^2), the rest are products of (t, n) rows. The rule's tangent map is
+that adjoint's transpose (`jax.linear_transpose`), so forward mode evaluates
+the map and reverse mode, transposing it back, runs the written adjoint
+instead of differentiating through the slot scan and its scatters. L^-1
+comes from the same scan (with `inverse`): below the diagonal
+L_kj = H_k A_j^T (j < k), because A_j is slot j's whitened gain row given the
+slots before it, so block forward substitution rides along with the slots.
+
+Slots that do not update (zero Jacobians and residual, identity noise) are
+no-ops, with zero tangents and finite cotangents. The small products here are
+also those of the prediction and augmentation of `jaxslam.filters.ekf`.
+
+Shapes: D vehicle state size, K observation slots, n covariance size.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def small_matmul(a, b):
+    """a (..., i, k) @ b (..., k, j) for a small k, as a sum of k broadcast products.
+
+    Elementwise, so XLA fuses it with its neighbours; as a dot, every one of
+    the many tiny products of a step would be a batched kernel of its own.
+    """
+    return sum(a[..., :, i, None] * b[..., None, i, :] for i in range(a.shape[-1]))
+
+
+def small_matmul_t(a, b):
+    """a (..., i, k) @ b (..., j, k)^T for a small k, like `small_matmul` (no transposed copy of b)."""
+    return sum(a[..., :, i, None] * b[..., None, :, i] for i in range(a.shape[-1]))
+
+
+def small_gram(a, b):
+    """a^T b for a (..., i), b (..., j) sharing their (few) leading entries: the sum of their outer products.
+
+    As `small_gram(a, a)` in `p - small_gram(a, a)` this is one fused pass
+    over p, and exactly symmetric.
+    """
+    return sum(a[k][:, None] * b[k][None, :] for k in np.ndindex(*a.shape[:-1]))
+
+
+def _solve_lower_2x2(s, x):
+    """(L^-1 x, log det s) for the lower Cholesky factor L of a 2x2 s; x (2, c)."""
+    l00 = jnp.sqrt(s[0:1, 0:1])
+    l10 = 0.5 * (s[1:2, 0:1] + s[0:1, 1:2]) / l00
+    l11 = jnp.sqrt(s[1:2, 1:2] - l10 * l10)
+    y0 = x[0:1] / l00
+    y1 = (x[1:2] - l10 * y0) / l11
+    return jnp.concatenate([y0, y1]), 2.0 * (jnp.log(l00) + jnp.log(l11))[0, 0]
+
+
+def sequential_factor(hx, hm, nu, r, index, rows, inverse: bool = False):
+    """The batch update factor, observation by observation, on the touched rows.
+
+    hx (K, 2, D), hm (K, 2, 2) Jacobians, nu (K, 2) residuals, r (K, 2, 2)
+    noise, index (2K,) the observed landmarks' covariance rows; rows (t, n):
+    the covariance rows at T = (vehicle, index). Slot k uses its 2x2
+    innovation covariance given slots 0..k-1 (the k-th diagonal block of the
+    block Cholesky factor L of S) and its residual corrected by the mean
+    change so far (Jacobians stay at the prediction): the batch update, exact
+    in exact arithmetic. The scan over slots updates [P_T | dx_T] (t, n + 1);
+    its outputs are the rows of A.
+
+    With `inverse` the scan also carries Z = sum_j A_j,T^T X_j (t, 2K) and
+    yields the block rows X_k = L_kk^-1 (E_k - H_k Z) of L^-1 (block forward
+    substitution, since L_kj = H_k A_j^T below the diagonal).
+    Returns (A (K, 2, n), e (K, 2), log det S, updated rows (t, n)), and with
+    `inverse` also L^-1 as (K, 2, 2K).
+    """
+    t, n = rows.shape
+    d, m = hx.shape[-1], 2 * nu.shape[0]
+    touched = jnp.concatenate([jnp.arange(d), index])  # T as covariance columns
+    work = jnp.concatenate([rows, jnp.zeros((t, 1 + m * inverse), rows.dtype)], axis=1)
+
+    def observe(work, slot):
+        k, h, nu, r = slot  # h = [Hx Hm] (2, D + 2)
+        own = d + 2 * k
+        hw = small_matmul(h, jnp.concatenate([work[:d], jax.lax.dynamic_slice_in_dim(work, own, 2)]))  # H_k [P_T | dx_T (| Z_T)]
+        own_cols = jnp.concatenate([jnp.arange(d), jax.lax.dynamic_slice_in_dim(index, 2 * k, 2)])
+        s = small_matmul_t(hw[:, own_cols], h) + r
+        if not inverse:
+            u, log_det = _solve_lower_2x2(s, jnp.concatenate([hw, nu[:, None]], axis=1))
+            e = u[:, -1] - u[:, -2]  # whitened residual, corrected by the mean change of slots 0..k-1
+            u = jnp.concatenate([u[:, :-2], -e[:, None]], axis=1)
+            return work - small_gram(u[:, touched], u), (u[:, :n], e, log_det)
+        own_rows = (jnp.arange(m) == 2 * k + jnp.arange(2)[:, None]).astype(hw.dtype)  # E_k
+        u, log_det = _solve_lower_2x2(s, jnp.concatenate([hw[:, : n + 1], nu[:, None], own_rows - hw[:, n + 1 :]], axis=1))
+        e = u[:, n + 1] - u[:, n]
+        x = u[:, n + 2 :]
+        u = jnp.concatenate([u[:, :n], -e[:, None], -x], axis=1)
+        return work - small_gram(u[:, touched], u), (u[:, :n], e, log_det, x)
+
+    slots = (jnp.arange(nu.shape[0]), jnp.concatenate([hx, hm], axis=2), nu, r)
+    work, (a, e, log_det, *linv) = jax.lax.scan(observe, work, slots)
+    return (a, e, jnp.sum(log_det), work[:, :n], *linv)
+
+
+def _touched_rows(cov, vehicle_rows, index):
+    """Rows (t, n) of the covariance at T: vehicle_rows (D, n), then cov[index] with its vehicle columns from vehicle_rows."""
+    d = vehicle_rows.shape[0]
+    return jnp.concatenate([vehicle_rows, cov[index].at[:, :d].set(vehicle_rows[:, index].T)])
+
+
+def _set_vehicle_rows(p, rows):
+    """p (n, n) with its first D rows set to rows (D, n) and its first D columns to rows^T."""
+    d = rows.shape[0]
+    return p.at[:d].set(rows).at[:, :d].set(rows.T)
+
+
+def _block_diag(blocks):
+    """(2K, 2K) block-diagonal matrix of blocks (K, 2, 2)."""
+    k = blocks.shape[0]
+    return (jnp.eye(k, dtype=blocks.dtype)[:, None, :, None] * blocks[:, :, None, :]).reshape(2 * k, 2 * k)
+
+
+def _diagonal_blocks(x):
+    """The (K, 2, 2) diagonal blocks of x (2K, 2K)."""
+    k = x.shape[0] // 2
+    return jnp.einsum("kakb->kab", x.reshape(k, 2, k, 2))
+
+
+def _forward(cov, vehicle_rows, hx, hm, nu, r, index, inverse=False):
+    """The update's outputs (see `touched_update`) and (A, e, P_T[, L^-1]) for its derivative."""
+    d = vehicle_rows.shape[0]
+    rows = _touched_rows(cov, vehicle_rows, index)
+    a, e, log_det, updated, *linv = sequential_factor(hx, hm, nu, r, index, rows, inverse)
+    # one pass: P - A^T A, its stale vehicle rows then replaced by the updated ones
+    cov = _set_vehicle_rows(cov - small_gram(a, a), updated[:d])
+    out = (cov, updated[:d], small_gram(e[..., None], a)[0], jnp.sum(e * e), log_det)
+    return out, (a, e, rows, *linv)
+
+
+@jax.custom_jvp
+def touched_update(cov, vehicle_rows, hx, hm, nu, r, index):
+    """Batch update of the covariance cov (n, n) whose vehicle rows are vehicle_rows (D, n)
+    (cov's own vehicle rows and columns are ignored, e.g. stale before the prediction).
+
+    hx (K, 2, D), hm (K, 2, 2): Jacobians of the slots (zero where a slot does
+    not update); nu (K, 2): residuals (zero there); r (K, 2, 2): noise
+    covariances (identity there); index (2K,) int: the observed landmarks'
+    covariance rows. Differentiable in all but index (module docstring); cov,
+    the vehicle block of vehicle_rows and r are taken as symmetric, so their
+    cotangents are exact up to antisymmetric parts (which meet no tangent).
+    Returns (cov (n, n), its vehicle rows (D, n), mean change (n,), NIS (), log det S ()).
+    """
+    return _forward(cov, vehicle_rows, hx, hm, nu, r, index)[0]
+
+
+class _Factors(NamedTuple):
+    """What the derivative reuses from the forward pass (m = 2K, t = D + 2K).
+
+    a (m, n): A; e (m,); rows (t, n): the prior rows P_T; touched (t,): T;
+    index (2K,); a_t (m, t): A on the columns T; linv (m, m): L^-1;
+    h_w (m, t): L^-1 H on the columns T.
+    """
+
+    a: jax.Array
+    e: jax.Array
+    rows: jax.Array
+    touched: jax.Array
+    index: jax.Array
+    a_t: jax.Array
+    linv: jax.Array
+    h_w: jax.Array
+
+
+def _factors(hx, hm, index, a, e, rows, linv) -> _Factors:
+    d, (k, _, n) = hx.shape[-1], a.shape
+    a, e, linv = a.reshape(2 * k, n), e.reshape(2 * k), linv.reshape(2 * k, 2 * k)
+    touched = jnp.concatenate([jnp.arange(d), index])
+    h = jnp.concatenate([hx.reshape(2 * k, d), _block_diag(hm)], axis=1)  # H on the columns T
+    return _Factors(a, e, rows, touched, index, a[:, touched], linv, linv @ h)
+
+
+def _adjoint(f: _Factors, cts):
+    """Cotangents of (cov, vehicle_rows, hx, hm, nu, r) from those of the outputs (linear in cts):
+    the transpose of the tangent map of the module docstring, written out."""
+    g, g_rows, g_mean, g_nis, g_logdet = cts
+    d, n, m = g_rows.shape[0], g.shape[0], f.a.shape[0]
+    lm = np.arange(n) >= d
+    # P+ = write(cov, vehicle rows) - dgram and vehicle rows out = vehicle rows - dgram[:d], dgram = M^T A + A^T M
+    g_mm = -(f.a @ g + jnp.einsum("ki,ji->kj", f.a, g) + f.a[:, :d] @ g_rows)
+    g_mm = g_mm.at[:, :d].add(-(f.a @ g_rows.T))
+    g_cov = jnp.where(lm[:, None] & lm[None, :], g, 0.0)
+    g_vehicle = g[:, :d].T + jnp.where(lm, g[:d], 0.0) + g_rows
+    # M = dW - dS A / 2; mean change dW^T e + A^T (L^-1 dnu - dS e); NIS; log det S
+    g_w = g_mm + f.e[:, None] * g_mean[None, :]
+    a_mean = f.a @ g_mean
+    g_s = -0.5 * g_mm @ f.a.T - a_mean[:, None] * f.e[None, :] - g_nis * f.e[:, None] * f.e[None, :] + g_logdet * jnp.eye(m, dtype=g.dtype)
+    # dW = H^ dP_T + L^-1 dH P_T;  dS = X + X^T + H^ dP_TT H^^T + L^-1 dR L^-T,  X = L^-1 dH A_T^T
+    g_rows_t = (f.h_w.T @ g_w).at[:, f.touched].add(f.h_w.T @ g_s @ f.h_w)
+    g_h = f.linv.T @ (g_w @ f.rows.T + (g_s + g_s.T) @ f.a_t)
+    k = m // 2
+    g_hx = g_h[:, :d].reshape(k, 2, d)
+    g_hm = _diagonal_blocks(g_h[:, d:])
+    g_r = _diagonal_blocks(f.linv.T @ g_s @ f.linv)
+    g_nu = (f.linv.T @ (a_mean + 2.0 * g_nis * f.e)).reshape(k, 2)
+    # P_T = [vehicle rows; cov[index] with its vehicle columns from the vehicle rows]
+    g_vehicle = (g_vehicle + g_rows_t[:d]).at[:, f.index].add(g_rows_t[d:, :d].T)
+    g_cov = g_cov.at[f.index].add(jnp.where(lm, g_rows_t[d:], 0.0))
+    return g_cov, g_vehicle, g_hx, g_hm, g_nu, g_r
+
+
+@touched_update.defjvp
+def _touched_update_jvp(primals, tangents):
+    cov, vehicle_rows, hx, hm, nu, r, index = primals
+    out, saved = _forward(*primals, inverse=True)
+    adjoint = functools.partial(_adjoint, _factors(hx, hm, index, *saved))
+    (tangent_out,) = jax.linear_transpose(adjoint, out)(tuple(tangents[:6]))
+    return out, tangent_out

@@ -11,10 +11,9 @@ about three scans: at most 14 landmarks and 38 measurements are in view at
 once; a heavy component dropped by the cap is counted as overflow and
 printed), birth weight 0.01 per measurement of the previous scan, the
 published P_D 0.95 and clutter rate 5, prune 1e-5, merge at squared
-Mahalanobis distance 4, the one-feature map's particle weight (as in
-`rbphd_comparison.py`: the empty map's hardly tells poses apart while
-predicted measurements stay within a few sigma; --weighting empty_map
-takes it), systematic resampling below ESS 0.75 N, the MAP particle's PHD
+Mahalanobis distance 4, the cluster particle weight (the library's default,
+as in `rbphd_comparison.py`; --weighting empty_map or single_feature takes
+the others), systematic resampling below ESS 0.75 N, the MAP particle's PHD
 as the map. The runs
 of a chunk are filtered one after the other (`jax.custom_batching.
 sequential_vmap`): a vmapped batch would run every mixture reduction's while
@@ -54,6 +53,7 @@ from study_output import new_figure, save_png, write_study
 
 from jaxslam import mc, plotting
 from jaxslam.analysis import rmse_over_time, rmse_overall
+from jaxslam.filters import rbphd
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim.cluttered import phdslam3
 from jaxslam.sim.scenarios import integrate
@@ -128,7 +128,7 @@ def main(argv=None):
     p.add_argument("--particles", default="1,10,100", help="comma-separated particle counts N")
     p.add_argument("--runs", type=int, default=None, help="Monte-Carlo runs per N (default 100, quick 3)")
     p.add_argument("--runs-for", default="", help="runs for particular N, e.g. 100=20 (quick: 100=2)")
-    p.add_argument("--weighting", default="single_feature", choices=["empty_map", "single_feature"], help="RB-PHD-SLAM particle weight (default: the one-feature map's)")
+    p.add_argument("--weighting", default="cluster", choices=list(rbphd.WEIGHTINGS), help="RB-PHD-SLAM particle weight (default cluster)")
     p.add_argument("--steps", type=int, default=None, help="steps per run (default: all 3999; quick 300)")
     p.add_argument("--timing-steps", type=int, default=None, help="steps of the timed run (default 200, quick 50)")
     p.add_argument("--chunk-particles", type=int, default=200, help="runs per stored chunk: this many particle-runs (at least one run)")

@@ -14,13 +14,15 @@ JCBB-EKF-SLAM. Settings (M the scenario's 53 landmarks):
   previous scan, P_D and the clutter rate of the scenario (the filter needs
   a clutter intensity > 0: at a clutter-free scenario it assumes 0.5 points
   per scan), prune 1e-5, merge at squared Mahalanobis distance 4, the
-  one-feature map's particle weight (--rbphd-weighting empty_map: the
-  tutorial's Eq. 29; here exp(m_k|k - m_k|k-1) hardly changes while the
-  predicted measurements stay within ~3 sigma, since each detected
-  landmark's term P_D g / (c + P_D g) is then close to 1, so the particles
-  are told apart by little more than a gate: over 3 runs x 500 steps its
-  position RMSE is 1.41 m against 0.76 m with single_feature and 1.56 m for
-  odometry alone), systematic resampling below ESS 0.75 N; the MAP
+  cluster particle weight (the library's default: the scan's likelihood
+  with the predicted map taken as Poisson, every measurement's likelihood
+  under every component in it; --rbphd-weighting empty_map takes the
+  tutorial's Eq. 29, which here hardly changes while the predicted
+  measurements stay within ~3 sigma, since each detected landmark's term
+  P_D g / (c + P_D g) is then close to 1, so the particles are told apart
+  by little more than a gate; over 3 runs of the whole loop the position
+  RMSE is 0.51 m with cluster, 3.62 m empty map, 4.33 m single feature and
+  3.05 m for odometry alone), systematic resampling below ESS 0.75 N; the MAP
   particle's PHD is the map, round(mass) landmarks at its heaviest components;
 - fastslam1: 50 particles, association "ml" (new landmark beyond squared
   Mahalanobis distance 25; a landmark with 3 misses and fewer than 3
@@ -331,7 +333,7 @@ def main(argv=None):
     p.add_argument("--pd", type=float, default=0.8, help="detection probability")
     p.add_argument("--particles", type=int, default=50, help="particles of rbphd, fastslam1 and mhfastslam")
     p.add_argument("--hypotheses", type=int, default=2000, help="MH-FastSLAM hypotheses kept per scan")
-    p.add_argument("--rbphd-weighting", default="single_feature", choices=["empty_map", "single_feature"], help="RB-PHD-SLAM particle weight (default single_feature: on this scene the empty-map weight hardly tells poses apart, see the module docstring)")
+    p.add_argument("--rbphd-weighting", default="cluster", choices=list(rbphd.WEIGHTINGS), help="RB-PHD-SLAM particle weight (default cluster; on this scene the empty-map weight hardly tells poses apart, see the module docstring)")
     p.add_argument("--every", type=int, default=40, help="steps between the map checkpoints (GOSPA over time)")
     p.add_argument("--filters", default=",".join(FILTERS), help="comma-separated filters")
     p.add_argument("--timing-rates", default="0,5,10,20", help="clutter rates of the timing (empty: no timing)")

@@ -326,7 +326,7 @@ def bench_rbphd(particles: int, runs: int, steps: int, landmarks: int = 20, dtyp
     """Time RB-PHD-SLAM (N = `particles`) on R runs of T steps of the cluttered `bench` with L landmarks (`cluttered_bench`).
 
     The filter knows the scenario's P_D and clutter rate; mixture capacity
-    C = 2 L, birth weight 0.01, empty-map weighting, the other options
+    C = 2 L, birth weight 0.01, the other options
     `RBPHDConfig`'s defaults. The reference is `jaxslam.baselines.numpy_rbphd`
     (noise from NumPy); otherwise as `bench_fastslam` (numpy_runs defaults to
     min(runs, 2)). Returns a dict with the keys of `FASTSLAM_BENCH_KEYS`.
@@ -346,7 +346,7 @@ def bench_rbphd(particles: int, runs: int, steps: int, landmarks: int = 20, dtyp
             scenario.initial_cov, scenario.control_cov, scenario.meas_cov,
             detection_prob=scenario.detection_prob, clutter_rate=scenario.clutter_rate, birth_weight=RBPHD_BIRTH_WEIGHT, num_particles=particles,
             motion=scenario.motion, sensor=scenario.sensor, dt=scenario.dt, capacity=config.capacity, prune_threshold=config.prune_threshold,
-            merge_threshold=config.merge_threshold, ess_threshold=config.ess_threshold, seed=seed,
+            merge_threshold=config.merge_threshold, ess_threshold=config.ess_threshold, weighting=config.weighting, seed=seed,
         )  # fmt: skip
         numpy_s = time.perf_counter() - t0
 

@@ -43,6 +43,7 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gate-new", type=float, default=None, help="nn/jcbb: an unpaired observation beyond this creates a landmark (default 25)")
     p.add_argument("--detection-prob", type=float, default=None, help="rbphd, mhfastslam: the filter's P_D (default: the scenario's)")
     p.add_argument("--clutter-rate", type=float, default=None, help="rbphd, mhfastslam: the filter's clutter points per scan (default: the scenario's; rbphd needs > 0 and takes 0.1 for a clutter-free scenario)")
+    p.add_argument("--weighting", default=None, choices=["cluster", "empty_map", "single_feature"], help="rbphd: the particle weight (default cluster; see jaxslam.filters.rbphd)")
     p.add_argument("--innovation-gate", type=float, default=None, help="EKF family with known association: leave out observations of mapped landmarks whose squared Mahalanobis innovation exceeds this (2 dof; e.g. 13.82, the 99.9 %% quantile; default: use every observation)")
     p.add_argument("--max-misses", type=int, default=0, help="nn/jcbb: delete a landmark after this many in-view scans unmatched (0: never)")
     p.add_argument("--confirm-after", type=int, default=0, help="nn/jcbb: a landmark is tentative until matched this many times (0: off)")
@@ -159,6 +160,10 @@ def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_c
         options["association"] = _association_option(args, association, gates)
     if args.filter in SET_FILTERS:
         options.update(_sensing_options(args, sensing or {}))
+    if getattr(args, "weighting", None) is not None:
+        if args.filter != "rbphd":
+            raise ValueError("--weighting applies to --filter rbphd only")
+        options["weighting"] = args.weighting
     options.update(_gate_option(args))
     spec = make_filter(args.filter, motion, sensor, num_landmarks, dt, control_cov, meas_cov, **options)
     os.makedirs(args.out, exist_ok=True)

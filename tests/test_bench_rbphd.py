@@ -1,6 +1,7 @@
 """`jaxslam bench rbphd|mhfastslam` and the NumPy RB-PHD-SLAM reference against `rbphd.run`."""
 
 import argparse
+import dataclasses
 import functools
 import json
 
@@ -31,15 +32,16 @@ def scene():
     return SCENARIO, simulate(SCENARIO, 1, jax.random.key(2))
 
 
-def both_filters(control_cov, prior_cov, key, draws):
+def both_filters(control_cov, prior_cov, key, draws, weighting="cluster"):
     """(final state, outputs) of `rbphd.run` and the `RBPHDResult` of the reference on the scene."""
     scenario, data = scene()
-    params = rbphd.make_params(control_cov, scenario.meas_cov, PD, RATE, BIRTH, CONFIG)
+    config = dataclasses.replace(CONFIG, weighting=weighting)
+    params = rbphd.make_params(control_cov, scenario.meas_cov, PD, RATE, BIRTH, config)
     obs = Observations(*(a[0] for a in data.observations))
-    final, out = run_jit(params, Gaussian(data.initial_pose[0], prior_cov), data.controls[0], obs, key, config=CONFIG)
+    final, out = run_jit(params, Gaussian(data.initial_pose[0], prior_cov), data.controls[0], obs, key, config=config)
     ref = numpy_rbphd.rbphd(
         data.controls[0], data.z[0], data.valid[0], data.initial_pose[0], prior_cov, control_cov, scenario.meas_cov, PD, RATE, BIRTH, *draws,
-        motion=scenario.motion, sensor=scenario.sensor, dt=scenario.dt, capacity=CAPACITY,
+        motion=scenario.motion, sensor=scenario.sensor, dt=scenario.dt, capacity=CAPACITY, weighting=weighting,
     )  # fmt: skip
     return final, out, ref
 
@@ -50,7 +52,7 @@ def assert_same_maps_and_weights(final, out, ref):
     np.testing.assert_allclose(ref.weights, phd.weights, rtol=0, atol=1e-9)  # component weights, heaviest first
     np.testing.assert_allclose(ref.means, phd.means, rtol=0, atol=1e-9)
     np.testing.assert_allclose(ref.covs, phd.covs, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(ref.log_likelihood, out.log_likelihood, rtol=0, atol=1e-9)  # the empty-map weights of every step
+    np.testing.assert_allclose(ref.log_likelihood, out.log_likelihood, rtol=0, atol=1e-9)  # the particle weights of every step
     np.testing.assert_allclose(ref.log_weights, final.log_weights, rtol=0, atol=1e-9)
     np.testing.assert_allclose(ref.pose_mean, out.pose_mean, rtol=0, atol=1e-9)
     np.testing.assert_allclose(ref.pose_cov, out.pose_cov, rtol=0, atol=1e-12)
@@ -70,14 +72,15 @@ def test_reference_matches_the_jax_filter_without_control_noise():
     assert not ref.resampled.any()
 
 
-def test_reference_matches_the_jax_filter_given_the_same_draws():
+@pytest.mark.parametrize("weighting", ["cluster", "empty_map"])
+def test_reference_matches_the_jax_filter_given_the_same_draws(weighting):
     # large control noise: the particles' maps and weights differ, and adaptive resampling takes both branches
     scenario, _ = scene()
     key = jax.random.key(5)
-    final, out, ref = both_filters(400.0 * scenario.control_cov, np.diag([0.1, 0.1, 0.01]), key, run_draws(key, STEPS, PARTICLES))
+    final, out, ref = both_filters(400.0 * scenario.control_cov, np.diag([0.1, 0.1, 0.01]), key, run_draws(key, STEPS, PARTICLES), weighting)
     assert 0 < int(ref.resampled.sum()) < STEPS
     masses = ref.weights.sum(1)
-    assert np.ptp(masses) > 0.1
+    assert np.ptp(masses) > 0.05  # the particles hold different maps
     assert_same_maps_and_weights(final, out, ref)
     np.testing.assert_allclose(ref.poses, final.particles.pose, rtol=0, atol=1e-9)
 

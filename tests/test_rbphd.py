@@ -1,5 +1,6 @@
 """GM-PHD map (against the Kalman filter, Eq. 21 and the plain greedy reduction) and RB-PHD-SLAM."""
 
+import json
 import dataclasses
 import functools
 import math
@@ -255,6 +256,7 @@ def small_scans(steps=4, slots=6, seed=0):
 
 SMALL_PRIOR = Gaussian(jnp.array([0.5, -0.2, 0.3]), jnp.diag(jnp.array([0.01, 0.01, 1e-4])))
 SINGLE = dataclasses.replace(SMALL, weighting="single_feature")
+EMPTY = dataclasses.replace(SMALL, weighting="empty_map")
 step_jit = jax.jit(rb.step, static_argnames="config")
 correct_one = jax.jit(rb.correct, static_argnames="config")
 birth_jit = jax.jit(gmphd.birth_mixture, static_argnums=0)
@@ -291,6 +293,7 @@ def test_jit_equals_eager():
 
 
 def test_vmap_over_particles_equals_a_loop_and_weights_follow_the_strategies():
+    assert SMALL.weighting == "cluster"
     control, scans = small_scans(4)
     obs = scans[3]
     state = filtered_state(SINGLE)
@@ -304,9 +307,10 @@ def test_vmap_over_particles_equals_a_loop_and_weights_follow_the_strategies():
 
     # the weights against the formulas, from the unreduced PHDs
     n_z, kappa, rate = int(obs.valid.sum()), float(clutter_intensity(SMALL_SENSOR, 1.0)), 1.0
-    _, empty = correct_all(SMALL_PARAMS, poses, state, obs, config=SMALL)
+    _, empty = correct_all(SMALL_PARAMS, poses, state, obs, config=EMPTY)
     np.testing.assert_allclose(empty.log_weight, n_z * math.log(kappa) - rate + empty.updated_mass - empty.predicted_mass, rtol=1e-12)
     _, corr = batched
+    _, cluster = correct_all(SMALL_PARAMS, poses, state, obs, config=SMALL)
     np.testing.assert_allclose(corr.updated_mass, empty.updated_mass, rtol=1e-14)
 
     def density(mix, x):
@@ -329,6 +333,19 @@ def test_vmap_over_particles_equals_a_loop_and_weights_follow_the_strategies():
         log_set = n_z * math.log(kappa) - rate + math.log(1 - pd + pd * g / kappa)
         ratio = math.log(density(predicted, m) / density(updated, m))
         np.testing.assert_allclose(corr.log_weight[i], log_set + ratio + corr.updated_mass[i] - corr.predicted_mass[i], rtol=1e-9)
+
+        # cluster: -lambda - sum_j P_D,j w_j + sum_z log(c + sum_j P_D,j w_j N(z; h(mu_j), H_j P_j H_j^T + R))
+        w, mu, cov = (np.asarray(a) for a in predicted)
+        expected, per_z = 0.0, np.full(n_z, kappa)
+        for j in np.flatnonzero(w > 0):
+            pd_j = 0.9 * bool(SMALL_SENSOR.in_view(poses[i], jnp.asarray(mu[j])))
+            expected += pd_j * w[j]
+            h_m = np.asarray(jax.jacfwd(SMALL_SENSOR.h, argnums=1)(poses[i], jnp.asarray(mu[j])))
+            s_j = h_m @ cov[j] @ h_m.T + r
+            for k, z in enumerate(np.asarray(obs.z)[np.asarray(obs.valid)]):
+                nu = np.asarray(SMALL_SENSOR.residual(jnp.asarray(z), SMALL_SENSOR.h(poses[i], jnp.asarray(mu[j]))))
+                per_z[k] += pd_j * w[j] * math.exp(-0.5 * nu @ np.linalg.solve(s_j, nu)) / (2 * math.pi * math.sqrt(np.linalg.det(s_j)))
+        np.testing.assert_allclose(cluster.log_weight[i], -rate - expected + np.sum(np.log(per_z)), rtol=1e-9)
 
 
 def test_single_feature_weight_of_an_empty_map_is_the_empty_map_weight_and_no_scan_changes_nothing():
@@ -455,3 +472,18 @@ def test_bad_models_and_inputs_are_clear_errors():
         rb.run(SMALL_PARAMS, SMALL_PRIOR, jnp.zeros((2, 2)), obs, jax.random.PRNGKey(0), config=SMALL)
     with pytest.raises(ValueError, match="clutter_rate"):
         rb.run(SMALL_PARAMS._replace(clutter_rate=jnp.asarray(0.0)), SMALL_PRIOR, jnp.zeros((2, 3)), obs, jax.random.PRNGKey(0), config=SMALL)
+
+
+def test_command_line_weighting(tmp_path, capsys):
+    from jaxslam.cli import main
+
+    common = ["consistency", "--scenario", "clutter_carpark", "--steps", "12", "--runs", "2", "--no-progress", "--no-figures"]
+    summaries = {}
+    for weighting in ("cluster", "empty_map"):
+        out = tmp_path / weighting
+        assert main([*common, "--filter", "rbphd", "--particles", "3", "--weighting", weighting, "--out", str(out)]) == 0
+        summaries[weighting] = json.loads((out / "summary.json").read_text())
+        assert {"gospa_final", "landmark_count_final"} <= summaries[weighting].keys()
+    assert summaries["cluster"]["log_likelihood_per_run"] != summaries["empty_map"]["log_likelihood_per_run"]  # the two weights
+    assert main([*common, "--filter", "fastslam1", "--weighting", "cluster", "--out", str(tmp_path / "bad")]) == 2
+    assert "--weighting applies to --filter rbphd only" in capsys.readouterr().err

@@ -1,9 +1,10 @@
 """RB-PHD-SLAM in plain NumPy, one run at a time: the reference `jaxslam bench rbphd` times the JAX filter against.
 
-The same filter as `jaxslam.filters.rbphd` with the empty-map weighting
-(motion sampling, birth from the previous scan at the pose where it was
-taken, GM-PHD update, prune / greedy merge / cap at `capacity`, particle
-weight exp(m_k|k - m_k|k-1), ESS-adaptive systematic resampling), written the
+The same filter as `jaxslam.filters.rbphd` with the cluster or the empty-map
+weighting (motion sampling, birth from the previous scan at the pose where
+it was taken, GM-PHD update, prune / greedy merge / cap at `capacity`,
+particle weight exp(-lambda - sum_j P_D,j w_j) prod_z (c + sum_j P_D,j w_j q_j(z))
+or prod_z c exp(m_k|k - m_k|k-1 - lambda), ESS-adaptive systematic resampling), written the
 way it is usually written by hand: Python loops over steps and particles,
 each particle's PHD a variable-length Gaussian mixture (weights (J,), means
 (J, 2), covs (J, 2, 2)) holding only its components, the GM-PHD update of
@@ -113,7 +114,8 @@ def phd_update(sensor: RangeBearing, pose, predicted: Mixture, z, meas_cov, dete
     """GM-PHD update of the predicted mixture (J components) with the measurements z (K, 2) at pose (3,).
 
     Returns (updated mixture: the J undetected components, then J per
-    measurement, measurement-major; predicted mass; updated mass).
+    measurement, measurement-major; predicted mass; updated mass; detected
+    mass sum_j P_D,j w_j; sum_z log(c + sum_j P_D,j w_j q_j(z))).
     """
     w, mu, p = predicted
     zhat, hm, visible = _observe_all(sensor, pose, mu)
@@ -138,7 +140,7 @@ def phd_update(sensor: RangeBearing, pose, predicted: Mixture, z, meas_cov, dete
         np.concatenate([mu, np.swapaxes(mu_det, 0, 1).reshape(k * j, 2)]),
         np.concatenate([p, np.broadcast_to(p_upd, (k, j, 2, 2)).reshape(k * j, 2, 2)]),
     )
-    return updated, float(w.sum()), float(updated.weights.sum())
+    return updated, float(w.sum()), float(updated.weights.sum()), float(np.sum(pd * w)), float(np.sum(np.log(denom)))
 
 
 def reduce_mixture(mixture: Mixture, capacity: int, prune_threshold, merge_threshold) -> Mixture:
@@ -191,17 +193,20 @@ def _pad(mixture: Mixture, capacity: int) -> Mixture:
 
 def rbphd(controls, z, valid, prior_mean, prior_cov, control_cov, meas_cov, detection_prob, clutter_rate, birth_weight,
           init_noise, step_noise, resample_uniforms, *, motion, sensor, dt, capacity,
-          prune_threshold=1e-5, merge_threshold=4.0, ess_threshold=0.75) -> RBPHDResult:  # fmt: skip
+          prune_threshold=1e-5, merge_threshold=4.0, ess_threshold=0.75, weighting="cluster") -> RBPHDResult:  # fmt: skip
     """Filter one run: controls (T, m), z (T, K, 2), valid (T, K); noise as in the module docstring.
 
     detection_prob: P_D in the field of view; clutter_rate: mean clutter points
     per scan (> 0); birth_weight: weight of each birth component; capacity: C
-    components kept per particle. Returns an `RBPHDResult`.
+    components kept per particle; weighting: "cluster" or "empty_map".
+    Returns an `RBPHDResult`.
     """
     if not isinstance(sensor, RangeBearing):
         raise ValueError(f"the NumPy reference has no {type(sensor).__name__} sensor (range_bearing)")
     if not (math.isfinite(clutter_rate) and clutter_rate > 0):
         raise ValueError(f"clutter_rate must be a finite number > 0, got {clutter_rate!r}")
+    if weighting not in ("cluster", "empty_map"):
+        raise ValueError(f"the NumPy reference has the weightings cluster and empty_map, got {weighting!r}")
     n = len(step_noise[0])
     q, r = np.asarray(control_cov, float), np.asarray(meas_cov, float)
     kappa = clutter_rate / sensor.measurement_space_volume()
@@ -223,8 +228,11 @@ def rbphd(controls, z, valid, prior_mean, prior_cov, control_cov, meas_cov, dete
             for i in range(n):
                 born = birth(sensor, scan_poses[i], last_z, r, birth_weight)
                 predicted = Mixture(*(np.concatenate(pair) for pair in zip(phds[i], born)))
-                updated, predicted_mass, updated_mass = phd_update(sensor, poses[i], predicted, scan, r, detection_prob, kappa)
-                log_w[i] += len(scan) * log_kappa - clutter_rate + updated_mass - predicted_mass
+                updated, predicted_mass, updated_mass, detected_mass, log_denominators = phd_update(sensor, poses[i], predicted, scan, r, detection_prob, kappa)
+                if weighting == "cluster":
+                    log_w[i] += log_denominators - clutter_rate - detected_mass
+                else:
+                    log_w[i] += len(scan) * log_kappa - clutter_rate + updated_mass - predicted_mass
                 phds[i] = reduce_mixture(updated, capacity, prune_threshold, merge_threshold)
             scan_poses = poses.copy()
             last_z = scan

@@ -66,12 +66,17 @@ class PHDUpdate(NamedTuple):
 
     mixture: J (1 + K) components, the J undetected ones first, then J per
     measurement slot (slot-major); predicted_mass (): sum of the J predicted
-    weights (m_k|k-1); updated_mass (): sum of the updated weights (m_k|k).
+    weights (m_k|k-1); updated_mass (): sum of the updated weights (m_k|k);
+    detected_mass (): sum_j P_D,j w_j, the expected number of landmark
+    detections; denominators (K,): c(z) + sum_j P_D,j w_j q_j(z) per slot
+    (1 at an empty slot).
     """
 
     mixture: GaussianMixture
     predicted_mass: jax.Array
     updated_mass: jax.Array
+    detected_mass: jax.Array
+    denominators: jax.Array
 
 
 class Reduction(NamedTuple):
@@ -173,7 +178,7 @@ def update(sensor: SensorModel, pose, predicted: GaussianMixture, z, valid, meas
         jnp.broadcast_to(p_upd, (k, j, 2, 2)).reshape(k * j, 2, 2),
     )
     mixture = concatenate(GaussianMixture((1.0 - pd) * w, mu, p), detected)
-    return PHDUpdate(mixture, jnp.sum(w), jnp.sum(mixture.weights))
+    return PHDUpdate(mixture, jnp.sum(w), jnp.sum(mixture.weights), jnp.sum(pd * w), jnp.where(valid, denom, 1.0))
 
 
 def log_density(mixture: GaussianMixture, x):

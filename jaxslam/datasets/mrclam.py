@@ -89,7 +89,12 @@ std 0.12 m, bearing 1.1 deg; errors of the corrected controls averaged over
 in time: averaged over 10 s windows they are 0.0034 m/s and 0.0079 rad/s,
 the size of white per-step noise of 0.077 m/s and 0.18 rad/s, which the
 values round up. The loader scales sigma_v and sigma_w by
-sqrt(DEFAULT_DT / dt), which keeps the pose-error growth per second."""
+sqrt(DEFAULT_DT / dt), which keeps the pose-error growth per second.
+Rounding sigma_b up to 2 deg leans the filter on the odometry's heading: on
+Robot 2 (bearing residual std 0.7 deg) EKF-SLAM's median heading error is
+33.6 deg with these values and 1.6 deg with sigma_b = 0.012 rad (0.21 m
+position RMSE instead of 1.81 m); tune them (`jaxslam tune`) rather than
+trust them."""
 
 
 def _read_table(path: str, columns: Sequence[str], integer: Sequence[str] = (), allow_empty: bool = False, sorted_time: bool = False) -> np.ndarray:

@@ -174,7 +174,9 @@ def run_monte_carlo(
 
     With `out_dir`, every finished chunk is saved to out_dir/chunks/ together
     with a manifest holding `fingerprint` (a JSON-able description of the
-    study); a later call with the same fingerprint reuses the saved chunks.
+    study); a later call with the same fingerprint reuses the saved runs,
+    also with another `chunk` or more `runs` (only the runs not on disk are
+    filtered).
     """
     if runs < 1:
         raise ValueError(f"runs must be positive, got {runs}")
@@ -183,7 +185,7 @@ def run_monte_carlo(
     chunk = min(chunk, runs)
     filter_key = jax.random.PRNGKey(0) if key is None else key
     fn = _chunk_filter(spec, initial_cov)
-    chunk_dir = _prepare_chunk_dir(out_dir, fingerprint, chunk) if out_dir else None
+    store = _ChunkStore(out_dir, fingerprint) if out_dir else None
     parts, truths, lms = [], [], []
     starts = range(0, runs, chunk)
     for start in tqdm(starts, desc="runs", unit="chunk", disable=not progress, leave=False):
@@ -191,18 +193,17 @@ def run_monte_carlo(
         data = source(start, count)
         truths.append(data.truth_pose)
         lms.append(data.landmarks)
-        path = None if chunk_dir is None else os.path.join(chunk_dir, f"chunk_{start:07d}.npz")
-        if path and os.path.exists(path):
-            with np.load(path) as f:
-                parts.append({k: f[k] for k in f.files})
-            continue
-        part = _filter_chunk(fn, spec, _pad(data, chunk), filter_key, start, num_landmarks)
-        part = {k: v[:count] for k, v in part.items()}
-        if path:
-            tmp = path + ".tmp.npz"
-            np.savez(tmp, **part)
-            os.replace(tmp, path)
-        parts.append(part)
+        pos = start
+        while pos < start + count:  # stored runs first, then the gap up to the next stored run
+            stored = store.rows(pos, start + count) if store else None
+            if stored is None:
+                end = store.next_start(pos, start + count) if store else start + count
+                sub = data.select(slice(pos - start, end - start))
+                stored = {k: v[: end - pos] for k, v in _filter_chunk(fn, spec, _pad(sub, chunk), filter_key, pos, num_landmarks).items()}
+                if store:
+                    store.save(pos, stored)
+            parts.append(stored)
+            pos += len(stored["overflow"])
     merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     truth = None if truths[0] is None else np.concatenate(truths)
     landmarks = None if lms[0] is None else np.concatenate(lms)
@@ -227,21 +228,56 @@ CHUNK_FORMAT = 2
 """Version of the saved chunks' contents: chunks saved under another are recomputed."""
 
 
-def _prepare_chunk_dir(out_dir: str, fingerprint: dict | None, chunk: int) -> str:
-    chunk_dir = os.path.join(out_dir, "chunks")
-    os.makedirs(chunk_dir, exist_ok=True)
-    manifest = os.path.join(chunk_dir, "manifest.json")
-    want = {"fingerprint": fingerprint, "chunk": chunk, "format": CHUNK_FORMAT}
-    if os.path.exists(manifest):
-        with open(manifest) as f:
-            have = json.load(f)
-        if have != json.loads(json.dumps(want)):
-            for name in os.listdir(chunk_dir):
-                if name.startswith("chunk_"):
-                    os.remove(os.path.join(chunk_dir, name))
-    with open(manifest, "w") as f:
-        json.dump(want, f, indent=1)
-    return chunk_dir
+class _ChunkStore:
+    """Finished runs on disk: out_dir/chunks/chunk_<first run>.npz, each holding
+    the per-run arrays of consecutive runs, and a manifest with the study's
+    fingerprint. Stored runs are reused whatever chunk size wrote them (results
+    do not depend on it); a manifest with another fingerprint or format clears
+    the store."""
+
+    def __init__(self, out_dir: str, fingerprint: dict | None):
+        self.dir = os.path.join(out_dir, "chunks")
+        os.makedirs(self.dir, exist_ok=True)
+        manifest = os.path.join(self.dir, "manifest.json")
+        want = {"fingerprint": fingerprint, "format": CHUNK_FORMAT}
+        names = [n for n in os.listdir(self.dir) if n.startswith("chunk_")]
+        if os.path.exists(manifest):
+            with open(manifest) as f:
+                have = json.load(f)
+            if {k: have.get(k) for k in want} != json.loads(json.dumps(want)):
+                for name in names:
+                    os.remove(os.path.join(self.dir, name))
+                names = []
+        with open(manifest, "w") as f:
+            json.dump(want, f, indent=1)
+        self.ranges = {}  # first run -> (end, path) of every complete stored file
+        for name in names:
+            path = os.path.join(self.dir, name)
+            try:
+                first = int(name[len("chunk_") : -len(".npz")])
+                with np.load(path) as f:
+                    self.ranges[first] = (first + len(f["overflow"]), path)
+            except (ValueError, OSError, KeyError):  # a temporary or unreadable file: its runs are recomputed
+                continue
+
+    def rows(self, pos: int, end: int):
+        """The stored arrays of runs pos.. (at most up to `end`), or None if run `pos` is not stored."""
+        for first, (last, path) in self.ranges.items():
+            if first <= pos < last:
+                with np.load(path) as f:
+                    return {k: f[k][pos - first : min(last, end) - first] for k in f.files}
+        return None
+
+    def next_start(self, pos: int, end: int) -> int:
+        """The first stored run after `pos`, or `end`."""
+        return min([first for first in self.ranges if pos < first < end], default=end)
+
+    def save(self, first: int, part: dict):
+        path = os.path.join(self.dir, f"chunk_{first:07d}.npz")
+        tmp = path + ".tmp.npz"
+        np.savez(tmp, **part)
+        os.replace(tmp, path)
+        self.ranges[first] = (first + len(part["overflow"]), path)
 
 
 GOSPA_DEFAULTS = {"c": 20.0, "p": 2, "alpha": 2}

@@ -1,3 +1,4 @@
+import functools
 import dataclasses
 import math
 
@@ -65,3 +66,28 @@ def test_bad_filter_inputs_are_clear_errors():
         run(params=spec.params._replace(meas_cov=jnp.eye(3)))
     with pytest.raises(ValueError, match="prior must have"):
         run(prior=Gaussian(jnp.zeros(2), jnp.zeros((2, 2))))
+
+
+def test_stored_runs_are_reused_across_chunk_sizes_and_run_counts(tmp_path, monkeypatch):
+    s = get_scenario("bench", steps=10, num_landmarks=4)
+    spec = _spec(s)
+    source = mc.scenario_source(s, jax.random.PRNGKey(2))
+    fresh = mc.run_monte_carlo(spec, source, 7, initial_cov=s.initial_cov, chunk=7, progress=False)
+    filtered = []
+    inner = mc._filter_chunk
+    monkeypatch.setattr(mc, "_filter_chunk", lambda fn, spec, data, key, start, n: filtered.append(start) or inner(fn, spec, data, key, start, n))
+    study = functools.partial(mc.run_monte_carlo, spec, source, initial_cov=s.initial_cov, out_dir=str(tmp_path), fingerprint={"study": 1}, progress=False)
+    study(3, chunk=2)
+    assert filtered == [0, 2]
+    filtered.clear()
+    grown = study(7, chunk=4)  # runs 0-2 from disk, 3 fills the first chunk, 4-6 the second
+    assert filtered == [3, 4]
+    for name in ("pose_mean", "nees_pose", "log_likelihood", "map_means"):
+        np.testing.assert_allclose(getattr(grown, name), getattr(fresh, name), rtol=0, atol=1e-12)
+    filtered.clear()
+    again = study(5, chunk=5)  # every run on disk, some from the middle of a stored file
+    assert filtered == []
+    np.testing.assert_allclose(again.pose_mean, fresh.pose_mean[:5], rtol=0, atol=0)
+    filtered.clear()
+    study(2, chunk=2, fingerprint={"study": 2})  # another study clears the store
+    assert filtered == [0]

@@ -25,8 +25,9 @@ Metrics as published: position RMSE [m] and heading RMSE [deg] over all runs
 and steps, GOSPA of the final map (c = 20 m, p = 2, alpha = 2, against the
 true landmarks observed in the run); milliseconds per step of one run (jitted,
 timed on a call after the first so compilation is excluded, on the first
---timing-steps steps) and the Monte-Carlo throughput (wall time per run and
-step, runs vmapped in chunks). Odometry alone (the noisy controls
+--timing-steps steps) and the Monte-Carlo throughput (the seconds spent
+filtering the stored runs, summed over the calls that filled the store, per
+run and step). Odometry alone (the noisy controls
 integrated) is given as a reference.
 
 Writes into --out: phdslam3_benchmark.json (every number), trajectory_N<N>.png
@@ -49,7 +50,7 @@ import time
 import jax
 import numpy as np
 from step_timing import ms_per_step
-from study_output import new_figure, save_png, write_study
+from study_output import filtering_time, new_figure, save_png, write_study
 
 from jaxslam import mc, plotting
 from jaxslam.analysis import rmse_over_time, rmse_overall
@@ -155,6 +156,7 @@ def main(argv=None):
         runs = runs_for.get(n, runs_default)
         spec = build(scenario, n, args.weighting)
         fingerprint = {"scenario": scenario.name, "steps": scenario.steps, "seed": args.seed, "particles": n, "weighting": args.weighting, "settings": SETTINGS}
+        store = os.path.join(args.out, "runs", f"{args.weighting}_N{n}")
         t0 = time.perf_counter()
         result = mc.run_monte_carlo(
             spec,
@@ -162,12 +164,12 @@ def main(argv=None):
             runs,
             initial_cov=scenario.initial_cov,
             chunk=max(1, args.chunk_particles // n),
-            out_dir=os.path.join(args.out, "runs", f"{args.weighting}_N{n}"),
+            out_dir=store,
             fingerprint=fingerprint,
             progress=not args.no_progress,
             num_landmarks=SETTINGS["capacity"],
         )
-        wall = time.perf_counter() - t0
+        wall = filtering_time(store, fingerprint, time.perf_counter() - t0)
         s = mc.summarize(result, filter_name="rbphd", scenario=scenario.name, wall_s=wall)
         ms = time_per_step(scenario, n, args.weighting, min(timing_steps, scenario.steps), args.seed)
         table[n] = {

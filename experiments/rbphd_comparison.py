@@ -74,7 +74,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from step_timing import ms_per_step
-from study_output import new_figure, save_png, write_study
+from study_output import filtering_time, new_figure, save_png, write_study
 
 from jaxslam import mc
 from jaxslam.analysis import gospa_batch, rmse_overall
@@ -231,22 +231,6 @@ def split_checkpoints(result: mc.StudyResult, checkpoints: int) -> tuple[mc.Stud
     c = means.shape[2]
     final = result._replace(map_means=means[:, -1], map_covs=result.map_covs[:, -c:], map_active=active[:, -1])
     return final, means, active
-
-
-def filtering_time(store: str, fingerprint: dict, seconds: float) -> float:
-    """Seconds spent filtering a chunk store, summed over the completed calls that
-    filled it (kept in store/wall.json with the study's fingerprint; a call that
-    only reads finished chunks adds its few seconds)."""
-    path = os.path.join(store, "wall.json")
-    total = seconds
-    if os.path.exists(path):
-        with open(path) as f:
-            kept = json.load(f)
-        if kept["fingerprint"] == json.loads(json.dumps(fingerprint)):
-            total += kept["seconds"]
-    with open(path, "w") as f:
-        json.dump({"fingerprint": fingerprint, "seconds": total}, f)
-    return total
 
 
 def reference_runs(scenario, runs: int, key, at: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-"""What the experiment scripts write into their output folder: PNG figures and the study's JSON.
+"""What the experiment scripts write into their output folder: PNG figures, the study's JSON and the filtering time of their chunk stores.
 
 Figures are drawn on matplotlib's Agg canvas directly (no window, no global backend, no figure left open).
 """
@@ -35,3 +35,19 @@ def write_study(out_dir, filename: str, study: dict, figures: list) -> dict:
         json.dump(study, f, indent=2)
     print(f"wrote {path} and {len(figures)} figures")
     return study
+
+
+def filtering_time(store: str, fingerprint: dict, seconds: float) -> float:
+    """Seconds spent filtering a chunk store, summed over the completed calls that
+    filled it (kept in store/wall.json with the study's fingerprint; a call that
+    only reads finished chunks adds its few seconds)."""
+    path = os.path.join(store, "wall.json")
+    total = seconds
+    if os.path.exists(path):
+        with open(path) as f:
+            kept = json.load(f)
+        if kept["fingerprint"] == json.loads(json.dumps(fingerprint)):
+            total += kept["seconds"]
+    with open(path, "w") as f:
+        json.dump({"fingerprint": fingerprint, "seconds": total}, f)
+    return total

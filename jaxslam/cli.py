@@ -26,6 +26,7 @@ NOISE_OPTIONS = {
 
 
 def _add_filter_options(p: argparse.ArgumentParser) -> None:
+    from jaxslam.filters.rbphd import WEIGHTINGS
     from jaxslam.filters.registry import FILTERS
 
     p.add_argument("--filter", default="ekf", choices=sorted(FILTERS), help="filter to run (default: ekf)")
@@ -43,7 +44,7 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gate-new", type=float, default=None, help="nn/jcbb: an unpaired observation beyond this creates a landmark (default 25)")
     p.add_argument("--detection-prob", type=float, default=None, help="rbphd, mhfastslam: the filter's P_D (default: the scenario's)")
     p.add_argument("--clutter-rate", type=float, default=None, help="rbphd, mhfastslam: the filter's clutter points per scan (default: the scenario's; rbphd needs > 0 and takes 0.1 for a clutter-free scenario)")
-    p.add_argument("--weighting", default=None, choices=["cluster", "empty_map", "single_feature"], help="rbphd: the particle weight (default cluster; see jaxslam.filters.rbphd)")
+    p.add_argument("--weighting", default=None, choices=WEIGHTINGS, help="rbphd: the particle weight (default cluster; see jaxslam.filters.rbphd)")
     p.add_argument("--innovation-gate", type=float, default=None, help="EKF family with known association: leave out observations of mapped landmarks whose squared Mahalanobis innovation exceeds this (2 dof; e.g. 13.82, the 99.9 %% quantile; default: use every observation)")
     p.add_argument("--max-misses", type=int, default=0, help="nn/jcbb: delete a landmark after this many in-view scans unmatched (0: never)")
     p.add_argument("--confirm-after", type=int, default=0, help="nn/jcbb: a landmark is tentative until matched this many times (0: off)")

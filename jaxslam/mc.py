@@ -195,15 +195,15 @@ def run_monte_carlo(
         lms.append(data.landmarks)
         pos = start
         while pos < start + count:  # stored runs first, then the gap up to the next stored run
-            stored = store.rows(pos, start + count) if store else None
-            if stored is None:
+            part = store.rows(pos, start + count) if store else None
+            if part is None:
                 end = store.next_start(pos, start + count) if store else start + count
                 sub = data.select(slice(pos - start, end - start))
-                stored = {k: v[: end - pos] for k, v in _filter_chunk(fn, spec, _pad(sub, chunk), filter_key, pos, num_landmarks).items()}
+                part = {k: v[: end - pos] for k, v in _filter_chunk(fn, spec, _pad(sub, chunk), filter_key, pos, num_landmarks).items()}
                 if store:
-                    store.save(pos, stored)
-            parts.append(stored)
-            pos += len(stored["overflow"])
+                    store.save(pos, part)
+            parts.append(part)
+            pos += len(part["overflow"])
     merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     truth = None if truths[0] is None else np.concatenate(truths)
     landmarks = None if lms[0] is None else np.concatenate(lms)

@@ -39,6 +39,9 @@ from jaxslam.models.sensors import RangeBearing
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
+WEIGHTINGS = ("cluster", "empty_map")
+"""The particle weights the reference has (those of `jaxslam.filters.rbphd`; not single_feature)."""
+
 
 class Mixture(NamedTuple):
     """A variable-length Gaussian mixture: weights (J,), means (J, 2) [m], covs (J, 2, 2)."""
@@ -205,8 +208,8 @@ def rbphd(controls, z, valid, prior_mean, prior_cov, control_cov, meas_cov, dete
         raise ValueError(f"the NumPy reference has no {type(sensor).__name__} sensor (range_bearing)")
     if not (math.isfinite(clutter_rate) and clutter_rate > 0):
         raise ValueError(f"clutter_rate must be a finite number > 0, got {clutter_rate!r}")
-    if weighting not in ("cluster", "empty_map"):
-        raise ValueError(f"the NumPy reference has the weightings cluster and empty_map, got {weighting!r}")
+    if weighting not in WEIGHTINGS:
+        raise ValueError(f"the NumPy reference has the weightings {', '.join(WEIGHTINGS)}, got {weighting!r}")
     n = len(step_noise[0])
     q, r = np.asarray(control_cov, float), np.asarray(meas_cov, float)
     kappa = clutter_rate / sensor.measurement_space_volume()

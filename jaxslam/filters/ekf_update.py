@@ -260,8 +260,9 @@ def touched_update_reverse(cov, vehicle_rows, hx, hm, nu, r, index):
     """`touched_update` with a reverse-mode rule only (`jax.custom_vjp`): the
     backward pass runs the written adjoint on factors kept from the forward
     pass (e, P_T, L^-1: O(K n) per call; A = L^-1 H P_T is one small product
-    away), so no step is recomputed and no (n, n) intermediate is kept. Forward-mode differentiation (jax.jvp,
-    jax.jacfwd) is not defined for it; use `touched_update` for that."""
+    away), so no step is recomputed and no (n, n) intermediate is kept.
+    Forward-mode differentiation (jax.jvp, jax.jacfwd) is not defined for
+    it; use `touched_update` for that."""
     return _forward(cov, vehicle_rows, hx, hm, nu, r, index)[0]
 
 

@@ -219,27 +219,34 @@ def _factors(hx, hm, index, e, rows, linv, a=None) -> _Factors:
 
 def _adjoint(f: _Factors, cts):
     """Cotangents of (cov, vehicle_rows, hx, hm, nu, r) from those of the outputs (linear in cts):
-    the transpose of the tangent map of the module docstring, written out."""
+    the transpose of the tangent map of the module docstring, written out.
+
+    The big products are A (G + G^T) (m n^2) and three of (t, n) rows; the
+    small ones are ordered so that no product has a transposed left factor
+    (slow as a batched dot), and the m x m ones go through (m, t) factors."""
     g, g_rows, g_mean, g_nis, g_logdet = cts
     d, n, m = g_rows.shape[0], g.shape[0], f.a.shape[0]
+    k, t = m // 2, f.rows.shape[0]
     lm = np.arange(n) >= d
-    # P+ = write(cov, vehicle rows) - dgram and vehicle rows out = vehicle rows - dgram[:d], dgram = M^T A + A^T M
-    g_mm = -(f.a @ g + jnp.einsum("ki,ji->kj", f.a, g) + f.a[:, :d] @ g_rows)
-    g_mm = g_mm.at[:, :d].add(-(f.a @ g_rows.T))
+    # P+ = write(cov, vehicle rows) - dgram and vehicle rows out = vehicle rows - dgram[:d], dgram = M^T A + A^T M;
+    # the vehicle rows out are P+'s own, so their cotangent joins G's rows before G meets A
+    g_full = g.at[:d].add(g_rows)
     g_cov = jnp.where(lm[:, None] & lm[None, :], g, 0.0)
     g_vehicle = g[:, :d].T + jnp.where(lm, g[:d], 0.0) + g_rows
-    # M = dW - dS A / 2; mean change dW^T e + A^T (L^-1 dnu - dS e); NIS; log det S
-    g_w = g_mm + f.e[:, None] * g_mean[None, :]
+    # M = dW - dS A / 2 with cotangent g_mm = -A (G + G^T); mean change dW^T e + A^T (L^-1 dnu - dS e); NIS; log det S
+    g_w = f.e[:, None] * g_mean[None, :] - f.a @ (g_full + g_full.T)
     a_mean = f.a @ g_mean
-    g_s = -0.5 * g_mm @ f.a.T - a_mean[:, None] * f.e[None, :] - g_nis * f.e[:, None] * f.e[None, :] + g_logdet * jnp.eye(m, dtype=g.dtype)
+    w_rows = g_w @ f.rows.T  # (m, t)
+    mm_a = (w_rows - f.e[:, None] * (f.rows @ g_mean)[None, :]) @ f.h_w.T  # g_mm A^T, as A = H^ P_T
+    g_s = -0.5 * mm_a - a_mean[:, None] * f.e[None, :] - g_nis * f.e[:, None] * f.e[None, :] + g_logdet * jnp.eye(m, dtype=g.dtype)
     # dW = H^ dP_T + L^-1 dH P_T;  dS = X + X^T + H^ dP_TT H^^T + L^-1 dR L^-T,  X = L^-1 dH A_T^T
-    g_rows_t = (f.h_w.T @ g_w).at[:, f.touched].add(f.h_w.T @ g_s @ f.h_w)
-    g_h = f.linv.T @ (g_w @ f.rows.T + (g_s + g_s.T) @ f.a_t)
-    k = m // 2
-    g_hx = g_h[:, :d].reshape(k, 2, d)
-    g_hm = _diagonal_blocks(g_h[:, d:])
-    g_r = _diagonal_blocks(f.linv.T @ g_s @ f.linv)
-    g_nu = (f.linv.T @ (a_mean + 2.0 * g_nis * f.e)).reshape(k, 2)
+    s_right = g_s @ jnp.concatenate([f.h_w, f.linv], axis=1)  # [g_s H^ | g_s L^-1]
+    g_rows_t = small_gram(f.h_w, g_w.at[:, f.touched].add(s_right[:, :t]))  # H^^T (g_w + g_s H^ on the columns T)
+    left = f.linv.T @ jnp.concatenate([w_rows + (g_s + g_s.T) @ f.a_t, (a_mean + 2.0 * g_nis * f.e)[:, None]], axis=1)
+    g_hx = left[:, :d].reshape(k, 2, d)
+    g_hm = _diagonal_blocks(left[:, d:-1])
+    g_nu = left[:, -1].reshape(k, 2)
+    g_r = jnp.einsum("ika,ikb->kab", f.linv.reshape(m, k, 2), s_right[:, t:].reshape(m, k, 2))  # diagonal blocks of L^-T g_s L^-1
     # P_T = [vehicle rows; cov[index] with its vehicle columns from the vehicle rows]
     g_vehicle = (g_vehicle + g_rows_t[:d]).at[:, f.index].add(g_rows_t[d:, :d].T)
     g_cov = g_cov.at[f.index].add(jnp.where(lm, g_rows_t[d:], 0.0))

@@ -182,7 +182,8 @@ def cost(args):
     mode (the EKF's derivative="any") and in reverse mode (its default
     derivative) over cost_runs x cost_steps of `bench`. Each of `repeats`
     rounds times the three in turn, so that a load drifting on a shared machine
-    touches them alike; reports the medians of the times and of the rounds' ratios."""
+    touches them alike; reports the medians of the times and of the rounds'
+    ratios, and the ratios of the fastest rounds (the least disturbed)."""
     s = get_scenario("bench", steps=args.cost_steps)
     data = simulate(s, args.cost_runs, jax.random.PRNGKey(14))
     batch = make_batch(data, np.arange(args.cost_runs), jax.random.PRNGKey(0))
@@ -208,8 +209,11 @@ def cost(args):
     times = {name: float(np.median([r[name] for r in rounds])) for name in fns}
     times["ratio"] = float(np.median([r["value_and_grad_s"] / r["forward_s"] for r in rounds]))
     times["ratio_reverse_mode"] = float(np.median([r["value_and_grad_reverse_s"] / r["forward_s"] for r in rounds]))
+    fastest = {name: min(r[name] for r in rounds) for name in fns}
+    times["ratio_of_fastest"] = fastest["value_and_grad_s"] / fastest["forward_s"]
+    times["ratio_of_fastest_reverse_mode"] = fastest["value_and_grad_reverse_s"] / fastest["forward_s"]
     times.update(runs=args.cost_runs, steps=args.cost_steps, rounds=args.repeats)
-    print(f"cost over {args.cost_runs} runs x {args.cost_steps} steps: forward {times['forward_s']:.3f} s, value+grad {times['value_and_grad_s']:.3f} s (forward mode, ratio {times['ratio']:.2f}), {times['value_and_grad_reverse_s']:.3f} s (reverse mode, ratio {times['ratio_reverse_mode']:.2f})")
+    print(f"cost over {args.cost_runs} runs x {args.cost_steps} steps: forward {times['forward_s']:.3f} s, value+grad {times['value_and_grad_s']:.3f} s (forward mode, ratio {times['ratio']:.2f}), {times['value_and_grad_reverse_s']:.3f} s (reverse mode, ratio {times['ratio_reverse_mode']:.2f}); medians of {args.repeats} rounds, fastest rounds' ratios {times['ratio_of_fastest']:.2f} and {times['ratio_of_fastest_reverse_mode']:.2f}")
     return times
 
 
@@ -243,6 +247,7 @@ def main(argv=None):
     ap.add_argument("--mrclam-gate", type=float, default=13.82, help="MRCLAM: innovation gate of the EKF (squared Mahalanobis, 2 dof; default 13.82 = 99.9 %%, turns away misread barcodes; 0: off)")
     ap.add_argument("--mrclam-fit-gate", type=float, default=0.0, help="MRCLAM: innovation gate during the fit (default 0: off, the fit sees every observation)")
     ap.add_argument("--mrclam-raw-odometry", dest="mrclam_corrections", action="store_false", help="take the MRCLAM odometry records as they are (no delay, no turn speed loss)")
+    ap.add_argument("--cost-rounds", type=int, default=None, help="cost: rounds of timing (default 7; --quick: 2)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
@@ -252,7 +257,8 @@ def main(argv=None):
         args.mrclam_steps = 3000 if q else None
     if args.mrclam_fit_steps is None:
         args.mrclam_fit_steps = args.fit_steps
-    args.cost_runs, args.cost_steps, args.repeats = (10, 100, 2) if q else (100, 1000, 3)
+    args.cost_runs, args.cost_steps = (10, 100) if q else (100, 1000)
+    args.repeats = args.cost_rounds if args.cost_rounds is not None else (2 if q else 7)
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, "tuning_study.json")
     earlier = {}

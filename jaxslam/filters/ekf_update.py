@@ -222,8 +222,8 @@ def _adjoint(f: _Factors, cts):
     the transpose of the tangent map of the module docstring, written out.
 
     The big products are A (G + G^T) (m n^2) and three of (t, n) rows; the
-    small ones are ordered so that no product has a transposed left factor
-    (slow as a batched dot), and the m x m ones go through (m, t) factors."""
+    m x m ones go through (m, t) factors. Every product is a dot, so that
+    the transpose of this map (the rule's tangent map) is made of dots too."""
     g, g_rows, g_mean, g_nis, g_logdet = cts
     d, n, m = g_rows.shape[0], g.shape[0], f.a.shape[0]
     k, t = m // 2, f.rows.shape[0]
@@ -241,7 +241,7 @@ def _adjoint(f: _Factors, cts):
     g_s = -0.5 * mm_a - a_mean[:, None] * f.e[None, :] - g_nis * f.e[:, None] * f.e[None, :] + g_logdet * jnp.eye(m, dtype=g.dtype)
     # dW = H^ dP_T + L^-1 dH P_T;  dS = X + X^T + H^ dP_TT H^^T + L^-1 dR L^-T,  X = L^-1 dH A_T^T
     s_right = g_s @ jnp.concatenate([f.h_w, f.linv], axis=1)  # [g_s H^ | g_s L^-1]
-    g_rows_t = small_gram(f.h_w, g_w.at[:, f.touched].add(s_right[:, :t]))  # H^^T (g_w + g_s H^ on the columns T)
+    g_rows_t = f.h_w.T @ g_w.at[:, f.touched].add(s_right[:, :t])  # H^^T (g_w + g_s H^ on the columns T)
     left = f.linv.T @ jnp.concatenate([w_rows + (g_s + g_s.T) @ f.a_t, (a_mean + 2.0 * g_nis * f.e)[:, None]], axis=1)
     g_hx = left[:, :d].reshape(k, 2, d)
     g_hm = _diagonal_blocks(left[:, d:-1])

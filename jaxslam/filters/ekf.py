@@ -41,7 +41,9 @@ materialised. Small products are written elementwise (`_small_matmul`) so
 that XLA fuses them. This update lives in `jaxslam.filters.ekf_update`
 with a written derivative: gradients do not go through its slot scan
 (`touched_update_reverse`, reverse mode only, by default; `touched_update`
-with `EKFConfig.derivative="any"`, forward mode too). With `joseph=True`
+with `EKFConfig.derivative="any"`, forward mode too). The rows of new
+landmarks are written by `jaxslam.filters.ekf_initialise`, also with a
+written reverse-mode rule by default (plain autodiff with "any"). With `joseph=True`
 the update instead forms the gain and the dense Joseph form (costlier, more
 robust in float32; plain autodiff).
 
@@ -93,6 +95,7 @@ import numpy as np
 
 from jaxslam.association.gating import cholesky_2x2, solve_lower_2x2
 from jaxslam.filters.ekf_association import AssociationConfig, associate, landmark_bookkeeping, own_innovation_covariances
+from jaxslam.filters.ekf_initialise import write_new_rows, write_new_rows_reverse, write_rows
 from jaxslam.filters.ekf_update import small_matmul as _small_matmul
 from jaxslam.filters.ekf_update import small_matmul_t as _small_matmul_t
 from jaxslam.filters.ekf_update import touched_update, touched_update_reverse
@@ -124,9 +127,10 @@ class EKFConfig:
     Mahalanobis innovation, with its own S = H P H^T + R at the prediction,
     exceeds this threshold is left out of the step (outlier rejection, e.g.
     of misread landmark labels; `EKFOutput.gated` counts them); None uses
-    every observation; derivative: how the batch update is differentiated,
-    "reverse" (reverse mode only: jax.grad, jax.value_and_grad; the fastest
-    gradients, nothing recomputed) or "any" (forward mode too: jax.jvp,
+    every observation; derivative: how the batch update and the new
+    landmarks' write are differentiated, "reverse" (reverse mode only:
+    jax.grad, jax.value_and_grad; the fastest gradients, nothing
+    recomputed) or "any" (forward mode too: jax.jvp,
     jax.jacfwd, `fit(mode="forward")`; each step is recomputed in the
     backward pass, which keeps the least memory). See the module docstring.
     """
@@ -301,11 +305,6 @@ def _next_lin_pose(config: EKFConfig, predicted_mean, truth_pose):
     return None
 
 
-def _write_rows(p, index, rows):
-    """p with its rows and columns `index` (a slice or (r,) distinct indices, n or more = skip) set to rows (r, n) and rows^T."""
-    return p.at[index].set(rows, mode="drop", unique_indices=True).at[:, index].set(rows.T, mode="drop", unique_indices=True)
-
-
 def _predicted_vehicle(params: EKFParams, mean, cov, control, f, g, config: EKFConfig):
     """Predicted mean (n,) and predicted vehicle rows [P_vv P_vm] (D, n) of the covariance, with Jacobians F, G."""
     d = config.motion.dim
@@ -319,7 +318,7 @@ def predict(params: EKFParams, state: EKFState, control, config: EKFConfig, trut
     """Motion update of the vehicle block and its cross-covariances (truth_pose (3,): the true pose after it, "ideal")."""
     f, g = motion_jacobians(state, control, config, truth_pose)
     mean, rows = _predicted_vehicle(params, state.mean, state.cov, control, f, g, config)
-    cov = _write_rows(state.cov, slice(0, config.motion.dim), rows)
+    cov = write_rows(state.cov, slice(0, config.motion.dim), rows)
     return state._replace(mean=mean, cov=cov, lin_pose=_next_lin_pose(config, mean, truth_pose))
 
 
@@ -408,7 +407,7 @@ def _batch_update(params: EKFParams, lin: _Linearisation, cov, vehicle_rows, con
     """
     d = config.motion.dim
     if config.joseph:
-        p = _write_rows(cov, slice(0, d), vehicle_rows)
+        p = write_rows(cov, slice(0, d), vehicle_rows)
         p, dmean, nis, log_det = _joseph_covariance(params, lin, p)
         return p, p[:d], dmean, nis, log_det
     update = touched_update_reverse if config.derivative == "reverse" else touched_update
@@ -487,12 +486,13 @@ def update(params: EKFParams, state: EKFState, obs: Observations, config: EKFCon
     return (state._replace(mean=state.mean + dmean, cov=cov), *_update_statistics(nis, log_det, w))
 
 
-def _new_landmarks(params: EKFParams, state: EKFState, mean, vehicle_rows, obs: Observations, config: EKFConfig, truth_pose, landmarks):
+def _new_landmarks(params: EKFParams, state: EKFState, cov, mean, vehicle_rows, obs: Observations, config: EKFConfig, truth_pose, landmarks):
     """Landmarks observed for the first time (labels unique per scan), from the
-    updated mean (n,) and vehicle rows (D, n); state: active map and linearisation points.
+    updated cov (n, n), mean (n,) and vehicle rows (D, n) (cov's own); state:
+    active map and linearisation points.
 
-    Returns (mean, active, index (2K,) of their entries (n for slots that
-    create nothing), their covariance rows (2K, n), lin_landmarks).
+    Returns (mean, cov, active, lin_landmarks) with the new landmarks written
+    (`jaxslam.filters.ekf_initialise`).
     """
     d, n, L = config.motion.dim, mean.shape[0], config.num_landmarks
     k_slots = obs.z.shape[0]
@@ -510,29 +510,27 @@ def _new_landmarks(params: EKFParams, state: EKFState, mean, vehicle_rows, obs: 
             at_pose, at_m = x.at[:3].set(truth_pose.astype(x.dtype)), landmarks.astype(x.dtype)[jnp.clip(obs.label, 0, L - 1)]
         at_z = jax.vmap(config.sensor.h, (None, 0))(at_pose, at_m)
     gx, gz = jax.vmap(config.sensor.inverse_jacobians, (None, 0))(at_pose, at_z)  # (K,2,D), (K,2,2)
-    gx = gx.reshape(2 * k_slots, d)
-    rows = _small_matmul(gx, vehicle_rows)  # Gx [P_vv P_vm]
-    meas = _small_matmul_t(_small_matmul(gz, params.meas_cov), gz)  # (K, 2, 2)
-    block = rows[:, :d] @ gx.T + jsl.block_diag(*meas)
+    meas = _small_matmul_t(_small_matmul(gz, params.meas_cov), gz)  # Gz R Gz^T (K, 2, 2)
     # entries that create nothing point past the end, each to its own index (dropped):
     # unique indices keep the scatters, and their derivatives, on the simple path
     index = jnp.where(new[:, None], _landmark_index(config, obs.label), n + jnp.arange(2 * k_slots).reshape(k_slots, 2)).reshape(-1)
-    rows = rows.at[:, index].set(symmetrize(block), mode="drop", unique_indices=True)  # the new-new blocks
+    write = write_new_rows_reverse if config.derivative == "reverse" else write_new_rows
+    cov = write(cov, vehicle_rows, gx.reshape(2 * k_slots, d), meas, index)
     mean = mean.at[index].set(m_new.reshape(-1), mode="drop", unique_indices=True)
     slot = jnp.where(new, obs.label, L)
     active = active.at[slot].set(True, mode="drop")
     lin_landmarks = state.lin_landmarks
     if config.jacobians == "fej":
         lin_landmarks = lin_landmarks.at[slot].set(m_new.astype(lin_landmarks.dtype), mode="drop")
-    return mean, active, index, rows, lin_landmarks
+    return mean, cov, active, lin_landmarks
 
 
 def augment(params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig, truth_pose=None, landmarks=None) -> EKFState:
     """Initialise the landmarks observed for the first time (labels unique per scan);
     truth_pose (3,), landmarks (L, 2): the truth ("ideal")."""
     _check_step_truth(config, truth_pose, landmarks)
-    mean, active, index, rows, lin_lms = _new_landmarks(params, state, state.mean, state.cov[: config.motion.dim], obs, config, truth_pose, landmarks)
-    return state._replace(mean=mean, cov=_write_rows(state.cov, index, rows), active=active, lin_landmarks=lin_lms)
+    mean, cov, active, lin_lms = _new_landmarks(params, state, state.cov, state.mean, state.cov[: config.motion.dim], obs, config, truth_pose, landmarks)
+    return state._replace(mean=mean, cov=cov, active=active, lin_landmarks=lin_lms)
 
 
 def _associate(params: EKFParams, state: EKFState, mean, vehicle_rows, obs: Observations, config: EKFConfig):
@@ -586,8 +584,8 @@ def step(params: EKFParams, state: EKFState, control, obs: Observations, key=Non
         association = (obs.label, created, truncated)
     predicted = state._replace(mean=mean)
     cov, vehicle_rows, dmean, nis, log_det, w = _update(params, state, mean, vehicle_rows, obs, config, truth_pose, landmarks)
-    mean, active, index, rows, lin_lms = _new_landmarks(params, state, mean + dmean, vehicle_rows, obs, config, truth_pose, landmarks)
-    state = state._replace(mean=mean, cov=_write_rows(cov, index, rows), active=active, overflow=state.overflow + overflow, lin_landmarks=lin_lms)
+    mean, cov, active, lin_lms = _new_landmarks(params, state, cov, mean + dmean, vehicle_rows, obs, config, truth_pose, landmarks)
+    state = state._replace(mean=mean, cov=cov, active=active, overflow=state.overflow + overflow, lin_landmarks=lin_lms)
     if association is not None:
         state = _manage_landmarks(state, predicted, predicted.mean[: config.motion.dim], obs, association[1], config)
     return state, _output(state, *_update_statistics(nis, log_det, w), config, association, gated)

@@ -221,9 +221,11 @@ def _adjoint(f: _Factors, cts):
     """Cotangents of (cov, vehicle_rows, hx, hm, nu, r) from those of the outputs (linear in cts):
     the transpose of the tangent map of the module docstring, written out.
 
-    The big products are A (G + G^T) (m n^2) and three of (t, n) rows; the
-    m x m ones go through (m, t) factors. Every product is a dot, so that
-    the transpose of this map (the rule's tangent map) is made of dots too."""
+    The big products are A (G + G^T) (m n^2) and three with the (t, n) rows;
+    the m x m ones go through (m, t) factors. The matrix products are dots,
+    not sums of outer products: the transpose of this map, the rule's
+    tangent map in forward mode, is then made of dots too (as sums of outer
+    products it transposes into reductions, twice as slow)."""
     g, g_rows, g_mean, g_nis, g_logdet = cts
     d, n, m = g_rows.shape[0], g.shape[0], f.a.shape[0]
     k, t = m // 2, f.rows.shape[0]

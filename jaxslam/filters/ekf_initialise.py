@@ -20,9 +20,9 @@ cotangent of the rows (their row and column copies), the rule is
 
 a few products of (2K, n) rows, where JAX's own transpose of the write
 (its scatters, the elementwise products, the block-diagonal assembly) is
-many small operations per step: on `bench` (100 runs x 1000 steps) it was
-about a fifth of a value-and-gradient of the EKF's likelihood, mostly on
-slots that create nothing and have zero cotangents.
+many small operations per step, mostly on slots that create nothing and
+have zero cotangents (value-and-gradient of the EKF's likelihood on
+`bench`, 100 runs x 1000 steps: 3.12 s against 3.22 s, one process).
 
 Shapes: D vehicle state size, K observation slots, n covariance size.
 """

@@ -31,9 +31,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
-from jaxslam.filters.ekf_update import small_matmul
+from jaxslam.filters.ekf_update import block_diagonal, diagonal_blocks, small_matmul
 from jaxslam.linalg import symmetrize
 
 
@@ -47,7 +46,7 @@ def _new_rows(vehicle_rows, gx, meas, index):
     Gx P_vv Gx^T + blockdiag(meas) at the columns `index`."""
     d = vehicle_rows.shape[0]
     rows = small_matmul(gx, vehicle_rows)  # Gx [P_vv P_vm]
-    block = rows[:, :d] @ gx.T + jsl.block_diag(*meas)
+    block = rows[:, :d] @ gx.T + block_diagonal(meas)
     return rows.at[:, index].set(symmetrize(block), mode="drop", unique_indices=True)
 
 
@@ -75,18 +74,18 @@ def _reverse_forward(cov, vehicle_rows, gx, meas, index):
 
 def _reverse_backward(kept, g):
     vehicle_rows, gx, index = kept
-    n, d, k = g.shape[0], vehicle_rows.shape[0], gx.shape[0] // 2
+    n, d = g.shape[0], vehicle_rows.shape[0]
     written = index < n
     at = jnp.where(written, index, 0)
     g_rows = jnp.where(written[:, None], g[at] + g[:, at].T, 0.0)  # (2K, n)
-    g_cov = g.at[index].set(0.0, mode="drop", unique_indices=True).at[:, index].set(0.0, mode="drop", unique_indices=True)
-    g_block = jnp.where(written[:, None] & written[None, :], g[at][:, at], 0.0)
-    g_block = 0.5 * (g_block + g_block.T)  # through symmetrize, and the rows' entries at the columns index
+    g_cov = write_rows(g, index, jnp.zeros_like(g_rows))  # overwritten
+    # through symmetrize: the rows' entries at the columns index, G_II + G_II^T, halved
+    g_block = jnp.where(written[None, :], 0.5 * g_rows[:, at], 0.0)
     g_pre = g_rows.at[:, index].set(0.0, mode="drop", unique_indices=True)  # Gx [P_vv P_vm] off the columns index
     p_vv = vehicle_rows[:, :d]
     g_gx = g_pre @ vehicle_rows.T + g_block @ gx @ (p_vv + p_vv.T)
     g_vehicle = (gx.T @ g_pre).at[:, :d].add(gx.T @ g_block @ gx)
-    g_meas = jnp.einsum("kakb->kab", g_block.reshape(k, 2, k, 2))
+    g_meas = diagonal_blocks(g_block)
     return g_cov, g_vehicle, g_gx, g_meas, None
 
 

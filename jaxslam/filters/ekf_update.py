@@ -149,13 +149,13 @@ def _set_vehicle_rows(p, rows):
     return p.at[:d].set(rows).at[:, :d].set(rows.T)
 
 
-def _block_diag(blocks):
+def block_diagonal(blocks):
     """(2K, 2K) block-diagonal matrix of blocks (K, 2, 2)."""
     k = blocks.shape[0]
     return (jnp.eye(k, dtype=blocks.dtype)[:, None, :, None] * blocks[:, :, None, :]).reshape(2 * k, 2 * k)
 
 
-def _diagonal_blocks(x):
+def diagonal_blocks(x):
     """The (K, 2, 2) diagonal blocks of x (2K, 2K)."""
     k = x.shape[0] // 2
     return jnp.einsum("kakb->kab", x.reshape(k, 2, k, 2))
@@ -212,7 +212,7 @@ def _factors(hx, hm, index, e, rows, linv, a=None) -> _Factors:
     d, k = hx.shape[-1], hx.shape[0]
     e, linv = e.reshape(2 * k), linv.reshape(2 * k, 2 * k)
     touched = jnp.concatenate([jnp.arange(d), index])
-    h_w = linv @ jnp.concatenate([hx.reshape(2 * k, d), _block_diag(hm)], axis=1)  # L^-1 H on the columns T
+    h_w = linv @ jnp.concatenate([hx.reshape(2 * k, d), block_diagonal(hm)], axis=1)  # L^-1 H on the columns T
     a = h_w @ rows if a is None else a.reshape(2 * k, -1)
     return _Factors(a, e, rows, touched, index, a[:, touched], linv, h_w)
 
@@ -246,7 +246,7 @@ def _adjoint(f: _Factors, cts):
     g_rows_t = f.h_w.T @ g_w.at[:, f.touched].add(s_right[:, :t])  # H^^T (g_w + g_s H^ on the columns T)
     left = f.linv.T @ jnp.concatenate([w_rows + (g_s + g_s.T) @ f.a_t, (a_mean + 2.0 * g_nis * f.e)[:, None]], axis=1)
     g_hx = left[:, :d].reshape(k, 2, d)
-    g_hm = _diagonal_blocks(left[:, d:-1])
+    g_hm = diagonal_blocks(left[:, d:-1])
     g_nu = left[:, -1].reshape(k, 2)
     g_r = jnp.einsum("ika,ikb->kab", f.linv.reshape(m, k, 2), s_right[:, t:].reshape(m, k, 2))  # diagonal blocks of L^-T g_s L^-1
     # P_T = [vehicle rows; cov[index] with its vehicle columns from the vehicle rows]

@@ -1,9 +1,26 @@
-"""Small numerical kernels shared by all filters: solve, never invert."""
+"""Small numerical kernels shared by all filters: solve, never invert.
+
+No function here lowers to a LAPACK custom call. jaxlib's batched LAPACK
+kernels (potrf, trsm, getrf, syevd) split their batch over XLA's CPU
+intra-op thread pool and block until the pieces are done; two such kernels
+running at once in one program can take every pool thread and wait for each
+other for ever. So matrices of up to `UNROLLED_MAX` rows are factorised and
+solved in closed form (unrolled scalar formulas), and larger ones by an XLA
+loop over columns or rows (`lax.fori_loop`, n iterations of O(n^2) batched
+work), with written derivatives so that reverse mode keeps only the factor.
+
+Shapes: matrices (..., n, n), right-hand sides (..., n, k) or vectors
+(..., n); leading axes broadcast.
+"""
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
+from jax import lax
+
+UNROLLED_MAX = 3
+"""Matrices with at most this many rows use the unrolled closed forms."""
 
 
 def symmetrize(a):
@@ -17,28 +34,182 @@ def wrap_angle(a):
     return a - 2.0 * jnp.pi * jnp.ceil((a - jnp.pi) / (2.0 * jnp.pi))
 
 
+def _check_square(name: str, a) -> int:
+    if a.ndim < 2 or a.shape[-1] != a.shape[-2]:
+        raise ValueError(f"{name} must have shape (..., n, n), got {a.shape}")
+    return a.shape[-1]
+
+
+def _check_rhs(l, b) -> None:
+    if b.ndim < 2 or b.shape[-2] != l.shape[-1]:
+        raise ValueError(f"the right-hand side must have shape (..., {l.shape[-1]}, k) to match the factor {l.shape}, got {b.shape}")
+
+
+# -- Cholesky factor ------------------------------------------------------------
+
+
+def _cholesky_unrolled(a):
+    """Lower Cholesky factor from the lower triangle of a (..., n, n), n <= UNROLLED_MAX."""
+    n = a.shape[-1]
+    entry = [[None] * n for _ in range(n)]
+    for j in range(n):
+        pivot = a[..., j, j] - sum((entry[j][k] ** 2 for k in range(j)), jnp.zeros_like(a[..., j, j]))
+        entry[j][j] = jnp.sqrt(pivot)
+        for i in range(j + 1, n):
+            dot = sum((entry[i][k] * entry[j][k] for k in range(j)), jnp.zeros_like(a[..., i, j]))
+            entry[i][j] = (a[..., i, j] - dot) / entry[j][j]
+    zero = jnp.zeros_like(a[..., 0, 0])
+    return jnp.stack([jnp.stack([entry[i][j] if j <= i else zero for j in range(n)], -1) for i in range(n)], -2)
+
+
+def _one_hot(j, n: int, dtype):
+    return (jnp.arange(n) == j).astype(dtype)
+
+
+@jax.custom_jvp
+def _cholesky_columns(a):
+    """Lower Cholesky factor of a (..., n, n), one column per loop iteration (left-looking)."""
+    n = a.shape[-1]
+    below = jnp.arange(n)
+
+    def column(j, factor):
+        # columns j.. of `factor` are still zero, so factor @ row_j sums over k < j only
+        row_j = lax.dynamic_index_in_dim(factor, j, axis=-2, keepdims=False)
+        v = lax.dynamic_index_in_dim(a, j, axis=-1, keepdims=False) - jnp.einsum("...ik,...k->...i", factor, row_j)
+        pivot = jnp.sqrt(lax.dynamic_index_in_dim(v, j, axis=-1, keepdims=False))[..., None]
+        col = jnp.where(below > j, v / pivot, jnp.where(below == j, pivot, 0.0))
+        return factor + col[..., :, None] * _one_hot(j, n, a.dtype)
+
+    return lax.fori_loop(0, n, column, jnp.zeros_like(a))
+
+
+@_cholesky_columns.defjvp
+def _cholesky_columns_jvp(primals, tangents):
+    # dL = L Phi(L^-1 dA L^-T), Phi: the lower triangle with half its diagonal
+    (a,), (da,) = primals, tangents
+    factor = _cholesky_columns(a)
+    x = _substitute_linear(factor, jnp.swapaxes(_substitute_linear(factor, da), -1, -2))
+    phi = jnp.tril(x) - 0.5 * jnp.eye(a.shape[-1], dtype=a.dtype) * x
+    return factor, factor @ phi
+
+
 def cholesky(a):
-    """Lower Cholesky factor of a symmetric positive-definite matrix (..., n, n)."""
-    return jnp.linalg.cholesky(symmetrize(a))
+    """Lower Cholesky factor L (..., n, n) with L L^T = (A + A^T) / 2.
+
+    NaN where the matrix is not positive definite (as LAPACK's potrf).
+    """
+    a = jnp.asarray(a)
+    n = _check_square("a", a)
+    a = symmetrize(a)
+    return _cholesky_unrolled(a) if n <= UNROLLED_MAX else _cholesky_columns(a)
+
+
+# -- triangular solves ----------------------------------------------------------
+
+
+def _substitute_lower_unrolled(l, b):
+    """Forward substitution L X = B, l (..., n, n) lower, b (..., n, k), n <= UNROLLED_MAX."""
+    rows = []
+    for i in range(l.shape[-1]):
+        acc = b[..., i, :]
+        for k in range(i):
+            acc = acc - l[..., i, k, None] * rows[k]
+        rows.append(acc / l[..., i, i, None])
+    return jnp.stack(rows, -2)
+
+
+def _substitute_lower_rows(l, b):
+    """Forward substitution L X = B, one row of X per loop iteration; l (..., n, n), b (..., n, k)."""
+    n = l.shape[-1]
+    shape = jnp.broadcast_shapes(l.shape[:-2], b.shape[:-2]) + b.shape[-2:]
+
+    def row(i, x):
+        # rows i.. of x are still zero, so l_i @ x sums over k < i only
+        l_i = lax.dynamic_index_in_dim(l, i, axis=-2, keepdims=False)
+        b_i = lax.dynamic_index_in_dim(b, i, axis=-2, keepdims=False)
+        pivot = lax.dynamic_index_in_dim(l_i, i, axis=-1, keepdims=False)[..., None]
+        x_i = (b_i - jnp.einsum("...k,...kj->...j", l_i, x)) / pivot
+        return x + _one_hot(i, n, x.dtype)[:, None] * x_i[..., None, :]
+
+    return lax.fori_loop(0, n, row, jnp.zeros(shape, jnp.result_type(l, b)))
+
+
+def _substitute_linear(l, b):
+    """L^-1 B with no written derivative (for derivative rules: linear in b, transposable)."""
+    return _substitute_lower_unrolled(l, b) if l.shape[-1] <= UNROLLED_MAX else _substitute_lower_rows(l, b)
+
+
+def _substitute_lower(l, b):
+    """L^-1 B; the loop form carries a written derivative (reverse mode keeps X, not every row step)."""
+    return _substitute_lower_unrolled(l, b) if l.shape[-1] <= UNROLLED_MAX else _solve_lower_rows(l, b)
+
+
+@jax.custom_jvp
+def _solve_lower_rows(l, b):
+    return _substitute_lower_rows(l, b)
+
+
+@_solve_lower_rows.defjvp
+def _solve_lower_rows_jvp(primals, tangents):
+    # X = L^-1 B: dX = L^-1 (dB - dL X), a substitution linear in the tangents
+    (l, b), (dl, db) = primals, tangents
+    x = _substitute_lower_rows(l, b)
+    return x, _substitute_lower_rows(l, db - dl @ x)
+
+
+def solve_lower(l, b):
+    """X with L X = B for lower-triangular l (..., n, n); b (..., n, k) -> (..., n, k)."""
+    l, b = jnp.asarray(l), jnp.asarray(b)
+    _check_square("l", l)
+    _check_rhs(l, b)
+    return _substitute_lower(l, b)
+
+
+def solve_lower_transposed(l, b):
+    """X with L^T X = B for lower-triangular l (..., n, n); b (..., n, k) -> (..., n, k).
+
+    Back substitution, as forward substitution with rows and columns reversed.
+    """
+    l, b = jnp.asarray(l), jnp.asarray(b)
+    _check_square("l", l)
+    _check_rhs(l, b)
+    flipped = jnp.flip(jnp.swapaxes(l, -1, -2), axis=(-2, -1))  # J L^T J, lower triangular
+    return jnp.flip(_substitute_lower(flipped, jnp.flip(b, axis=-2)), axis=-2)
+
+
+def cho_solve(l, b):
+    """X with (L L^T) X = B for the lower Cholesky factor l (..., n, n); b (..., n, k)."""
+    return solve_lower_transposed(l, solve_lower(l, b))
 
 
 def psd_solve(a, b):
     """Solve A X = B for symmetric positive-definite A (..., n, n), B (..., n, k)."""
-    c = cholesky(a)
-    return jsl.cho_solve((c, True), b)
+    return cho_solve(cholesky(a), b)
+
+
+# -- quadratic forms, densities, determinants -------------------------------------
+
+
+def whiten(chol, r):
+    """L^-1 r, the residual r (..., n) whitened by the lower factor chol (..., n, n) of its covariance."""
+    return solve_lower(chol, jnp.asarray(r)[..., None])[..., 0]
 
 
 def mahalanobis_sq(chol, r):
-    """r^T S^{-1} r for S = chol chol^T; chol (..., n, n) lower, r (..., n)."""
-    w = jsl.solve_triangular(chol, r[..., None], lower=True)[..., 0]
+    """r^T S^{-1} r for S = chol chol^T; chol (..., n, n) lower, r (..., n) -> (...)."""
+    w = whiten(chol, r)
     return jnp.sum(w * w, axis=-1)
+
+
+def log_det_chol(chol):
+    """log det S for S = chol chol^T, chol (..., n, n) lower -> (...)."""
+    return 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
 
 
 def gaussian_logpdf_chol(r, chol):
     """log N(r; 0, S) for S = chol chol^T; r (..., n)."""
     n = r.shape[-1]
-    log_det = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
-    return -0.5 * (mahalanobis_sq(chol, r) + log_det + n * jnp.log(2.0 * jnp.pi))
+    return -0.5 * (mahalanobis_sq(chol, r) + log_det_chol(chol) + n * jnp.log(2.0 * jnp.pi))
 
 
 def joseph_update(p, k, h, r):
@@ -53,6 +224,13 @@ def joseph_update(p, k, h, r):
 def is_full_rank(cov, rcond=1e-12):
     """(...) True where the symmetric PSD matrices cov (..., n, n) are numerically
     positive definite: det(C) > rcond * prod(diag C) (the ratio is the product of
-    the conditional-variance fractions, 0 for a singular matrix)."""
+    the conditional-variance fractions, 0 for a singular matrix).
+
+    det(C) is the squared product of the Cholesky pivots; a matrix whose
+    factorisation breaks down (NaN) is not full rank.
+    """
+    cov = jnp.asarray(cov)
+    pivots = jnp.diagonal(cholesky(cov), axis1=-2, axis2=-1)
     diag = jnp.prod(jnp.diagonal(cov, axis1=-2, axis2=-1), axis=-1)
-    return jnp.linalg.det(cov) > rcond * jnp.maximum(diag, jnp.finfo(cov.dtype).tiny)
+    det = jnp.prod(pivots * pivots, axis=-1)
+    return jnp.nan_to_num(det, nan=-1.0) > rcond * jnp.maximum(diag, jnp.finfo(cov.dtype).tiny)

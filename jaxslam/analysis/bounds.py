@@ -20,16 +20,20 @@ and A^-1 e = J d, so the feature error is T (pose error) + A^-1 w with
     T = [I_2, J d]   (2, 3)                                  (the book's A_e)
 
 All functions here are NumPy (host side) and take arrays in these units.
-`covariance_monotonicity` runs the library's EKF (jit-compiled scan).
+`covariance_monotonicity` runs the library's EKF (jit-compiled scan; the
+eigenvalues of its covariance changes are taken on the host).
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from jaxslam.linalg import cholesky, log_det_chol
 
 __all__ = [
     "feature_jacobian",
@@ -42,6 +46,7 @@ __all__ = [
     "overconfidence",
     "Monotonicity",
     "covariance_monotonicity",
+    "monotonicity_scan",
 ]
 
 _J = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -278,10 +283,11 @@ class Monotonicity(NamedTuple):
 
 
 def _masked_logdet(cov_mm, active):
+    """log det of the active landmarks' block of cov_mm (2L, 2L); NaN if none is active or it is not PD."""
     keep = jnp.repeat(active, 2)
     m = jnp.where(keep[:, None] & keep[None, :], cov_mm, jnp.diag(jnp.where(keep, 0.0, 1.0)).astype(cov_mm.dtype))
-    sign, logdet = jnp.linalg.slogdet(m)
-    return jnp.where(jnp.any(active) & (sign > 0), logdet, jnp.nan)
+    logdet = log_det_chol(cholesky(m))
+    return jnp.where(jnp.any(active), logdet, jnp.nan)
 
 
 def covariance_monotonicity(params, prior, controls, observations, config, truth_pose=None, landmarks=None) -> Monotonicity:
@@ -293,23 +299,33 @@ def covariance_monotonicity(params, prior, controls, observations, config, truth
     """
     from jaxslam.filters import ekf
 
-    d = config.motion.dim
     truth = ekf.check_truth(config, controls, truth_pose, landmarks)
+    state = ekf.init(params, prior, config)
+    diff, *rest = monotonicity_scan(params, state, jnp.asarray(controls), observations, *truth, config=config)
+    # eigenvalues on the host: a batched eigensolver inside the compiled program is a LAPACK call
+    return Monotonicity(np.linalg.eigvalsh(np.asarray(diff))[:, 0], *(np.asarray(a) for a in rest))
+
+
+@functools.partial(jax.jit, static_argnames="config")
+def monotonicity_scan(params, state, controls, observations, truth_pose, landmarks, *, config):
+    """The compiled part of `covariance_monotonicity`, from the EKF state `state`:
+    per step P^- - P^+ on the state present before the step (T, n, n), the largest
+    change of the map block in the prediction (T,), and the map log dets before and
+    after (T,), (T,). truth_pose (T, 3) and landmarks (L, 2) or None (not `ideal`)."""
+    from jaxslam.filters import ekf
+
+    d = config.motion.dim
 
     def body(state, inputs):
         u, obs, true_pose = inputs
         pred = ekf.predict(params, state, u, config, truth_pose=true_pose)
-        post, *_ = ekf.update(params, pred, obs, config, truth_pose=true_pose, landmarks=truth[1])
+        post, *_ = ekf.update(params, pred, obs, config, truth_pose=true_pose, landmarks=landmarks)
         keep = jnp.concatenate([jnp.ones(d, bool), jnp.repeat(state.active, 2)])
         diff = jnp.where(keep[:, None] & keep[None, :], pred.cov - post.cov, 0.0)
-        min_eig = jnp.linalg.eigvalsh(diff)[0]
         map_change = jnp.max(jnp.abs(pred.cov[d:, d:] - state.cov[d:, d:]))
         before = _masked_logdet(state.cov[d:, d:], state.active)
         after = _masked_logdet(post.cov[d:, d:], state.active)
-        new = ekf.augment(params, post, obs, config, truth_pose=true_pose, landmarks=truth[1])
-        return new, (min_eig, map_change, before, after)
+        new = ekf.augment(params, post, obs, config, truth_pose=true_pose, landmarks=landmarks)
+        return new, (diff, map_change, before, after)
 
-    state = ekf.init(params, prior, config)
-    xs = (jnp.asarray(controls), observations, truth[0])
-    _, out = jax.jit(lambda s, x: jax.lax.scan(body, s, x))(state, xs)
-    return Monotonicity(*(np.asarray(a) for a in out))
+    return jax.lax.scan(body, state, (controls, observations, truth_pose))[1]

@@ -24,6 +24,8 @@ heading information.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -38,6 +40,7 @@ __all__ = [
     "unobservable_directions",
     "observability_matrix",
     "linearised_ekf",
+    "linearisation_scan",
     "ekf_unobservable_dimension",
 ]
 
@@ -167,26 +170,35 @@ def linearised_ekf(params, prior, controls, observations, config, truth_pose=Non
     """
     from jaxslam.filters import ekf
 
-    d, n = config.motion.dim, config.motion.dim + 2 * config.num_landmarks
     truth = ekf.check_truth(config, controls, truth_pose, landmarks)
+    state = ekf.init(params, prior, config)
+    phi, h, active = linearisation_scan(params, state, jnp.asarray(controls), observations, *truth, config=config)
+    return np.asarray(phi), np.asarray(h), np.asarray(active)
+
+
+@functools.partial(jax.jit, static_argnames="config")
+def linearisation_scan(params, state, controls, observations, truth_pose, landmarks, *, config):
+    """The compiled part of `linearised_ekf`, from the EKF state `state`: (Phi (T, n, n),
+    dense H (T, 2K, n), active (T, L)). truth_pose (T, 3) and landmarks (L, 2) or None (not `ideal`)."""
+    from jaxslam.filters import ekf
+
+    d, n = config.motion.dim, config.motion.dim + 2 * config.num_landmarks
 
     def body(state, inputs):
         u, obs, true_pose = inputs
         f, _ = ekf.motion_jacobians(state, u, config, truth_pose=true_pose)
         pred = ekf.predict(params, state, u, config, truth_pose=true_pose)
-        hx, hm = ekf.measurement_jacobians(pred, obs, config, truth_pose=true_pose, landmarks=truth[1])
+        hx, hm = ekf.measurement_jacobians(pred, obs, config, truth_pose=true_pose, landmarks=landmarks)
         k = obs.z.shape[0]
         idx = d + 2 * jnp.clip(obs.label, 0, config.num_landmarks - 1)
         h = jnp.zeros((k, 2, n), hx.dtype).at[:, :, :d].set(hx)
         h = h.at[jnp.arange(k)[:, None, None], jnp.arange(2)[None, :, None], idx[:, None, None] + jnp.arange(2)[None, None, :]].add(hm)
         phi = jnp.eye(n, dtype=f.dtype).at[:d, :d].set(f)
-        post, *_ = ekf.update(params, pred, obs, config, truth_pose=true_pose, landmarks=truth[1])
-        new = ekf.augment(params, post, obs, config, truth_pose=true_pose, landmarks=truth[1])
+        post, *_ = ekf.update(params, pred, obs, config, truth_pose=true_pose, landmarks=landmarks)
+        new = ekf.augment(params, post, obs, config, truth_pose=true_pose, landmarks=landmarks)
         return new, (phi, h.reshape(2 * k, n), new.active)
 
-    state = ekf.init(params, prior, config)
-    _, (phi, h, active) = jax.jit(lambda s, x: jax.lax.scan(body, s, x))(state, (jnp.asarray(controls), observations, truth[0]))
-    return np.asarray(phi), np.asarray(h), np.asarray(active)
+    return jax.lax.scan(body, state, (controls, observations, truth_pose))[1]
 
 
 def ekf_unobservable_dimension(params, prior, controls, observations, config, truth_pose=None, landmarks=None, rtol=1e-9):

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-from jaxslam.linalg import wrap_angle
+from jaxslam.linalg import cholesky, whiten, wrap_angle
 
 NEW = -1
 REJECT = -2
@@ -114,28 +114,9 @@ def _mahalanobis_sq(z, valid, zhat, S_diag, active, residual):
     nu = pairwise_residuals(z, valid, zhat, active, residual)
     eye = jnp.eye(2, dtype=nu.dtype)
     S = jnp.where(active[:, None, None], S_diag, eye)
-    w = solve_lower_2x2(cholesky_2x2(S), nu)
+    w = whiten(cholesky(S), nu)
     d2 = jnp.sum(w * w, axis=-1)
     return jnp.where(valid[:, None] & active[None, :], d2, jnp.inf)
-
-
-def cholesky_2x2(S):
-    """Lower Cholesky factors (..., 2, 2) of symmetric 2x2 matrices, in closed form.
-
-    Uses the lower triangle of S; NaN where S is not positive definite.
-    """
-    l00 = jnp.sqrt(S[..., 0, 0])
-    l10 = S[..., 1, 0] / l00
-    l11 = jnp.sqrt(S[..., 1, 1] - l10 * l10)
-    zero = jnp.zeros_like(l00)
-    return jnp.stack([jnp.stack([l00, zero], -1), jnp.stack([l10, l11], -1)], -2)
-
-
-def solve_lower_2x2(L, r):
-    """Forward substitution L w = r for lower 2x2 L (..., 2, 2), r (..., 2)."""
-    w0 = r[..., 0] / L[..., 0, 0]
-    w1 = (r[..., 1] - L[..., 1, 0] * w0) / L[..., 1, 1]
-    return jnp.stack([w0, w1], -1)
 
 
 def unpaired_labels(D2, valid, gate_new):

@@ -49,14 +49,13 @@ from jaxslam.association.gating import (
     check_scan,
     check_shape,
     chi2_gate,
-    cholesky_2x2,
     difference_residual,
     innovation_covariances,
     mahalanobis_sq,
     pairwise_residuals,
-    solve_lower_2x2,
     unpaired_labels,
 )
+from jaxslam.linalg import cholesky, whiten
 
 DEFAULT_MAX_NODES = 10_000
 
@@ -301,9 +300,9 @@ def _extension_terms(inv_chol, white, n, cross, S_new, nu_new, candidate):
     X = jnp.where(in_h[:, None], inv_chol @ B, 0.0).reshape(two_k, J, 2)
     schur = S_new - jnp.einsum("rja,rjb->jab", X, X)
     schur = jnp.where(candidate[:, None, None], schur, jnp.eye(2, dtype=schur.dtype))
-    lc = cholesky_2x2(schur)
+    lc = cholesky(schur)
     r = nu_new - jnp.einsum("rja,r->ja", X, jnp.where(in_h, white, 0.0))
-    w = solve_lower_2x2(lc, r)
+    w = whiten(lc, r)
     return w, X, lc
 
 

@@ -90,16 +90,14 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 import numpy as np
 
-from jaxslam.association.gating import cholesky_2x2, solve_lower_2x2
 from jaxslam.filters.ekf_association import AssociationConfig, associate, landmark_bookkeeping, own_innovation_covariances
 from jaxslam.filters.ekf_initialise import write_new_rows, write_new_rows_reverse, write_rows
 from jaxslam.filters.ekf_update import small_matmul as _small_matmul
 from jaxslam.filters.ekf_update import small_matmul_t as _small_matmul_t
 from jaxslam.filters.ekf_update import touched_update, touched_update_reverse
-from jaxslam.linalg import cholesky, joseph_update, symmetrize
+from jaxslam.linalg import cho_solve, cholesky, joseph_update, log_det_chol, symmetrize, whiten
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 from jaxslam.types import Gaussian, Observations
@@ -394,10 +392,10 @@ def _joseph_covariance(params: EKFParams, lin: _Linearisation, p):
     pht = p @ h.T
     r_blocks = (jnp.eye(k2 // 2, dtype=p.dtype)[:, None, :, None] * lin.r[:, :, None, :]).reshape(k2, k2)
     chol = cholesky(h @ pht + r_blocks)
-    gain = jsl.cho_solve((chol, True), pht.T).T  # P H^T S^-1
-    e = jsl.solve_triangular(chol, lin.nu.reshape(-1), lower=True)
+    gain = cho_solve(chol, pht.T).T  # P H^T S^-1
+    e = whiten(chol, lin.nu.reshape(-1))
     cov = joseph_update(p, gain, h, jnp.kron(jnp.diag(lin.w), params.meas_cov))
-    return cov, gain @ lin.nu.reshape(-1), jnp.sum(e * e), 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol)))
+    return cov, gain @ lin.nu.reshape(-1), jnp.sum(e * e), log_det_chol(chol)
 
 
 def _batch_update(params: EKFParams, lin: _Linearisation, cov, vehicle_rows, config: EKFConfig):
@@ -447,7 +445,7 @@ def _gate_innovations(params: EKFParams, state: EKFState, mean, vehicle_rows, ob
     lin = _linearise(params, mean, state.active, obs, config, _update_points(config, state, mean, truth_pose, landmarks))
     slots = jnp.clip(obs.label, 0, L - 1)
     s = own_innovation_covariances(lin.hx, lin.hm, slots, state.cov, vehicle_rows, d, L) + lin.r
-    white = solve_lower_2x2(cholesky_2x2(s), lin.nu)
+    white = whiten(cholesky(s), lin.nu)
     outlier = (lin.w > 0) & (jnp.sum(white * white, axis=-1) > config.innovation_gate)
     return obs._replace(valid=obs.valid & ~outlier), jnp.sum(outlier).astype(jnp.int32)
 

@@ -1,0 +1,187 @@
+"""No compiled program of jaxslam holds a LAPACK (or other BLAS/solver FFI) call.
+
+jaxlib's batched LAPACK kernels split their batch over XLA's CPU intra-op
+thread pool and block until it is done; two of them running at once in one
+program can take every pool thread and deadlock (a study that hangs for
+ever). This guard lowers every program the library runs (each registered
+filter in the Monte-Carlo chunk program, which vmaps its `run`; the tuning
+objectives with their gradients; the analysis scans and metrics that run
+under jit; the simulator) and reads the custom-call targets of the lowered
+module: deterministic, no timing involved.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxslam import mc
+from jaxslam.analysis import bounds, map_nees, nees, pose_nees, theory
+from jaxslam.filters import ekf
+from jaxslam.filters.registry import FILTERS, make_filter
+from jaxslam.filters.rbphd import WEIGHTINGS
+from jaxslam.linalg import cho_solve, cholesky, is_full_rank, log_det_chol
+from jaxslam.sim import get_scenario, simulate
+from jaxslam.sim.simulate import _simulate_batch
+from jaxslam.tuning import OBJECTIVES, noise_parameterisation
+from jaxslam.tuning.fit import value_and_grad_forward
+from jaxslam.tuning.objectives import make_batch
+from jaxslam.types import Gaussian, Observations
+
+SOLVER_TARGET = re.compile(r"lapack|blas|potrf|getrf|geqrf|trsm|syevd|gesdd|gesvd|cusolver|hipsolver", re.IGNORECASE)
+RUNS, STEPS, PARTICLES = 2, 4, 3
+
+
+def custom_call_targets(lowered) -> set[str]:
+    """Names of every custom call in a lowered program (StableHLO text)."""
+    text = lowered.as_text()
+    return set(re.findall(r"custom_call\s*@([\w.]+)", text)) | set(re.findall(r'call_target_name\s*=\s*"([^"]+)"', text))
+
+
+def assert_no_solver_calls(lowered, what: str) -> None:
+    found = sorted(t for t in custom_call_targets(lowered) if SOLVER_TARGET.search(t))
+    assert not found, f"{what} lowers to LAPACK/solver custom calls {found}"
+
+
+def test_the_guard_sees_a_lapack_call():
+    """The check is not vacuous: jnp.linalg.cholesky under vmap lowers to lapack potrf on CPU."""
+    lowered = jax.jit(jax.vmap(jnp.linalg.cholesky)).lower(jnp.eye(3)[None].repeat(4, 0))
+    assert any(SOLVER_TARGET.search(t) for t in custom_call_targets(lowered))
+
+
+@pytest.fixture(scope="module")
+def bench():
+    s = get_scenario("bench", steps=STEPS)
+    return s, simulate(s, RUNS, jax.random.PRNGKey(0))
+
+
+FILTER_VARIANTS = {
+    "ekf": [{}, {"joseph": True}, {"association": "nn"}, {"association": "jcbb"}, {"innovation_gate": 13.8}, {"derivative": "any"}],
+    "fej": [{}],
+    "ideal": [{}],
+    "iekf": [{}, {"joseph": True}],
+    "fastslam1": [{"particles": PARTICLES}, {"particles": PARTICLES, "association": "ml"}],
+    "fastslam2": [{"particles": PARTICLES}, {"particles": PARTICLES, "association": "ml"}],
+    "mhfastslam": [{"particles": PARTICLES}],
+    "rbphd": [{"particles": PARTICLES, "weighting": w} for w in WEIGHTINGS],
+}
+CASES = [(name, options) for name, variants in FILTER_VARIANTS.items() for options in variants]
+
+
+def test_every_registered_filter_is_checked():
+    assert set(FILTER_VARIANTS) == set(FILTERS)
+
+
+def _spec(s, name, options):
+    capacity = 2 * len(s.landmarks) if options.get("association") in ("nn", "jcbb") else len(s.landmarks)
+    return make_filter(name, s.motion, s.sensor, capacity, s.dt, s.control_cov, s.meas_cov, **options)
+
+
+@pytest.mark.parametrize("name, options", CASES, ids=[f"{n}-{'-'.join(f'{k}={v}' for k, v in o.items() if k != 'particles') or 'default'}" for n, o in CASES])
+def test_monte_carlo_chunk_program_has_no_lapack_call(bench, name, options):
+    """The chunk program: the filter's `run` vmapped over runs, with the pose and map NEES."""
+    s, data = bench
+    spec = _spec(s, name, options)
+    fn = mc._chunk_filter(spec, s.initial_cov)
+    obs = Observations(jnp.asarray(data.z), jnp.asarray(data.valid), jnp.asarray(data.label, dtype=jnp.int32))
+    keys = jax.random.split(jax.random.PRNGKey(1), RUNS)
+    lowered = fn.lower(spec.params, jnp.asarray(data.initial_pose), jnp.asarray(data.controls), obs, keys, jnp.asarray(data.truth_pose), jnp.asarray(data.landmarks), True)
+    assert_no_solver_calls(lowered, f"the chunk program of {name} {options}")
+
+
+@pytest.mark.parametrize("name, options, objective, mode", [
+    *[("ekf", {}, objective, "reverse") for objective in OBJECTIVES],
+    ("ekf", {"joseph": True}, "nll", "reverse"),
+    ("ekf", {"derivative": "any"}, "nll", "forward"),
+    ("fastslam2", {"particles": PARTICLES, "stop_gradient": True}, "nll", "reverse"),
+])
+def test_tuning_objective_and_gradient_have_no_lapack_call(bench, name, options, objective, mode):
+    s, data = bench
+    spec = _spec(s, name, options)
+    parameterisation = noise_parameterisation()
+    free, frozen = parameterisation.unconstrain(s.noise())
+    loss = lambda free, batch: OBJECTIVES[objective](spec, parameterisation.constrain(free, frozen), batch, s.initial_cov)  # noqa: E731
+    value_and_grad = value_and_grad_forward if mode == "forward" else jax.value_and_grad
+    lowered = jax.jit(value_and_grad(loss)).lower(free, make_batch(data, np.arange(RUNS), jax.random.PRNGKey(2)))
+    assert_no_solver_calls(lowered, f"value and gradient of {objective} for {name} {options} ({mode} mode)")
+
+
+def test_analysis_programs_have_no_lapack_call(bench):
+    s, data = bench
+    L = len(s.landmarks)
+    rng = np.random.default_rng(0)
+    cov = jnp.asarray(np.eye(2 * L) + 0.01 * np.ones((2 * L, 2 * L)))[None].repeat(RUNS, 0)
+    means, active = jnp.asarray(rng.normal(size=(RUNS, L, 2))), jnp.ones((RUNS, L), bool)
+    pose, pose_cov = jnp.zeros((RUNS, 3)), jnp.eye(3)[None].repeat(RUNS, 0)
+    checks = {
+        "pose_nees": jax.jit(pose_nees).lower(pose, pose_cov, pose),
+        "nees": jax.jit(nees).lower(means.reshape(RUNS, -1), cov),
+        "map_nees": jax.jit(map_nees).lower(means, cov, means, active),
+        "is_full_rank": jax.jit(is_full_rank).lower(cov),
+        "cholesky, cho_solve, log det": jax.jit(lambda a: (cho_solve(cholesky(a), a), log_det_chol(cholesky(a)))).lower(cov),
+        "their gradients": jax.jit(jax.grad(lambda a: jnp.sum(cho_solve(cholesky(a), a)) + jnp.sum(log_det_chol(cholesky(a))))).lower(cov),
+        "simulate": _simulate_batch.lower(jax.random.split(jax.random.PRNGKey(0), RUNS), s, s.max_obs, 0),
+    }
+    config = ekf.EKFConfig(s.motion, s.sensor, L, s.dt)
+    params = ekf.EKFParams(jnp.asarray(s.control_cov), jnp.asarray(s.meas_cov))
+    state = ekf.init(params, Gaussian(jnp.zeros(3), jnp.asarray(s.initial_cov)), config)
+    obs = Observations(jnp.asarray(data.z[0]), jnp.asarray(data.valid[0]), jnp.asarray(data.label[0], dtype=jnp.int32))
+    scan_args = (params, state, jnp.asarray(data.controls[0]), obs, None, None)
+    checks["covariance_monotonicity"] = bounds.monotonicity_scan.lower(*scan_args, config=config)
+    checks["linearised_ekf"] = theory.linearisation_scan.lower(*scan_args, config=config)
+    for what, lowered in checks.items():
+        assert_no_solver_calls(lowered, what)
+
+
+@functools.lru_cache(maxsize=None)
+def _spd(n: int, batch: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed + n)
+    a = rng.normal(size=(batch, n, n))
+    return a @ np.swapaxes(a, -1, -2) + 0.5 * np.eye(n)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 16, 40])
+def test_kernels_equal_lapack_in_numpy(n):
+    """The closed forms (n <= 3) and the loops (larger n) equal NumPy's LAPACK to 1e-10."""
+    a = _spd(n, 6)
+    b = np.random.default_rng(n).normal(size=(6, n, 2))
+    ref = np.linalg.cholesky(a)
+    chol = np.asarray(cholesky(a))
+    scale = np.abs(ref).max()
+    np.testing.assert_allclose(chol, ref, atol=1e-10 * scale)
+    np.testing.assert_allclose(np.asarray(cho_solve(chol, b)), np.linalg.solve(a, b), rtol=1e-10, atol=1e-10 * np.abs(np.linalg.solve(a, b)).max())
+    np.testing.assert_allclose(np.asarray(log_det_chol(chol)), np.linalg.slogdet(a)[1], rtol=1e-12, atol=1e-10)
+    e = b[..., 0]
+    np.testing.assert_allclose(np.asarray(nees(e, a)), np.einsum("bi,bi->b", e, np.linalg.solve(a, e[..., None])[..., 0]), rtol=1e-10)
+
+
+def test_kernels_flag_what_is_not_positive_definite():
+    indefinite = np.array([[1.0, 2.0], [2.0, 1.0]])
+    assert np.isnan(np.asarray(cholesky(indefinite))).any()
+    assert not bool(is_full_rank(np.diag([1.0, 1.0, 0.0])))
+    assert not bool(is_full_rank(np.zeros((3, 3))))
+    big = _spd(8, 1)[0].copy()
+    big[3, 3] = -1.0
+    assert np.isnan(np.asarray(cholesky(big))).any()
+    assert bool(is_full_rank(_spd(8, 1)[0])) and not bool(is_full_rank(np.diag([1.0] * 7 + [0.0])))
+
+
+@pytest.mark.parametrize("n", [3, 7])
+def test_kernel_gradients_equal_lapack_gradients(n):
+    """Reverse and forward mode through the kernels equal those of jnp.linalg (eager, one matrix)."""
+    a = jnp.asarray(_spd(n, 1)[0])
+    b = jnp.asarray(np.random.default_rng(1).normal(size=(n, 2)))
+    ours = lambda a: jnp.sum(jnp.sin(cholesky(a))) + jnp.sum(cho_solve(cholesky(a), b) ** 2) + log_det_chol(cholesky(a))  # noqa: E731
+
+    def reference(a):
+        a = 0.5 * (a + a.T)
+        return jnp.sum(jnp.sin(jnp.linalg.cholesky(a))) + jnp.sum(jnp.linalg.solve(a, b) ** 2) + jnp.linalg.slogdet(a)[1]
+
+    np.testing.assert_allclose(jax.grad(ours)(a), jax.grad(reference)(a), rtol=1e-9, atol=1e-11)
+    t = jnp.asarray(np.random.default_rng(2).normal(size=(n, n)))
+    np.testing.assert_allclose(jax.jvp(ours, (a,), (t,))[1], jax.jvp(reference, (a,), (t,))[1], rtol=1e-9)

@@ -1,9 +1,9 @@
 """Figures for SLAM studies: trajectory and map, consistency curves, RMSE.
 
 Each function takes plain arrays (NumPy or JAX) and a file path, writes a
-PNG there and returns the path. Figures are drawn on matplotlib's Agg canvas
-directly, so no window is opened, no global backend is changed and no
-figure is left open.
+PNG there (atomically, see `jaxslam.files`) and returns the path. Figures
+are drawn on matplotlib's Agg canvas directly, so no window is opened, no
+global backend is changed and no figure is left open.
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+
+from jaxslam.files import atomic_write
 
 __all__ = [
     "covariance_ellipse",
@@ -57,7 +59,8 @@ def _figure(figsize, nrows=1):
 
 def _save(fig, path, dpi):
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi, format="png")
+    with atomic_write(path) as f:
+        fig.savefig(f, dpi=dpi, format="png")
     return path
 
 

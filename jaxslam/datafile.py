@@ -16,16 +16,20 @@ from __future__ import annotations
 import json
 import os
 import zipfile
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from jaxslam.files import write_npz
 from jaxslam.models.motion import MotionModel, make_motion_model
 from jaxslam.models.sensors import SensorModel, make_sensor_model
 from jaxslam.sim.simulate import SimData
-from jaxslam.validation import as_finite_array, check_covariance
+from jaxslam.validation import as_finite_array, check_covariance, check_positive_number, where_first
 
 NOISE_NAMES = ("sigma_v", "sigma_w", "sigma_r", "sigma_b")
+RUN_STEP_SLOT = ("run", "step", "slot")
+"""Names of the leading axes of the per-scan arrays, for error messages."""
 REQUIRED = ("controls", "z", "valid", "label", "initial_pose", "dt", "motion_model", "motion_params", "sensor_model", "sensor_params")
 
 
@@ -44,6 +48,7 @@ class DataMeta:
 def save_data(path, data: SimData, meta: DataMeta) -> None:
     """Write `data` and `meta` to an `.npz` file (atomically: a temporary file is renamed)."""
     validate_data(data)
+    check_noise({name: meta.noise[name] for name in NOISE_NAMES})
     arrays = {
         "controls": data.controls,
         "z": data.z,
@@ -66,9 +71,7 @@ def save_data(path, data: SimData, meta: DataMeta) -> None:
     arrays["sensor_params"] = np.str_(json.dumps(sensor))
     for name in NOISE_NAMES:
         arrays[name] = np.float64(meta.noise[name])
-    tmp = f"{os.fspath(path)}.tmp.npz"
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, path)
+    write_npz(path, arrays, compressed=True)
 
 
 def load_data(path) -> tuple[SimData, DataMeta]:
@@ -91,6 +94,7 @@ def load_data(path) -> tuple[SimData, DataMeta]:
     except json.JSONDecodeError as err:
         raise ValueError(f"data file {path!r} has malformed model parameters: {err}") from err
     noise = {k: float(content[k]) for k in NOISE_NAMES if k in content}
+    check_noise(noise, path)
     initial_cov = content.get("initial_cov", np.zeros((3, 3)))
     data = SimData(
         controls=content["controls"],
@@ -109,12 +113,34 @@ def load_data(path) -> tuple[SimData, DataMeta]:
     return data, DataMeta(motion, sensor, noise, initial_cov, scenario, extra)
 
 
+def _runs_and_steps(source: str, arrays: dict) -> tuple[int, int]:
+    """(R, T), the leading axes that most of `arrays` (name -> array (R, T, ...)) agree
+    on; ValueError naming the first array that differs."""
+    lead = {name: np.shape(a)[:2] for name, a in arrays.items()}
+    (r, t), _ = Counter(lead.values()).most_common(1)[0]
+    for name, shape in lead.items():
+        if shape != (r, t):
+            agree = ", ".join(n for n, s in lead.items() if s == (r, t))
+            raise ValueError(f"{source}: {name} has shape {np.shape(arrays[name])}, but {agree} have {r} runs x {t} steps")
+    return r, t
+
+
+def check_noise(noise: dict, source: str = "data") -> None:
+    """Every noise standard deviation given (sigma_v, ...) must be a finite positive number."""
+    for name, value in noise.items():
+        check_positive_number(f"{source}: {name}", float(value))
+
+
 def validate_data(data: SimData, source: str = "data") -> None:
-    """Check shapes, types and finiteness of a `SimData` (ValueError on any problem)."""
-    controls = as_finite_array(f"{source}: controls", data.controls, ndim=3)
-    r, t, _ = controls.shape
+    """Check shapes, types and finiteness of a `SimData` (ValueError on any problem,
+    naming the array and, for bad values, the first run, step and slot)."""
+    steps = {"controls": data.controls, "z": data.z, "valid": data.valid, "label": data.label}
+    if data.truth_pose is not None:
+        steps["truth_pose"] = data.truth_pose
+    r, t = _runs_and_steps(source, steps)
+    as_finite_array(f"{source}: controls", data.controls, ndim=3, axes=RUN_STEP_SLOT[:2])
     z = np.asarray(data.z)
-    if z.ndim != 4 or z.shape[:2] != (r, t) or z.shape[3] != 2:
+    if z.ndim != 4 or z.shape[3] != 2:
         raise ValueError(f"{source}: z must have shape ({r}, {t}, K, 2), got {z.shape}")
     k = z.shape[2]
     valid = np.asarray(data.valid)
@@ -125,20 +151,24 @@ def validate_data(data: SimData, source: str = "data") -> None:
         raise ValueError(f"{source}: valid must be boolean, got {valid.dtype}")
     if label.shape != (r, t, k) or label.dtype.kind not in "iu":
         raise ValueError(f"{source}: label must be an integer array of shape ({r}, {t}, {k}), got {label.dtype} {label.shape}")
-    if not np.all(np.isfinite(z[valid])):
-        raise ValueError(f"{source}: z contains NaN or infinite values in valid slots")
-    if np.any(label[valid] < -1):
-        raise ValueError(f"{source}: labels must be >= -1 (-1 = clutter/unknown)")
-    lab = np.where(valid, label, -1)
-    srt = np.sort(lab, axis=-1)
-    if np.any((srt[..., 1:] == srt[..., :-1]) & (srt[..., 1:] >= 0)):
-        raise ValueError(f"{source}: a landmark label appears twice in one scan")
-    as_finite_array(f"{source}: initial_pose", data.initial_pose, shape=(r, 3))
+    bad = valid & ~np.all(np.isfinite(z), axis=-1)
+    if np.any(bad):
+        raise ValueError(f"{source}: z is NaN or infinite in {int(bad.sum())} valid slots (first at {where_first(bad, RUN_STEP_SLOT)})")
+    bad = valid & (label < -1)
+    if np.any(bad):
+        raise ValueError(f"{source}: labels must be >= -1 (-1 = clutter/unknown), got {label[bad][0]} at {where_first(bad, RUN_STEP_SLOT)}")
+    lab = np.sort(np.where(valid, label, -1), axis=-1)
+    repeated = (lab[..., 1:] == lab[..., :-1]) & (lab[..., 1:] >= 0)
+    if np.any(repeated):
+        run, step, slot = np.argwhere(repeated)[0]
+        raise ValueError(f"{source}: landmark label {lab[run, step, slot + 1]} appears twice in the scan of run {run}, step {step}")
+    as_finite_array(f"{source}: initial_pose", data.initial_pose, shape=(r, 3), axes=RUN_STEP_SLOT[:1])
     if not (np.isfinite(data.dt) and data.dt > 0):
         raise ValueError(f"{source}: dt must be a positive number, got {data.dt}")
     if data.truth_pose is not None:
-        as_finite_array(f"{source}: truth_pose", data.truth_pose, shape=(r, t, 3))
+        as_finite_array(f"{source}: truth_pose", data.truth_pose, shape=(r, t, 3), axes=RUN_STEP_SLOT[:2])
     if data.landmarks is not None:
-        lms = as_finite_array(f"{source}: landmarks", data.landmarks, shape=(r, None, 2))
-        if np.any(label[valid] >= lms.shape[1]):
-            raise ValueError(f"{source}: labels exceed the {lms.shape[1]} landmarks in the file")
+        lms = as_finite_array(f"{source}: landmarks", data.landmarks, shape=(r, None, 2), axes=("run", "landmark"))
+        bad = valid & (label >= lms.shape[1])
+        if np.any(bad):
+            raise ValueError(f"{source}: labels exceed the {lms.shape[1]} landmarks in the file (first at {where_first(bad, RUN_STEP_SLOT)})")

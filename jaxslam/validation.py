@@ -7,8 +7,15 @@ import math
 import numpy as np
 
 
-def as_finite_array(name: str, x, shape: tuple | None = None, ndim: int | None = None) -> np.ndarray:
-    """Return `x` as a NumPy array after checking shape (None = any size) and finiteness."""
+def where_first(mask, axes: tuple[str, ...]) -> str:
+    """Where the first True of `mask` lies along its leading axes, named by `axes` (e.g. "run 0, step 5")."""
+    first = np.argwhere(np.asarray(mask))[0]
+    return ", ".join(f"{axis} {i}" for axis, i in zip(axes, first))
+
+
+def as_finite_array(name: str, x, shape: tuple | None = None, ndim: int | None = None, axes: tuple[str, ...] | None = None) -> np.ndarray:
+    """Return `x` as a NumPy array after checking shape (None = any size) and
+    finiteness; `axes` names the leading axes, to say where a NaN is (e.g. ("run", "step"))."""
     a = np.asarray(x)
     if ndim is not None and a.ndim != ndim:
         raise ValueError(f"{name} must have {ndim} dimensions, got shape {a.shape}")
@@ -18,7 +25,8 @@ def as_finite_array(name: str, x, shape: tuple | None = None, ndim: int | None =
             raise ValueError(f"{name} must have shape {want}, got {a.shape}")
     if a.dtype.kind in "fc" and not np.all(np.isfinite(a)):
         bad = int(np.size(a) - np.count_nonzero(np.isfinite(a)))
-        raise ValueError(f"{name} contains {bad} NaN or infinite values")
+        where = f" (first at {where_first(~np.isfinite(a), axes)})" if axes else ""
+        raise ValueError(f"{name} contains {bad} NaN or infinite values{where}")
     return a
 
 

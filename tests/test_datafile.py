@@ -51,7 +51,7 @@ def test_bad_files_are_clear_errors(saved, tmp_path):
     z[0, 5, 0, 0] = np.nan
     valid = data.valid.copy()
     valid[0, 5, 0] = True
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match=r"z is NaN or infinite in 1 valid slots \(first at run 0, step 5, slot 0\)"):
         load_data(_rewrite(path, tmp_path, z=z, valid=valid))
     with pytest.raises(ValueError, match="z must have shape"):
         load_data(_rewrite(path, tmp_path, z=data.z[:, :, :, :1]))
@@ -61,7 +61,26 @@ def test_bad_files_are_clear_errors(saved, tmp_path):
     label[0, 0, :2] = 3
     valid = data.valid.copy()
     valid[0, 0, :2] = True
-    with pytest.raises(ValueError, match="twice in one scan"):
+    label[1, 7, 2:4] = 5
+    valid[1, 7, 2:4] = True
+    with pytest.raises(ValueError, match="landmark label 3 appears twice in the scan of run 0, step 0"):
         load_data(_rewrite(path, tmp_path, label=label, valid=valid))
     with pytest.raises(ValueError, match="initial_cov is not positive semi-definite"):
         load_data(_rewrite(path, tmp_path, initial_cov=-np.eye(3)))
+
+
+def test_file_values_get_the_command_line_checks(saved, tmp_path):
+    path, data, _ = saved
+    for sigma in (0.0, -0.1):
+        with pytest.raises(ValueError, match=f"sigma_r must be a positive number, got {sigma}"):
+            load_data(_rewrite(path, tmp_path, sigma_r=np.float64(sigma)))
+    with pytest.raises(ValueError, match=r"controls has shape \(2, 29, 2\), but z, valid, label, truth_pose have 2 runs x 30 steps"):
+        load_data(_rewrite(path, tmp_path, controls=data.controls[:, 1:]))
+    controls = data.controls.copy()
+    controls[1, 12, 0] = np.inf
+    with pytest.raises(ValueError, match=r"controls contains 1 NaN or infinite values \(first at run 1, step 12\)"):
+        load_data(_rewrite(path, tmp_path, controls=controls))
+    s = get_scenario("bench", steps=30)
+    with pytest.raises(ValueError, match="sigma_w must be a positive number"):
+        save_data(tmp_path / "w.npz", data, DataMeta(s.motion, s.sensor, dict(s.noise(), sigma_w=0.0), s.initial_cov))
+    assert not list(tmp_path.glob("*w.npz*"))

@@ -31,6 +31,7 @@ import numpy as np
 
 from jaxslam.datafile import DataMeta
 from jaxslam.datasets.grid import hold_means, nearest_step, pack_slots, scatter_slots
+from jaxslam.files import write_npz
 from jaxslam.models.motion import Ackermann
 from jaxslam.models.sensors import RangeBearing
 from jaxslam.sim.simulate import SimData
@@ -163,7 +164,7 @@ def read_victoria_park_raw(source) -> VictoriaParkRaw:
 def write_victoria_park_raw(path, raw: VictoriaParkRaw) -> None:
     """Write the raw values to a compressed `.npz` (read back by `read_victoria_park_raw`)."""
     _check_raw(raw, "raw")
-    np.savez_compressed(path, **raw._asdict())
+    write_npz(path, raw._asdict(), compressed=True)
 
 
 def load_victoria_park(source=SHIPPED, dt: float = DEFAULT_DT, steps: int | None = None, max_range: float = MAX_RANGE):

@@ -10,9 +10,13 @@ not depend on the chunk size.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
 import time
+import warnings
+import zipfile
 from typing import Callable, NamedTuple
 
 import jax
@@ -21,6 +25,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from jaxslam.analysis import association_accuracy, consistency_summary, gospa_batch, map_nees, pose_nees, rmse_overall, rmse_over_time
+from jaxslam.files import json_text, write_json, write_npz
 from jaxslam.filters.registry import FilterSpec
 from jaxslam.linalg import is_full_rank
 from jaxslam.sim.scenarios import Scenario
@@ -174,9 +179,9 @@ def run_monte_carlo(
 
     With `out_dir`, every finished chunk is saved to out_dir/chunks/ together
     with a manifest holding `fingerprint` (a JSON-able description of the
-    study); a later call with the same fingerprint reuses the saved runs,
-    also with another `chunk` or more `runs` (only the runs not on disk are
-    filtered).
+    study) and the precision (`precision()`); a later call with the same
+    fingerprint and precision reuses the saved runs, also with another
+    `chunk` or more `runs` (only the runs not on disk are filtered).
     """
     if runs < 1:
         raise ValueError(f"runs must be positive, got {runs}")
@@ -226,46 +231,74 @@ def _filter_chunk(fn, spec: FilterSpec, data: SimData, filter_key, start: int, n
 
 CHUNK_FORMAT = 2
 """Version of the saved chunks' contents: chunks saved under another are recomputed."""
+UNREADABLE = (OSError, EOFError, ValueError, KeyError, NotImplementedError, zipfile.BadZipFile)
+"""What reading a truncated or corrupt chunk file raises."""
+CHUNK_NAME = re.compile(r"chunk_(\d+)\.npz")
+"""Name of a stored chunk file; the number is its first run."""
+
+
+def precision() -> str:
+    """"f64" or "f32": the floating-point precision JAX computes in (jax_enable_x64)."""
+    return "f64" if jax.config.jax_enable_x64 else "f32"
 
 
 class _ChunkStore:
     """Finished runs on disk: out_dir/chunks/chunk_<first run>.npz, each holding
     the per-run arrays of consecutive runs, and a manifest with the study's
-    fingerprint. Stored runs are reused whatever chunk size wrote them (results
-    do not depend on it); a manifest with another fingerprint or format clears
-    the store."""
+    fingerprint and precision. Stored runs are reused whatever chunk size or
+    run count wrote them (results depend on neither); a manifest with another
+    fingerprint, precision or format clears the store, and a chunk that cannot
+    be read is deleted (with a warning) so that its runs are recomputed."""
 
     def __init__(self, out_dir: str, fingerprint: dict | None):
         self.dir = os.path.join(out_dir, "chunks")
         os.makedirs(self.dir, exist_ok=True)
         manifest = os.path.join(self.dir, "manifest.json")
-        want = {"fingerprint": fingerprint, "format": CHUNK_FORMAT}
-        names = [n for n in os.listdir(self.dir) if n.startswith("chunk_")]
+        want = json.loads(json_text({"fingerprint": fingerprint, "format": CHUNK_FORMAT, "dtype": precision()}))
+        names = sorted(n for n in os.listdir(self.dir) if CHUNK_NAME.fullmatch(n))
         if os.path.exists(manifest):
-            with open(manifest) as f:
-                have = json.load(f)
-            if {k: have.get(k) for k in want} != json.loads(json.dumps(want)):
+            try:
+                with open(manifest) as f:
+                    have = json.load(f)
+            except (OSError, ValueError):
+                have = None
+            if not isinstance(have, dict) or {k: have.get(k) for k in want} != want:
+                if names:
+                    warnings.warn(f"{self.dir} holds {len(names)} chunks of another study (other options or precision); they are replaced", stacklevel=3)
                 for name in names:
                     os.remove(os.path.join(self.dir, name))
                 names = []
-        with open(manifest, "w") as f:
-            json.dump(want, f, indent=1)
+        write_json(manifest, want, indent=1)
         self.ranges = {}  # first run -> (end, path) of every complete stored file
         for name in names:
             path = os.path.join(self.dir, name)
+            first = int(CHUNK_NAME.fullmatch(name)[1])
             try:
-                first = int(name[len("chunk_") : -len(".npz")])
-                with np.load(path) as f:
+                with open(path, "rb") as file, np.load(file) as f:
                     self.ranges[first] = (first + len(f["overflow"]), path)
-            except (ValueError, OSError, KeyError):  # a temporary or unreadable file: its runs are recomputed
-                continue
+            except UNREADABLE as err:
+                self._discard(path, err)
+
+    def _discard(self, path: str, err: Exception) -> None:
+        """Delete an unreadable chunk file, saying so: its runs are recomputed."""
+        warnings.warn(f"chunk {path} is unreadable ({type(err).__name__}: {err}); its runs are recomputed", stacklevel=4)
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(path)
 
     def rows(self, pos: int, end: int):
-        """The stored arrays of runs pos.. (at most up to `end`), or None if run `pos` is not stored."""
+        """The stored arrays of runs pos.. (at most up to `end`), or None if run `pos` is not stored (or its file is unreadable)."""
         for first, (last, path) in self.ranges.items():
             if first <= pos < last:
-                with np.load(path) as f:
-                    return {k: f[k][pos - first : min(last, end) - first] for k in f.files}
+                try:
+                    with open(path, "rb") as file, np.load(file) as f:
+                        stored = {k: f[k] for k in f.files}
+                    if any(np.shape(a)[:1] != (last - first,) for a in stored.values()):
+                        raise ValueError(f"arrays of other lengths than its {last - first} runs")
+                except UNREADABLE as err:
+                    del self.ranges[first]
+                    self._discard(path, err)
+                    return None
+                return {k: a[pos - first : min(last, end) - first] for k, a in stored.items()}
         return None
 
     def next_start(self, pos: int, end: int) -> int:
@@ -274,9 +307,7 @@ class _ChunkStore:
 
     def save(self, first: int, part: dict):
         path = os.path.join(self.dir, f"chunk_{first:07d}.npz")
-        tmp = path + ".tmp.npz"
-        np.savez(tmp, **part)
-        os.replace(tmp, path)
+        write_npz(path, part)
         self.ranges[first] = (first + len(part["overflow"]), path)
 
 
@@ -292,7 +323,8 @@ def final_map_gospa(result: StudyResult, c: float = 20.0, p: int = 2, alpha: int
 
 
 def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: float, confidence: float = 0.95, gospa: dict | None = None) -> dict:
-    """The study's summary.json content (accuracy and consistency need truth).
+    """The study's summary.json content (accuracy and consistency need truth;
+    `dtype`: "f64" or "f32", the precision of the estimates).
 
     With unknown association and labelled truth: `association_accuracy`,
     `association_mispaired` (fractions of all valid observations),
@@ -303,7 +335,7 @@ def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: f
     that estimate it, `landmark_count_final` {"estimated", "true"} (means over runs).
     """
     runs, steps = result.pose_mean.shape[:2]
-    summary = {"filter": filter_name, "scenario": scenario, "runs": int(runs), "steps": int(steps), "wall_s": float(wall_s)}
+    summary = {"filter": filter_name, "scenario": scenario, "runs": int(runs), "steps": int(steps), "dtype": f"f{8 * result.pose_mean.dtype.itemsize}", "wall_s": float(wall_s)}
     summary["overflow_observations"] = int(result.overflow.sum())
     summary["landmarks_active_final_mean"] = float(result.map_active.sum(-1).mean())
     if result.observations_gated is not None:

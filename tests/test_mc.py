@@ -1,6 +1,8 @@
-import functools
 import dataclasses
+import functools
 import math
+import struct
+import zipfile
 
 import jax
 import jax.numpy as jnp
@@ -68,14 +70,20 @@ def test_bad_filter_inputs_are_clear_errors():
         run(prior=Gaussian(jnp.zeros(2), jnp.zeros((2, 2))))
 
 
+def _count_filtered(monkeypatch) -> list:
+    """The first runs of the chunks filtered from now on (stored runs are not filtered)."""
+    filtered = []
+    inner = mc._filter_chunk
+    monkeypatch.setattr(mc, "_filter_chunk", lambda fn, spec, data, key, start, n: filtered.append(start) or inner(fn, spec, data, key, start, n))
+    return filtered
+
+
 def test_stored_runs_are_reused_across_chunk_sizes_and_run_counts(tmp_path, monkeypatch):
     s = get_scenario("bench", steps=10, num_landmarks=4)
     spec = _spec(s)
     source = mc.scenario_source(s, jax.random.PRNGKey(2))
     fresh = mc.run_monte_carlo(spec, source, 7, initial_cov=s.initial_cov, chunk=7, progress=False)
-    filtered = []
-    inner = mc._filter_chunk
-    monkeypatch.setattr(mc, "_filter_chunk", lambda fn, spec, data, key, start, n: filtered.append(start) or inner(fn, spec, data, key, start, n))
+    filtered = _count_filtered(monkeypatch)
     study = functools.partial(mc.run_monte_carlo, spec, source, initial_cov=s.initial_cov, out_dir=str(tmp_path), fingerprint={"study": 1}, progress=False)
     study(3, chunk=2)
     assert filtered == [0, 2]
@@ -89,5 +97,51 @@ def test_stored_runs_are_reused_across_chunk_sizes_and_run_counts(tmp_path, monk
     assert filtered == []
     np.testing.assert_allclose(again.pose_mean, fresh.pose_mean[:5], rtol=0, atol=0)
     filtered.clear()
-    study(2, chunk=2, fingerprint={"study": 2})  # another study clears the store
+    with pytest.warns(UserWarning, match="4 chunks of another study"):
+        study(2, chunk=2, fingerprint={"study": 2})  # another study clears the store
     assert filtered == [0]
+
+
+def _flip_last_byte(path, member: str) -> None:
+    """Corrupt the stored bytes of one member of an uncompressed .npz (its zip directory stays intact)."""
+    with zipfile.ZipFile(path) as z:
+        info = z.getinfo(member)
+    raw = bytearray(path.read_bytes())
+    name_len, extra_len = struct.unpack("<HH", raw[info.header_offset + 26 : info.header_offset + 30])
+    raw[info.header_offset + 30 + name_len + extra_len + info.compress_size - 1] ^= 0xFF
+    path.write_bytes(bytes(raw))
+
+
+def test_unreadable_chunks_are_recomputed(tmp_path, monkeypatch):
+    s = get_scenario("bench", steps=10, num_landmarks=4)
+    study = functools.partial(mc.run_monte_carlo, _spec(s), mc.scenario_source(s, jax.random.PRNGKey(2)), 4, initial_cov=s.initial_cov, chunk=2, out_dir=str(tmp_path), progress=False)
+    fresh = study()
+    chunks = tmp_path / "chunks"
+    truncated = chunks / "chunk_0000000.npz"
+    truncated.write_bytes(truncated.read_bytes()[: truncated.stat().st_size // 2])
+    _flip_last_byte(chunks / "chunk_0000002.npz", "pose_mean.npy")  # found only when its runs are read
+    filtered = _count_filtered(monkeypatch)
+    with pytest.warns(UserWarning, match="unreadable") as caught:
+        again = study()
+    assert filtered == [0, 2] and sum("unreadable" in str(w.message) for w in caught) == 2
+    for name in ("pose_mean", "nees_pose", "log_likelihood", "map_means"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(fresh, name))
+    filtered.clear()
+    study()
+    assert filtered == []
+
+
+def test_precision_is_part_of_the_store(tmp_path, monkeypatch):
+    s = get_scenario("bench", steps=10, num_landmarks=4)
+    source = mc.scenario_source(s, jax.random.PRNGKey(2))
+    study = lambda: mc.run_monte_carlo(_spec(s), source, 2, initial_cov=s.initial_cov, out_dir=str(tmp_path), progress=False)  # noqa: E731
+    assert study().pose_mean.dtype == np.float64
+    filtered = _count_filtered(monkeypatch)
+    jax.config.update("jax_enable_x64", False)
+    try:
+        with pytest.warns(UserWarning, match="chunks of another study"):
+            single = study()
+    finally:
+        jax.config.update("jax_enable_x64", True)
+    assert filtered == [0] and single.pose_mean.dtype == np.float32
+    assert mc.summarize(single, filter_name="ekf", scenario="bench", wall_s=0.0)["dtype"] == "f32"

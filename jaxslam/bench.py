@@ -400,14 +400,14 @@ def bench_mhfastslam(particles: int, runs: int, steps: int, landmarks: int = 20,
 def add_bench_arguments(parser) -> None:
     """Options of `jaxslam bench FILTER`: --runs, --steps, --landmarks, --particles, --dtype, --chunk, --numpy-runs, --json."""
     parser.add_argument("filter", choices=["ekf", *FASTSLAM_VERSIONS, *CLUTTERED_FILTERS], help="the filter to time (mhfastslam and rbphd on the cluttered bench)")
-    parser.add_argument("--runs", type=int, required=True, help="Monte-Carlo runs R")
-    parser.add_argument("--steps", type=int, required=True, help="steps T per run")
+    parser.add_argument("--runs", type=int, required=True, help="Monte-Carlo runs R (required)")
+    parser.add_argument("--steps", type=int, required=True, help="steps T per run, 0.1 s each (required)")
     parser.add_argument("--landmarks", type=int, default=20, help="landmarks L of the bench scenario (default 20)")
     parser.add_argument("--particles", type=int, default=100, help="particles N of the particle filters (default 100)")
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="f64", help="precision of the filter (default f64)")
     parser.add_argument("--chunk", type=int, default=None, help=f"runs vmapped together (default {DEFAULT_CHUNK})")
     parser.add_argument("--numpy-runs", type=int, default=None, help="runs given to the NumPy reference (default min(R, 10); particle filters: min(R, 2))")
-    parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table (default: the table)")
 
 
 def run_bench_command(args) -> dict:

@@ -1,21 +1,27 @@
-"""The `jaxslam` command: demo, simulate, run, consistency, bench.
+"""The `jaxslam` command: demo, simulate, run, consistency, tune, bench.
 
-Every command prints a short summary; studies write `summary.json`,
-`estimates.npz` and PNG figures into --out, chunk by chunk (an interrupted
-study resumes from its finished chunks when run again with the same options).
+Every command prints a short summary and the files it wrote; studies write
+`summary.json` (strict JSON), `estimates.npz` and PNG figures into --out,
+chunk by chunk (an interrupted study resumes from its finished chunks when
+run again with the same options). Every file is written atomically
+(`jaxslam.files`). A bad option or --out is a one-line error, exit status 2,
+before any work.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import contextlib
 import math
 import os
 import sys
 import time
+import warnings
 
 import jax
 import numpy as np
+
+from jaxslam.files import write_json, write_npz
 
 NOISE_OPTIONS = {
     "sigma_v": "first control std (speed) [m/s]",
@@ -30,30 +36,36 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
     from jaxslam.filters.registry import FILTERS
 
     p.add_argument("--filter", default="ekf", choices=sorted(FILTERS), help="filter to run (default: ekf)")
-    p.add_argument("--joseph", action="store_true", help="EKF: Joseph-form covariance update")
+    p.add_argument("--joseph", action="store_true", help="EKF family: Joseph-form covariance update (default: the standard form)")
     p.add_argument("--iekf-iterations", type=int, default=None, help="iekf: Gauss-Newton passes of the iterated update (default 3)")
     p.add_argument("--particles", type=int, default=None, help="particle filters: number of particles (default 100)")
     p.add_argument(
         "--association",
         default=None,
         choices=["known", "ml", "nn", "jcbb"],
-        help="known (the labels); EKF family (ekf, fej, iekf): nn or jcbb; particle filters: ml (maximum likelihood)",
+        help="known (the labels; the default); EKF family (ekf, fej, iekf): nn or jcbb; particle filters: ml (maximum likelihood)",
     )
     p.add_argument("--capacity", type=int, default=None, help="map slots (default: the true landmark count; twice it with nn/jcbb)")
-    p.add_argument("--gate-accept", type=float, default=None, help="nn/jcbb: squared Mahalanobis pairing gate (default: the scenario's, else 9.21)")
-    p.add_argument("--gate-new", type=float, default=None, help="nn/jcbb: an unpaired observation beyond this creates a landmark (default 25)")
-    p.add_argument("--detection-prob", type=float, default=None, help="rbphd, mhfastslam: the filter's P_D (default: the scenario's)")
-    p.add_argument("--clutter-rate", type=float, default=None, help="rbphd, mhfastslam: the filter's clutter points per scan (default: the scenario's; rbphd needs > 0 and takes 0.1 for a clutter-free scenario)")
+    p.add_argument("--gate-accept", type=float, default=None, help="nn/jcbb: pairing gate on the squared Mahalanobis distance [chi-square, 2 dof] (default: the scenario's, else 9.21)")
+    p.add_argument("--gate-new", type=float, default=None, help="nn/jcbb: an unpaired observation beyond this squared Mahalanobis distance creates a landmark (default 25)")
+    p.add_argument("--detection-prob", type=float, default=None, help="rbphd, mhfastslam: the filter's detection probability P_D, in (0, 1] (default: the scenario's)")
+    p.add_argument("--clutter-rate", type=float, default=None, help="rbphd, mhfastslam: the filter's clutter rate [points per scan] (default: the scenario's; rbphd needs > 0 and takes 0.1 for a clutter-free scenario)")
     p.add_argument("--weighting", default=None, choices=WEIGHTINGS, help="rbphd: the particle weight (default cluster; see jaxslam.filters.rbphd)")
     p.add_argument("--innovation-gate", type=float, default=None, help="EKF family with known association: leave out observations of mapped landmarks whose squared Mahalanobis innovation exceeds this (2 dof; e.g. 13.82, the 99.9 %% quantile; default: use every observation)")
-    p.add_argument("--max-misses", type=int, default=0, help="nn/jcbb: delete a landmark after this many in-view scans unmatched (0: never)")
-    p.add_argument("--confirm-after", type=int, default=0, help="nn/jcbb: a landmark is tentative until matched this many times (0: off)")
-    p.add_argument("--chunk", type=int, default=50, help="runs filtered together (cache-sized batch, default 50)")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--max-misses", type=int, default=0, help="nn/jcbb: delete a landmark after this many in-view scans unmatched (default 0: never)")
+    p.add_argument("--confirm-after", type=int, default=0, help="nn/jcbb: a landmark is tentative until matched this many times (default 0: off)")
+    _add_study_options(p, out_help="output directory, created if missing; finished chunks in DIR/chunks are reused (required)")
     for name, doc in NOISE_OPTIONS.items():
-        p.add_argument("--" + name.replace("_", "-"), type=float, default=None, help=f"override {doc}")
+        p.add_argument("--" + name.replace("_", "-"), type=float, default=None, help=f"override the {doc} (default: the data's or scenario's)")
+
+
+def _add_study_options(p: argparse.ArgumentParser, out_help: str, out_default: str | None = None) -> None:
+    """--chunk, --out (a directory), --no-progress, --no-figures of the study commands."""
+    p.add_argument("--chunk", type=int, default=50, help="runs filtered together (cache-sized batch, default 50)")
+    p.add_argument("--out", required=out_default is None, default=out_default, help=out_help)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (default: shown)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (default: written)")
+    p.set_defaults(out_kind="directory")
 
 
 def _noise(base: dict, args) -> tuple[dict, dict]:
@@ -184,15 +196,19 @@ def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_c
     wall = time.perf_counter() - t0
     summary = mc.summarize(result, filter_name=args.filter, scenario=scenario, wall_s=wall)
     summary.update(noise=noise, noise_source=noise_source, motion_model=motion.to_dict(), sensor_model=sensor.to_dict())
-    np.savez(os.path.join(args.out, "estimates.npz"), pose_mean=result.pose_mean, pose_cov=result.pose_cov, nis=result.nis, nis_dof=result.nis_dof, map_means=result.map_means, map_active=result.map_active)
+    estimates = {k: getattr(result, k) for k in ("pose_mean", "pose_cov", "nis", "nis_dof", "map_means", "map_active")}
+    written = [os.path.join(args.out, "estimates.npz")]
+    write_npz(written[0], estimates)
     if result.truth_pose is not None or getattr(args, "always_summary", False):
-        with open(os.path.join(args.out, "summary.json"), "w") as f:
-            json.dump(summary, f, indent=2)
+        written.append(os.path.join(args.out, "summary.json"))
+        write_json(written[-1], summary)
     if not args.no_figures:
         summary["figures"] = mc.write_figures(result, args.out, dt=dt, label=args.filter)
     if summary.get("overflow_observations"):
         print(f"warning: {summary['overflow_observations']} observations did not fit the map capacity", file=sys.stderr)
     _print_summary(summary)
+    figures = f" and {len(summary['figures'])} figures" if summary.get("figures") else ""
+    print(f"wrote {', '.join(written)}{figures}")
     return summary
 
 
@@ -225,7 +241,7 @@ def _scenario_study(args):
 
     scenario = get_scenario(args.scenario, steps=args.steps)
     noise, source = _noise(scenario.noise(), args)
-    fingerprint = {"scenario": scenario.name, "steps": scenario.steps, "seed": args.seed, "runs": args.runs}
+    fingerprint = {"scenario": scenario.name, "steps": scenario.steps, "seed": args.seed}
     return _study(
         args,
         source=mc.scenario_source(scenario, jax.random.PRNGKey(args.seed)),
@@ -250,8 +266,7 @@ def cmd_demo(args):
     args.particles = args.association = None
     for name in NOISE_OPTIONS:
         setattr(args, name, None)
-    summary = _scenario_study(args)
-    print(f"wrote {os.path.join(args.out, 'summary.json')} and {len(summary.get('figures', []))} figures")
+    _scenario_study(args)
 
 
 def cmd_consistency(args):
@@ -349,13 +364,14 @@ def cmd_tune(args):
     )
     wall = time.perf_counter() - t0
     os.makedirs(args.out, exist_ok=True)
-    out = {"filter": args.filter, "data": name, "objective": args.objective, "trainable": list(trainable), "initial": initial, "tuned": result.params, "loss_history": result.history, "validation_history": result.val_history, "wall_s": wall}
-    with open(os.path.join(args.out, "tuned.json"), "w") as f:
-        json.dump(out, f, indent=2)
-    plotting.plot_tuning(os.path.join(args.out, "tuning.png"), result.history, result.trajectory, truth=base if args.scenario else None)
+    out = {"filter": args.filter, "data": name, "objective": args.objective, "dtype": args.dtype, "trainable": list(trainable), "initial": initial, "tuned": result.params, "loss_history": result.history, "validation_history": result.val_history, "wall_s": wall}
+    tuned, figure = os.path.join(args.out, "tuned.json"), os.path.join(args.out, "tuning.png")
+    write_json(tuned, out)
+    plotting.plot_tuning(figure, result.history, result.trajectory, truth=base if args.scenario else None)
     for k in trainable:
         print(f"  {k}: {initial[k]:.5g} -> {result.params[k]:.5g}")
     print(f"  loss {result.history[0]:.6g} -> {result.history[-1]:.6g} in {len(result.history)} steps, {wall:.1f} s")
+    print(f"wrote {tuned} and {figure}")
 
 
 def cmd_bench(args):
@@ -364,64 +380,77 @@ def cmd_bench(args):
     run_bench_command(args)
 
 
+PRECISIONS = ("f64", "f32")
+"""Values of --dtype: float64 or float32 throughout."""
+
+
+def _add_dtype_option(p: argparse.ArgumentParser) -> None:
+    """--dtype (None when not given, so that the deprecated --f32 can be told apart)."""
+    p.add_argument("--dtype", choices=PRECISIONS, default=None, help="precision of the computation (default f64)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from jaxslam.sim import SCENARIOS
 
+    scenarios = f"one of: {', '.join(sorted(SCENARIOS))}"
     parser = argparse.ArgumentParser(prog="jaxslam", description="Batched, differentiable SLAM filters in JAX.")
-    parser.add_argument("--f32", action="store_true", help="compute in float32 (default float64)")
+    parser.add_argument("--f32", action="store_true", help="deprecated: the same as --dtype f32 after the command")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("demo", help="100-run EKF-SLAM consistency study on 'bench'")
-    p.add_argument("--runs", type=int, default=100)
-    p.add_argument("--steps", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--chunk", type=int, default=50)
-    p.add_argument("--out", default="jaxslam_demo")
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--runs", type=int, default=100, help="Monte-Carlo runs (default 100)")
+    p.add_argument("--steps", type=int, default=1000, help="steps per run, 0.1 s each (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the simulated runs (default 0)")
+    _add_study_options(p, out_help="output directory (default jaxslam_demo; created if missing)", out_default="jaxslam_demo")
+    _add_dtype_option(p)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("simulate", help="simulate a scenario into an .npz data file")
-    p.add_argument("--scenario", required=True, help=f"one of: {', '.join(sorted(SCENARIOS))}")
-    p.add_argument("--runs", type=int, required=True)
-    p.add_argument("--steps", type=int, default=None, help="number of steps (default: the scenario's)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-obs", type=int, default=None, help="observation slots K (default: the scenario's)")
-    p.add_argument("--out", required=True, help="output .npz file")
-    p.set_defaults(func=cmd_simulate)
+    p.add_argument("--scenario", required=True, help=f"{scenarios} (required)")
+    p.add_argument("--runs", type=int, required=True, help="runs to simulate (required)")
+    p.add_argument("--steps", type=int, default=None, help="steps per run (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=0, help="random seed: run r is simulated from fold_in(PRNGKey(seed), r) (default 0)")
+    p.add_argument("--max-obs", type=int, default=None, help="observation slots K per scan (default: the scenario's)")
+    p.add_argument("--out", required=True, help="output .npz file, refused if it exists unless --force (required)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file (default: refuse)")
+    _add_dtype_option(p)
+    p.set_defaults(func=cmd_simulate, out_kind="file")
 
     p = sub.add_parser("run", help="filter a data file; writes estimates.npz (and summary.json with truth)")
-    p.add_argument("--data", required=True, help="input .npz file (see the README for the format)")
+    p.add_argument("--data", required=True, help="input .npz file, see the README for the format (required)")
     _add_filter_options(p)
+    _add_dtype_option(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("consistency", help="Monte-Carlo consistency study on a scenario")
-    p.add_argument("--scenario", required=True, help=f"one of: {', '.join(sorted(SCENARIOS))}")
-    p.add_argument("--runs", type=int, default=100)
-    p.add_argument("--steps", type=int, default=None)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scenario", required=True, help=f"{scenarios} (required)")
+    p.add_argument("--runs", type=int, default=100, help="Monte-Carlo runs (default 100)")
+    p.add_argument("--steps", type=int, default=None, help="steps per run (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the simulated runs (default 0)")
     _add_filter_options(p)
+    _add_dtype_option(p)
     p.set_defaults(func=cmd_consistency)
 
     p = sub.add_parser("tune", help="fit noise parameters by gradient descent (optax)")
-    p.add_argument("--filter", default="ekf")
-    p.add_argument("--scenario", default=None, help="simulate runs of this scenario")
-    p.add_argument("--data", default=None, help="or tune on this .npz data file")
-    p.add_argument("--runs", type=int, default=20, help="runs to simulate with --scenario")
-    p.add_argument("--data-steps", type=int, default=None, help="steps per simulated run")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--objective", default="nll", help="nll | nis | nees | rmse")
-    p.add_argument("--params", default="sigma_v,sigma_w,sigma_r,sigma_b", help="comma-separated trainable parameters")
-    p.add_argument("--init", default=None, help="starting values name=value,... (default: the data's)")
-    p.add_argument("--init-scale", type=float, default=1.0, help="multiply the trainable starting values")
-    p.add_argument("--steps", type=int, default=100, help="optimisation steps")
-    p.add_argument("--batch-runs", type=int, default=None)
-    p.add_argument("--holdout", type=float, default=0.0)
-    p.add_argument("--learning-rate", type=float, default=0.05)
+    p.add_argument("--filter", default="ekf", help="filter whose noise is tuned (default ekf)")
+    p.add_argument("--scenario", default=None, help=f"simulate runs of this scenario, {scenarios} (default: none; this or --data is required)")
+    p.add_argument("--data", default=None, help="or tune on this .npz data file (default: none; this or --scenario is required)")
+    p.add_argument("--runs", type=int, default=20, help="runs to simulate with --scenario (default 20)")
+    p.add_argument("--data-steps", type=int, default=None, help="steps per simulated run (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the simulated runs, the batches and the filter (default 0)")
+    p.add_argument("--objective", default="nll", help="nll | nis | nees | rmse (default nll)")
+    p.add_argument("--params", default="sigma_v,sigma_w,sigma_r,sigma_b", help="comma-separated trainable parameters (default: all four sigmas)")
+    p.add_argument("--init", default=None, help="starting values name=value,... in the sigmas' units (default: the data's)")
+    p.add_argument("--init-scale", type=float, default=1.0, help="multiply the trainable starting values by this (default 1)")
+    p.add_argument("--steps", type=int, default=100, help="optimisation steps (default 100)")
+    p.add_argument("--batch-runs", type=int, default=None, help="runs per optimisation step (default: all training runs)")
+    p.add_argument("--holdout", type=float, default=0.0, help="fraction of the runs held out for early stopping, in [0, 1) (default 0: none)")
+    p.add_argument("--learning-rate", type=float, default=0.05, help="Adam's step size on the log of the sigmas (default 0.05)")
     p.add_argument("--innovation-gate", type=float, default=None, help="EKF family with known association: leave out observations of mapped landmarks whose squared Mahalanobis innovation exceeds this (2 dof; e.g. 13.82, the 99.9 %% quantile; default: use every observation)")
-    p.add_argument("--out", required=True)
-    p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(func=cmd_tune)
+    p.add_argument("--out", required=True, help="output directory for tuned.json and tuning.png, created if missing (required)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (default: shown)")
+    _add_dtype_option(p)
+    p.set_defaults(func=cmd_tune, out_kind="directory")
 
     try:
         from jaxslam.bench import add_bench_arguments
@@ -430,17 +459,83 @@ def build_parser() -> argparse.ArgumentParser:
     if add_bench_arguments is not None:
         p = sub.add_parser("bench", help="time a filter against its NumPy reference")
         add_bench_arguments(p)
-        p.set_defaults(func=cmd_bench)
+        p.set_defaults(func=cmd_bench, dtype=None)  # its --dtype, told apart from the deprecated --f32
     return parser
+
+
+def _check_creatable(path: str) -> None:
+    """ValueError unless `path` can be created: its nearest existing ancestor is a writable directory."""
+    parent = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise ValueError(f"cannot create {path}: {parent} is a file, not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"cannot create {path}: {parent} is not writable")
+
+
+def _check_output(path: str, kind: str, force: bool = False) -> None:
+    """Refuse (ValueError) an --out that cannot take the command's output, before any work:
+    kind "directory" (results inside it; created if missing) or "file" (an existing
+    one is kept unless `force`)."""
+    if not path:
+        raise ValueError("--out is empty")
+    if kind == "directory":
+        if os.path.isdir(path):
+            if not os.access(path, os.W_OK | os.X_OK):
+                raise ValueError(f"--out {path}: the directory is not writable")
+            return
+        if os.path.exists(path):
+            raise ValueError(f"--out {path} is a file; give a directory (new or existing) for the results")
+    else:
+        if os.path.isdir(path):
+            raise ValueError(f"--out {path} is a directory; give a file name, e.g. {os.path.join(path, 'data.npz')}")
+        if os.path.exists(path) and not force:
+            raise ValueError(f"--out {path} exists; give --force to overwrite it")
+    _check_creatable(path)
+
+
+def _precision(args) -> str:
+    """The command's precision: --dtype, or f32 with the deprecated --f32, else f64."""
+    if args.f32:
+        if args.dtype == "f64":
+            raise ValueError("--f32 and --dtype f64 contradict each other")
+        print("jaxslam: --f32 is deprecated; give --dtype f32 after the command", file=sys.stderr)
+        return "f32"
+    return args.dtype or "f64"
+
+
+@contextlib.contextmanager
+def _precision_and_warnings(command: str, dtype: str):
+    """JAX in the precision `dtype` (the previous setting restored afterwards),
+    and warnings printed as one line each: "jaxslam COMMAND: warning: ..."."""
+    x64 = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", dtype == "f64")
+    try:
+        with warnings.catch_warnings():
+            warnings.showwarning = lambda message, *_, **__: print(f"jaxslam {command}: warning: {message}", file=sys.stderr)
+            yield
+    finally:
+        jax.config.update("jax_enable_x64", x64)
+
+
+def _message(err: Exception) -> str:
+    """One line for an error: an OSError as "STRERROR: FILENAME"."""
+    if isinstance(err, OSError) and err.strerror and err.filename:
+        return f"{err.strerror}: {err.filename}"
+    return str(err)
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    jax.config.update("jax_enable_x64", not args.f32)
     try:
-        args.func(args)
-    except ValueError as err:
-        print(f"jaxslam {args.command}: error: {err}", file=sys.stderr)
+        args.dtype = _precision(args)
+        if hasattr(args, "out_kind"):
+            _check_output(args.out, args.out_kind, getattr(args, "force", False))
+        with _precision_and_warnings(args.command, args.dtype):
+            args.func(args)
+    except (ValueError, OSError) as err:
+        print(f"jaxslam {args.command}: error: {_message(err)}", file=sys.stderr)
         return 2
     return 0
 

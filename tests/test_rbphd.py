@@ -1,6 +1,5 @@
 """GM-PHD map (against the Kalman filter, Eq. 21 and the plain greedy reduction) and RB-PHD-SLAM."""
 
-import json
 import dataclasses
 import functools
 import math
@@ -475,6 +474,8 @@ def test_bad_models_and_inputs_are_clear_errors():
 
 
 def test_command_line_weighting(tmp_path, capsys):
+    from test_files import strict_loads
+
     from jaxslam.cli import main
 
     common = ["consistency", "--scenario", "clutter_carpark", "--steps", "12", "--runs", "2", "--no-progress", "--no-figures"]
@@ -482,8 +483,9 @@ def test_command_line_weighting(tmp_path, capsys):
     for weighting in ("cluster", "empty_map"):
         out = tmp_path / weighting
         assert main([*common, "--filter", "rbphd", "--particles", "3", "--weighting", weighting, "--out", str(out)]) == 0
-        summaries[weighting] = json.loads((out / "summary.json").read_text())
+        summaries[weighting] = strict_loads((out / "summary.json").read_text())
         assert {"gospa_final", "landmark_count_final"} <= summaries[weighting].keys()
+        assert summaries[weighting]["anis"] is None  # no NIS: null, not NaN
     assert summaries["cluster"]["log_likelihood_per_run"] != summaries["empty_map"]["log_likelihood_per_run"]  # the two weights
     assert main([*common, "--filter", "fastslam1", "--weighting", "cluster", "--out", str(tmp_path / "bad")]) == 2
     assert "--weighting applies to --filter rbphd only" in capsys.readouterr().err

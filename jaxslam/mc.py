@@ -264,7 +264,7 @@ class _ChunkStore:
                 have = None
             if not isinstance(have, dict) or {k: have.get(k) for k in want} != want:
                 if names:
-                    warnings.warn(f"{self.dir} holds {len(names)} chunks of another study (other options or precision); they are replaced", stacklevel=3)
+                    warnings.warn(f"{self.dir}: replacing the {len(names)} stored chunk file(s) of another study (other options or precision)", stacklevel=3)
                 for name in names:
                     os.remove(os.path.join(self.dir, name))
                 names = []

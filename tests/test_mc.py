@@ -97,7 +97,7 @@ def test_stored_runs_are_reused_across_chunk_sizes_and_run_counts(tmp_path, monk
     assert filtered == []
     np.testing.assert_allclose(again.pose_mean, fresh.pose_mean[:5], rtol=0, atol=0)
     filtered.clear()
-    with pytest.warns(UserWarning, match="4 chunks of another study"):
+    with pytest.warns(UserWarning, match="replacing the 4 stored chunk file"):
         study(2, chunk=2, fingerprint={"study": 2})  # another study clears the store
     assert filtered == [0]
 
@@ -139,7 +139,7 @@ def test_precision_is_part_of_the_store(tmp_path, monkeypatch):
     filtered = _count_filtered(monkeypatch)
     jax.config.update("jax_enable_x64", False)
     try:
-        with pytest.warns(UserWarning, match="chunks of another study"):
+        with pytest.warns(UserWarning, match="chunk file\(s\) of another study"):
             single = study()
     finally:
         jax.config.update("jax_enable_x64", True)

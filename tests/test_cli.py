@@ -7,6 +7,7 @@ import pytest
 
 from jaxslam import cli
 from jaxslam.cli import main
+from jaxslam.files import write_json
 from test_files import strict_loads
 
 SUMMARY_KEYS = {"filter", "scenario", "runs", "steps", "pos_rmse_m", "heading_rmse_deg", "anees_pose", "anees_pose_bounds", "frac_inside_pose", "wall_s"}
@@ -97,6 +98,9 @@ def test_bad_output_paths_are_one_line_errors_before_any_work(tmp_path, capsys, 
     for argv, message in cases.items():
         assert main(list(argv)) == 2
         assert capsys.readouterr().err == f"jaxslam {argv[0]}: error: {message}\n"
+    monkeypatch.setattr(cli, "cmd_consistency", lambda args: write_json(os.path.join(args.out, "gone", "summary.json"), {}))
+    assert main([*study, str(folder)]) == 2  # an OS error while writing
+    assert capsys.readouterr().err == f"jaxslam consistency: error: No such file or directory: {folder / 'gone' / 'summary.json'}\n"
     unwritable = str(folder)
     monkeypatch.setattr(os, "access", lambda path, mode: os.path.abspath(path) != unwritable)
     assert main([*study, str(folder / "new")]) == 2

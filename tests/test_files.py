@@ -35,6 +35,14 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
     assert os.listdir(tmp_path) == ["a.json"]
 
 
+def test_os_errors_name_the_target_not_the_temporary(tmp_path):
+    (tmp_path / "summary.json").mkdir()
+    with pytest.raises(IsADirectoryError) as err:
+        write_json(tmp_path / "summary.json", {})
+    assert err.value.filename == str(tmp_path / "summary.json")
+    assert os.listdir(tmp_path) == ["summary.json"]
+
+
 def test_npz_is_written_at_the_exact_path_with_the_usual_permissions(tmp_path):
     path = tmp_path / "estimates"
     write_npz(path, {"a": np.arange(3)}, compressed=True)

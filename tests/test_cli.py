@@ -1,14 +1,13 @@
 import argparse
-import json
 import os
 
 import numpy as np
 import pytest
+from strict_json import strict_loads
 
 from jaxslam import cli
 from jaxslam.cli import main
 from jaxslam.files import write_json
-from test_files import strict_loads
 
 SUMMARY_KEYS = {"filter", "scenario", "runs", "steps", "pos_rmse_m", "heading_rmse_deg", "anees_pose", "anees_pose_bounds", "frac_inside_pose", "wall_s"}
 

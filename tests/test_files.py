@@ -1,20 +1,11 @@
-import json
 import math
 import os
 
 import numpy as np
 import pytest
+from strict_json import strict_loads
 
 from jaxslam.files import atomic_write, json_text, write_json, write_npz
-
-
-def strict_loads(text: str):
-    """json.loads that refuses NaN and Infinity tokens."""
-
-    def refuse(token):
-        raise ValueError(f"non-standard JSON token {token}")
-
-    return json.loads(text, parse_constant=refuse)
 
 
 def test_json_is_strict_with_nan_and_infinity_as_null(tmp_path):

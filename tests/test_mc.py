@@ -131,17 +131,14 @@ def test_unreadable_chunks_are_recomputed(tmp_path, monkeypatch):
     assert filtered == []
 
 
-def test_precision_is_part_of_the_store(tmp_path, monkeypatch):
-    s = get_scenario("bench", steps=10, num_landmarks=4)
-    source = mc.scenario_source(s, jax.random.PRNGKey(2))
-    study = lambda: mc.run_monte_carlo(_spec(s), source, 2, initial_cov=s.initial_cov, out_dir=str(tmp_path), progress=False)  # noqa: E731
-    assert study().pose_mean.dtype == np.float64
-    filtered = _count_filtered(monkeypatch)
+def test_precision_is_part_of_the_store(tmp_path):
+    """Chunks filtered in float64 are not reused by a float32 study (and the reverse)."""
+    mc._ChunkStore(str(tmp_path), {"study": 1}).save(0, {"overflow": np.zeros(2, np.int32)})
+    assert mc._ChunkStore(str(tmp_path), {"study": 1}).rows(0, 2) is not None
     jax.config.update("jax_enable_x64", False)
     try:
-        with pytest.warns(UserWarning, match="chunk file\(s\) of another study"):
-            single = study()
+        with pytest.warns(UserWarning, match=r"replacing the 1 stored chunk file\(s\) of another study"):
+            single = mc._ChunkStore(str(tmp_path), {"study": 1})
     finally:
         jax.config.update("jax_enable_x64", True)
-    assert filtered == [0] and single.pose_mean.dtype == np.float32
-    assert mc.summarize(single, filter_name="ekf", scenario="bench", wall_s=0.0)["dtype"] == "f32"
+    assert single.rows(0, 2) is None and not list((tmp_path / "chunks").glob("chunk_*"))

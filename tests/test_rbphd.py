@@ -474,7 +474,7 @@ def test_bad_models_and_inputs_are_clear_errors():
 
 
 def test_command_line_weighting(tmp_path, capsys):
-    from test_files import strict_loads
+    from strict_json import strict_loads
 
     from jaxslam.cli import main
 

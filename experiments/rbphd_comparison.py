@@ -64,7 +64,6 @@ same options resumes.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import os
 import time
@@ -73,12 +72,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from filter_steps import init_and_step
 from step_timing import ms_per_step
 from study_output import filtering_time, new_figure, save_png, write_study
 
 from jaxslam import mc
 from jaxslam.analysis import gospa_batch, rmse_overall
-from jaxslam.filters import ekf, fastslam, mh_fastslam, rbphd
+from jaxslam.filters import rbphd
 from jaxslam.filters.ekf_association import AssociationConfig
 from jaxslam.filters.registry import FilterSpec, make_filter
 from jaxslam.sim.cluttered import clutter_carpark
@@ -153,20 +153,6 @@ class CheckpointedState(NamedTuple):
         return self.state.overflow
 
 
-def _init_and_step(spec: FilterSpec):
-    """init(params, prior, key, slots) and step(params, state, control, obs, key) of the spec's filter."""
-    cfg = spec.config
-    if isinstance(cfg, ekf.EKFConfig):
-        return (lambda params, prior, key, slots: ekf.init(params, prior, cfg)), (lambda params, state, u, obs, key: ekf.step(params, state, u, obs, config=cfg))
-    if isinstance(cfg, rbphd.RBPHDConfig):
-        return (lambda params, prior, key, slots: rbphd.init(params, prior, cfg, key, slots)), functools.partial(rbphd.step, config=cfg)
-    if isinstance(cfg, mh_fastslam.MHFastSLAMConfig):
-        return (lambda params, prior, key, slots: mh_fastslam.init(params, prior, cfg, key)), functools.partial(mh_fastslam.step, config=cfg)
-    if isinstance(cfg, fastslam.FastSLAMConfig):
-        return (lambda params, prior, key, slots: fastslam.init(params, prior, cfg, key)), functools.partial(fastslam.step, config=cfg)
-    raise ValueError(f"no checkpointed run for filter {spec.name!r}")
-
-
 def checkpoint_steps(steps: int, every: int) -> np.ndarray:
     """(S,) step indices every-1, 2 every-1, ... and steps-1 after which the map is kept."""
     if every < 1:
@@ -190,7 +176,7 @@ def checkpointed(spec: FilterSpec, at: np.ndarray, steps: int) -> FilterSpec:
     """
     slot_of_step = np.full(steps, at.size, np.int32)
     slot_of_step[at] = np.arange(at.size)
-    init, step = _init_and_step(spec)
+    init, step = init_and_step(spec)
 
     def run(params, prior, controls, observations, key):
         k_init, k_steps = jax.random.split(key)

@@ -26,13 +26,20 @@ def save_png(fig, path, dpi: int = 120):
     return path
 
 
+def write_json(path, data) -> str:
+    """Write `data` to `path` as indented JSON atomically (a temporary file beside it, then renamed) and return the path."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2)
+    os.replace(tmp, path)
+    return path
+
+
 def write_study(out_dir, filename: str, study: dict, figures: list) -> dict:
-    """Write `study` with the paths of its `figures` (key "figures", last) to out_dir/filename as indented JSON,
+    """Write `study` with the paths of its `figures` (key "figures", last) to out_dir/filename as indented JSON (atomically),
     say so on stdout and return the study."""
     study["figures"] = figures
-    path = os.path.join(out_dir, filename)
-    with open(path, "w") as f:
-        json.dump(study, f, indent=2)
+    path = write_json(os.path.join(out_dir, filename), study)
     print(f"wrote {path} and {len(figures)} figures")
     return study
 

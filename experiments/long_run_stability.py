@@ -27,15 +27,21 @@ float64 of the stored matrix). Step t is the state after controls[t] and scan t.
 
 Data: one run simulated in float64 (seed --seed), cast to float32 for the
 float32 configurations; each precision runs in its own process (jax_enable_x64
-on or off). Settings: fastslam2 with --fastslam2-particles, rbphd with
---rbphd-particles, mixture capacity 2L = 40, the scenario's P_D = 1, clutter
-rate `jaxslam.cli.RBPHD_MIN_CLUTTER` per scan (bench has none; the weights need
-a clutter intensity), birth weight 0.01, the cluster weight.
+on or off). Settings: fastslam2 with --fastslam2-particles (default 100,
+the library's default: about 1.1 ms per step on 2 cores, 110 s per 10^5
+steps), rbphd with --rbphd-particles (default 20: about 2 ms per step, 200 s;
+the library's 50 took about 9 ms per step, 15 min per precision), mixture
+capacity 2L = 40, the scenario's P_D = 1, clutter rate
+`jaxslam.cli.RBPHD_MIN_CLUTTER` per scan (bench has none; the weights need a
+clutter intensity), birth weight 0.01, the cluster weight. The whole study
+(8 configurations) takes about 17 minutes on 2 cores.
 
 Writes into --out: long_run_stability.json (per configuration: steps, the
 NaN/Inf verdict, the smallest eigenvalue and ratio over all time with their
-step, the largest asymmetry, the same per watched covariance with series
-over time (minimum over windows of steps), final pose error, wall seconds),
+step and over the second half, the largest asymmetry, the same per watched
+covariance with the stretches of steps with a negative smallest eigenvalue
+and series over time (minimum over windows of steps), final pose error,
+wall and compile seconds),
 min_eigenvalue.png (smallest eigenvalue and ratio over time, one line per
 configuration, symlog: negative values show below the axis) and the
 simulated run (bench_T<steps>_seed<seed>.npz). Each finished configuration
@@ -70,6 +76,8 @@ from jaxslam.types import Gaussian, Observations
 FILTERS = ("ekf", "ekf_joseph", "fastslam2", "rbphd")
 DTYPES = ("f64", "f32")
 RESULTS = "long_run_stability.json"
+STRETCHES = 20
+"""Stretches of steps with a negative smallest eigenvalue whose first steps are kept (per watched covariance)."""
 
 
 def build(name: str, scenario, particles: dict) -> tuple[FilterSpec, dict]:
@@ -185,7 +193,8 @@ def _extreme(values, worst):
 def summarise_covariance(low, ratio, asym, windows: int) -> dict:
     """The numbers of one watched covariance from its per-step lambda_min, ratio and asymmetry (T,)."""
     (lmin, lmin_t), (rmin, rmin_t), (amax, amax_t) = _extreme(low, np.nanargmin), _extreme(ratio, np.nanargmin), _extreme(asym, np.nanargmax)
-    negative = np.flatnonzero(np.nan_to_num(low, nan=0.0) < 0)
+    negative = np.nan_to_num(low, nan=0.0) < 0
+    starts = np.flatnonzero(negative & ~np.concatenate([[False], negative[:-1]]))
     steps, low_series = window_min(low, windows)
     _, ratio_series = window_min(ratio, windows)
     return {
@@ -195,8 +204,10 @@ def summarise_covariance(low, ratio, asym, windows: int) -> dict:
         "min_eigenvalue_ratio_step": rmin_t,
         "max_relative_asymmetry": amax,
         "max_relative_asymmetry_step": amax_t,
-        "negative_steps": int(negative.size),
-        "first_negative_step": int(negative[0]) if negative.size else None,
+        "negative_steps": int(negative.sum()),
+        "first_negative_step": int(starts[0]) if starts.size else None,
+        "negative_stretches": int(starts.size),
+        "negative_stretch_starts": starts[:STRETCHES].tolist(),
         "min_eigenvalue_second_half": _nanmin(low[len(low) // 2 :]),
         "min_eigenvalue_ratio_second_half": _nanmin(ratio[len(ratio) // 2 :]),
         "final_min_eigenvalue": None if np.isnan(low[-1]) else float(low[-1]),

@@ -36,6 +36,10 @@ def test_eigenvalue_statistics_see_negative_and_asymmetric_matrices(study):
     np.testing.assert_allclose(low, [-1.0, np.linalg.eigvalsh(0.5 * (mats[1] + mats[1].T))[0]])
     np.testing.assert_allclose(ratio[0], -1.0 / 3.0)
     np.testing.assert_allclose(asym, [0.0, 0.25])
+    low = np.array([-1.0, 1.0, -2.0, -1.0, np.nan, 2.0])
+    summary = study.summarise_covariance(low, low / 4.0, np.zeros(6), windows=3)
+    assert (summary["min_eigenvalue"], summary["min_eigenvalue_step"], summary["negative_steps"]) == (-2.0, 2, 3)
+    assert summary["negative_stretch_starts"] == [0, 2] and summary["min_eigenvalue_series"] == [-1.0, -2.0, 2.0]
 
 
 @pytest.mark.parametrize("name", ["ekf", "fastslam2"])

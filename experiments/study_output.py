@@ -11,6 +11,8 @@ import os
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from jaxslam import files
+
 
 def new_figure(width: float, height: float, rows: int = 1, cols: int = 1):
     """(figure, list of its rows x cols axes, row by row) of width x height inches on an Agg canvas."""
@@ -22,16 +24,14 @@ def new_figure(width: float, height: float, rows: int = 1, cols: int = 1):
 def save_png(fig, path, dpi: int = 120):
     """Lay the figure out tightly, write it to `path` as PNG and return the path."""
     fig.tight_layout()
-    fig.savefig(path, dpi=dpi, format="png")
+    with files.atomic_write(path) as f:
+        fig.savefig(f, dpi=dpi, format="png")
     return path
 
 
 def write_json(path, data) -> str:
-    """Write `data` to `path` as indented JSON atomically (a temporary file beside it, then renamed) and return the path."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2)
-    os.replace(tmp, path)
+    """Write `data` to `path` as indented strict JSON, atomically (`jaxslam.files.write_json`), and return the path."""
+    files.write_json(path, data)
     return path
 
 

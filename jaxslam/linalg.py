@@ -215,10 +215,15 @@ def gaussian_logpdf_chol(r, chol):
 def joseph_update(p, k, h, r):
     """Joseph-form covariance update (I - K H) P (I - K H)^T + K R K^T.
 
-    p (n, n), k (n, m), h (m, n), r (m, m). Stays PSD in finite precision.
+    p (n, n), k (n, m), h (m, n), r (m, m). Formed as P + (K S K^T - K H P -
+    (K H P)^T) with S = H P H^T + R, which equals the Joseph form for any gain
+    K (so it keeps its insensitivity to errors in K: they enter to second
+    order, as PSD terms) while its rounding errors are those of the change
+    made to P, not of P itself.
     """
-    a = jnp.eye(p.shape[-1], dtype=p.dtype) - k @ h
-    return symmetrize(a @ p @ a.T + k @ r @ k.T)
+    khp = k @ (h @ p)
+    s = h @ p @ h.T + r
+    return symmetrize(p + (k @ s @ k.T - khp - jnp.swapaxes(khp, -1, -2)))
 
 
 def is_full_rank(cov, rcond=1e-12):

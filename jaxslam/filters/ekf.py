@@ -44,8 +44,10 @@ with a written derivative: gradients do not go through its slot scan
 with `EKFConfig.derivative="any"`, forward mode too). The rows of new
 landmarks are written by `jaxslam.filters.ekf_initialise`, also with a
 written reverse-mode rule by default (plain autodiff with "any"). With `joseph=True`
-the update instead forms the gain and the dense Joseph form (costlier, more
-robust in float32; plain autodiff).
+the update instead forms the gain and the dense Joseph form (costlier;
+insensitive to first order to errors in the gain; plain autodiff). Over
+10^5 `bench` steps in float32 both forms keep the covariance PSD
+(experiments/long_run_stability.py).
 
 Jacobian variants (`EKFConfig.jacobians`, one code path; Huang, Mourikis and
 Roumeliotis, "Analysis and improvement of the consistency of extended Kalman
@@ -112,8 +114,8 @@ class EKFConfig:
     """Static choices of EKF-SLAM (hashable; changing them recompiles).
 
     motion, sensor: the models; num_landmarks: map capacity L; dt: step [s];
-    joseph: use the Joseph-form covariance update (costlier, more robust in
-    float32); landmark_outputs: return landmark means and marginal covariances
+    joseph: use the Joseph-form covariance update (costlier, insensitive to
+    gain errors to first order); landmark_outputs: return landmark means and marginal covariances
     at every step (O(L) per step; switch off for large studies);
     jacobians: where the Jacobians are evaluated, "ekf" (current estimates),
     "fej" (first estimates) or "ideal" (true states; `run` then needs the

@@ -24,7 +24,6 @@ interrupted study run again resumes).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 
@@ -33,7 +32,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jaxslam import mc
+from jaxslam import files, mc
 from jaxslam.datasets.victoria_park import load_victoria_park
 from jaxslam.filters.ekf_association import AssociationConfig
 from jaxslam.filters.registry import make_filter
@@ -145,10 +144,10 @@ def victoria_park(methods, *, capacity, steps, confirm_after, out):
     ax.set_title(f"Victoria Park: {data.steps} steps, {meta.extra['scans_kept']} scans")
     ax.legend(loc="best", fontsize=8)
     path = os.path.join(out, "victoria_park.png")
-    fig.savefig(path, dpi=150)
+    with files.atomic_write(path) as f:
+        fig.savefig(f, format="png", dpi=150)
     info = {"steps": data.steps, "scans": meta.extra["scans_kept"], "capacity": capacity, "noise": meta.noise, "gps_fixes": int(gps.step.size), "results": results, "figure": path}
-    with open(os.path.join(out, "victoria_park.json"), "w") as f:
-        json.dump(info, f, indent=2)
+    files.write_json(os.path.join(out, "victoria_park.json"), info)
     return info
 
 
@@ -178,8 +177,7 @@ def main(argv=None):
         if name in parts:
             scenario = get_scenario(name, steps=steps)
             table = simulated_study(scenario, runs, seed=args.seed, chunk=args.chunk, out=args.out, tentative=scenario.clutter_rate > 0, progress=not args.no_progress)
-            with open(os.path.join(args.out, f"association_{name}.json"), "w") as f:
-                json.dump({"scenario": name, "runs": runs, "steps": scenario.steps, "noise": scenario.noise(), "gates": scenario.gates, "table": table}, f, indent=2)
+            files.write_json(os.path.join(args.out, f"association_{name}.json"), {"scenario": name, "runs": runs, "steps": scenario.steps, "noise": scenario.noise(), "gates": scenario.gates, "table": table})
     if "victoria_park" in parts:
         vp_steps = args.vp_steps or (8000 if args.quick else None)
         victoria_park(("nn", "jcbb"), capacity=args.vp_capacity, steps=vp_steps, confirm_after=args.vp_confirm_after, out=args.out)

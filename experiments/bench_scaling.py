@@ -24,6 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from jaxslam import files  # noqa: E402
 from jaxslam.bench import bench_ekf  # noqa: E402
 
 FULL = {
@@ -86,11 +87,13 @@ def main(argv=None) -> dict:
         ax.legend()
     fig.tight_layout()
     png = os.path.join(args.out, "bench_scaling.png")
-    fig.savefig(png, dpi=120)
-    plt.close(fig)
+    try:
+        with files.atomic_write(png) as f:
+            fig.savefig(f, format="png", dpi=120)
+    finally:
+        plt.close(fig)
     summary = {"dtype": args.dtype, "quick": args.quick, "plan": plan, "exponents": exponents, "points": table}
-    with open(os.path.join(args.out, "bench_scaling.json"), "w") as f:
-        json.dump(summary, f, indent=1)
+    files.write_json(os.path.join(args.out, "bench_scaling.json"), summary, indent=1)
     print("growth exponents:", json.dumps({k: round(v, 3) for k, v in exponents.items()}))
     print("wrote", png)
     return summary

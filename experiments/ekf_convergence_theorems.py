@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import os
 
@@ -41,6 +40,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from jaxslam import files
 from jaxslam.analysis import bounds
 from jaxslam.filters import ekf
 from jaxslam.models import RangeBearing, Unicycle
@@ -133,7 +133,8 @@ def finish(fig, axes, path):
         ax.set_ylabel("y [m]")
         ax.legend(loc="upper left", fontsize="x-small")
     fig.tight_layout()
-    fig.savefig(path, dpi=110, format="png")
+    with files.atomic_write(path) as f:
+        fig.savefig(f, dpi=110, format="png")
     return path
 
 
@@ -357,7 +358,8 @@ def part_monotonicity(n, steps, bench_steps, out_dir):
     ax.legend(loc="best", fontsize="small")
     fig.tight_layout()
     path = os.path.join(out_dir, "fig_monotonicity.png")
-    fig.savefig(path, dpi=110, format="png")
+    with files.atomic_write(path) as f:
+        fig.savefig(f, dpi=110, format="png")
     return res, path
 
 
@@ -392,8 +394,7 @@ def main(argv=None):
     figures.append(fig)
     results["figures"] = figures
     path = os.path.join(args.out, "theorems.json")
-    with open(path, "w") as f:
-        json.dump(results, f, indent=2)
+    files.write_json(path, results)
     _report(results)
     print(f"wrote {path} and {len(figures)} figures")
     return results

@@ -32,7 +32,6 @@ Writes into --out:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 
@@ -41,7 +40,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jaxslam import mc
+from jaxslam import files, mc
 from jaxslam.analysis import chi2_bounds
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim import get_scenario
@@ -120,7 +119,8 @@ def plot(results, dt, bounds, path):
         ax.semilogy(dt * np.arange(1, len(variance) + 1), variance, lw=1.0, color="k" if label.startswith("ekf") else None, label=label)
     ax.set(title="the filters' own position variance (mean over runs)", xlabel="time [s]", ylabel="trace of position covariance [m$^2$]")
     ax.legend(fontsize=8)
-    fig.savefig(path, dpi=120)
+    with files.atomic_write(path) as f:
+        fig.savefig(f, format="png", dpi=120)
 
 
 def main(argv=None):
@@ -163,8 +163,7 @@ def main(argv=None):
     bounds = chi2_bounds(runs, POSE_DOF)
     plot(results, scenario.dt, bounds, os.path.join(args.out, "fastslam_anees.png"))
     meta = {"scenario": "webmap", "runs": runs, "steps": len(scenario.controls), "sweep_steps": len(sweep_scenario.controls), "dt": scenario.dt, "persist_s": args.persist, "confidence": 0.95, "seed": args.seed}
-    with open(os.path.join(args.out, "fastslam_consistency.json"), "w") as f:
-        json.dump(meta | results, f)
+    files.write_json(os.path.join(args.out, "fastslam_consistency.json"), meta | results, indent=None)
     return results
 
 

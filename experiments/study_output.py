@@ -53,8 +53,7 @@ def filtering_time(store: str, fingerprint: dict, seconds: float) -> float:
     if os.path.exists(path):
         with open(path) as f:
             kept = json.load(f)
-        if kept["fingerprint"] == json.loads(json.dumps(fingerprint)):
+        if kept["fingerprint"] == json.loads(files.json_text(fingerprint)):
             total += kept["seconds"]
-    with open(path, "w") as f:
-        json.dump({"fingerprint": fingerprint, "seconds": total}, f)
+    write_json(path, {"fingerprint": fingerprint, "seconds": total})
     return total

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxslam import mc, plotting
+from jaxslam import files, mc, plotting
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.tuning.fit import value_and_grad_forward
@@ -219,16 +219,15 @@ def cost(args):
 
 def _write_entry(path, key, value, quick):
     """Set one entry of the JSON report at `path`, keeping the entries on disk
-    (those of another study running at the same time included)."""
+    (those of another study running at the same time included); written
+    atomically as strict JSON (NaN and infinities as null)."""
     report = {}
     if os.path.exists(path):
         with open(path) as f:
             report = json.load(f)
     report.update({"quick": quick, key: value})
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(report, f, indent=2, default=float)
-    os.replace(tmp, path)
+    # values JSON has no type for (JAX and NumPy scalars) are written as floats
+    files.write_json(path, json.loads(json.dumps(report, default=float)))
 
 
 PARTS = ("gradient", "cost", "recovery", "mrclam")

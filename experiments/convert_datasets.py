@@ -24,6 +24,7 @@ import numpy as np
 from scipy import io as sio
 
 from jaxslam.datasets.victoria_park import read_victoria_park_raw, write_victoria_park_raw
+from jaxslam.files import atomic_write, write_npz
 
 ROOT = Path(__file__).resolve().parents[1]
 MRCLAM_WINDOW = (1248444630.0, 1248444670.0)
@@ -43,7 +44,8 @@ def slice_lines(src: Path, dst: Path, window: tuple[float, float] | None) -> int
         if window is None or window[0] <= float(text.split()[0]) <= window[1]:
             out.append(line)
             kept += 1
-    dst.write_bytes(b"".join(out))
+    with atomic_write(dst) as f:
+        f.write(b"".join(out))
     return kept
 
 
@@ -74,7 +76,7 @@ def convert_phdslam3(src: Path, dst: Path) -> None:
     if lms.ndim != 2 or lms.shape[1] != 5 or truth.shape[0] != 3 or controls.shape[0] != 2 or truth.shape[1] != controls.shape[1]:
         raise ValueError(f"{src}: unexpected shapes {lms.shape}, {truth.shape}, {controls.shape}")
     lms = lms[np.argsort(lms[:, 0])]
-    np.savez_compressed(dst, landmarks=lms[:, 1:3].astype(float), truth_pose=truth.T.astype(float), controls=controls.T.astype(float))
+    write_npz(dst, {"landmarks": lms[:, 1:3].astype(float), "truth_pose": truth.T.astype(float), "controls": controls.T.astype(float)}, compressed=True)
     print(f"{dst}: {lms.shape[0]} landmarks, {truth.shape[1]} steps, {os.path.getsize(dst)} bytes")
 
 

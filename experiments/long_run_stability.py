@@ -87,6 +87,7 @@ from filter_steps import init_and_step
 from study_output import new_figure, save_png, write_json, write_study
 
 from jaxslam.cli import RBPHD_MIN_CLUTTER
+from jaxslam.files import write_npz
 from jaxslam.filters import ekf, fastslam, rbphd
 from jaxslam.filters.registry import FilterSpec, make_filter
 from jaxslam.linalg import wrap_angle
@@ -331,10 +332,7 @@ def write_data(path: str, steps: int, seed: int) -> None:
     if os.path.exists(path):
         return
     data = simulate(get_scenario("bench", steps=steps), 1, jax.random.PRNGKey(seed))
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb") as f:
-        np.savez(f, controls=data.controls[0], z=data.z[0], valid=data.valid[0], label=data.label[0], initial_pose=data.initial_pose[0], truth_pose=data.truth_pose[0])
-    os.replace(tmp, path)
+    write_npz(path, {"controls": data.controls[0], "z": data.z[0], "valid": data.valid[0], "label": data.label[0], "initial_pose": data.initial_pose[0], "truth_pose": data.truth_pose[0]})
 
 
 def read_study(path: str) -> dict:

@@ -48,24 +48,25 @@ simulated run (bench_T<steps>_seed<seed>.npz). Each finished configuration
 is written as it completes; a rerun with the same settings skips it.
 
 Measured (seed 0, 10^5 steps): no NaN or Inf anywhere, every covariance
-exactly symmetric. The smallest eigenvalue of all time is that of step 0 for
-ekf and fastslam2: bench starts from an exactly known pose, so the first
-covariances are singular (rank-2 control noise), 1e-18 (ratio 8e-17) in
-float64 and -1.6e-15 (ratio -9e-14) in float32, PSD to rounding. EKF-SLAM's
-smallest eigenvalue, along a direction of the map's shape (hardly any vehicle
-or global-frame part), shrinks as the map is observed again and again: 1.3e-5
-after the first lap, 7.0e-7 at 10^5 steps (ratio 3.7e-6, about 30 float32
-eps). The plain update in float32 follows it (5.3e-7 at the end); the
-Joseph form in float32 loses it to rounding, negative from step 88574 on at
-9821 steps (42 stretches), down to -1.43e-7 (ratio -6.9e-7) at step 93297:
-from the same float32 state one Joseph step puts 2.5 times the rounding
-error of the plain update along that direction (1.3e-9 against 5.2e-10 per
-step, biased negative), which the update hardly damps. The filter factorises
-only S = H P H^T + R, so nothing fails and the estimates are unchanged.
-FastSLAM 2.0's landmark covariances shrink to 6.2e-7 (ratio above 0.3);
-RB-PHD-SLAM's components stay above 1e-4, and its pose covariance output
-falls to about 1e-11 (ratio 1e-7) where resampling has left every particle
-with one parent (one step of 2-D control noise in the 3-D pose).
+exactly symmetric, no negative eigenvalue after step 0. The smallest
+eigenvalue of all time is that of step 0 for ekf and fastslam2: bench starts
+from an exactly known pose, so the first covariances are singular (rank-2
+control noise), 1e-18 (ratio 8e-17) in float64 and -1.6e-15 (ratio -9e-14)
+in float32, PSD to rounding. EKF-SLAM's smallest eigenvalue, along a
+direction of the map's shape (hardly any vehicle or global-frame part),
+shrinks as the map is observed again and again: 1.3e-5 after the first lap,
+7.0e-7 at 10^5 steps in float64 (ratio 3.7e-6, about 30 float32 eps); in
+float32 the plain update ends at 5.3e-7 (second-half minimum 5.2e-7) and the
+Joseph form at 5.3e-7 (5.1e-7). The Joseph form is formed as P plus its
+change (`jaxslam.linalg.joseph_update`); formed as (I - K H) P (I - K H)^T +
+K R K^T it put 2.5 times the rounding error of the plain update along that
+direction every step (1.3e-9 against 5.2e-10, biased negative), which the
+update hardly damps, and went negative from step 88574 on (-1.43e-7, ratio
+-6.9e-7, at step 93297). FastSLAM 2.0's landmark covariances shrink to
+6.2e-7 (ratio above 0.3); RB-PHD-SLAM's components stay above 1e-4, and its
+pose covariance output falls to about 1e-11 (ratio 1e-7) where resampling
+has left every particle with one parent (one step of 2-D control noise in
+the 3-D pose).
 
     python experiments/long_run_stability.py --quick --out results/long_run
     python experiments/long_run_stability.py --out results/long_run

@@ -187,6 +187,29 @@ def psd_solve(a, b):
     return cho_solve(cholesky(a), b)
 
 
+# -- 2x2 closed forms -----------------------------------------------------------
+
+
+def adjugate_2x2(s):
+    """Adjugate (..., 2, 2) and determinant (...) of symmetric (..., 2, 2) matrices (inverse = adj / det)."""
+    a, b, c = s[..., 0, 0], 0.5 * (s[..., 0, 1] + s[..., 1, 0]), s[..., 1, 1]
+    det = a * c - b * b
+    return jnp.stack([jnp.stack([c, -b], -1), jnp.stack([-b, a], -1)], -2), det
+
+
+def inverse_2x2(s):
+    """Inverse and determinant of symmetric positive-definite (..., 2, 2) matrices, closed form."""
+    adj, det = adjugate_2x2(s)
+    return adj / det[..., None, None], det
+
+
+def inverse_lower_2x2(l):
+    """Inverse (..., 2, 2) of lower-triangular (..., 2, 2) matrices, closed form."""
+    l00, l10, l11 = l[..., 0, 0], l[..., 1, 0], l[..., 1, 1]
+    zero = jnp.zeros_like(l00)
+    return jnp.stack([jnp.stack([1.0 / l00, zero], -1), jnp.stack([-l10 / (l00 * l11), 1.0 / l11], -1)], -2)
+
+
 # -- quadratic forms, densities, determinants -------------------------------------
 
 

@@ -25,7 +25,7 @@ from jaxslam.analysis import bounds, map_nees, nees, pose_nees, theory
 from jaxslam.filters import ekf
 from jaxslam.filters.registry import FILTERS, make_filter
 from jaxslam.filters.rbphd import WEIGHTINGS
-from jaxslam.linalg import cho_solve, cholesky, is_full_rank, log_det_chol
+from jaxslam.linalg import cho_solve, cholesky, inverse_2x2, inverse_lower_2x2, is_full_rank, log_det_chol
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.sim.simulate import _simulate_batch
 from jaxslam.tuning import OBJECTIVES, noise_parameterisation
@@ -158,6 +158,15 @@ def test_kernels_equal_lapack_in_numpy(n):
     np.testing.assert_allclose(np.asarray(log_det_chol(chol)), np.linalg.slogdet(a)[1], rtol=1e-12, atol=1e-10)
     e = b[..., 0]
     np.testing.assert_allclose(np.asarray(nees(e, a)), np.einsum("bi,bi->b", e, np.linalg.solve(a, e[..., None])[..., 0]), rtol=1e-10)
+
+
+def test_2x2_inverses_equal_numpy():
+    a = _spd(2, 6)
+    inv, det = inverse_2x2(a)
+    np.testing.assert_allclose(np.asarray(inv), np.linalg.inv(a), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(det), np.linalg.det(a), rtol=1e-12)
+    chol = np.linalg.cholesky(a)
+    np.testing.assert_allclose(np.asarray(inverse_lower_2x2(chol)), np.linalg.inv(chol), rtol=1e-12, atol=1e-14)
 
 
 def test_kernels_flag_what_is_not_positive_definite():

@@ -10,6 +10,7 @@ import pytest
 from scipy.special import logsumexp
 from scipy.stats import multivariate_normal
 
+from jaxslam.linalg import inverse_2x2
 from jaxslam.models import RandomWalk, RelativePosition
 from jaxslam.particles import (
     RESAMPLERS,
@@ -18,7 +19,6 @@ from jaxslam.particles import (
     filter_sequence,
     get_resampler,
     innovation,
-    inverse_2x2,
     landmark_init,
     landmark_posterior,
     log_mean_weight,

@@ -55,7 +55,7 @@ from jaxslam.association.gating import (
     pairwise_residuals,
     unpaired_labels,
 )
-from jaxslam.linalg import cholesky, whiten
+from jaxslam.linalg import cholesky, inverse_lower_2x2, whiten
 
 DEFAULT_MAX_NODES = 10_000
 
@@ -276,7 +276,7 @@ def _jcbb(z, valid, zhat, active, C, R, gate_accept, gate_new, max_nodes, *, res
 def _inverse_factor_row(inv_chol, white, n, cross, S_new, nu_new):
     """Whitened innovation (2,) and new block row (2, 2K) of G for one appended pairing."""
     w, x, lc = _extension_terms(inv_chol, white, n, cross, S_new, nu_new, jnp.ones((1,), bool))
-    lc_inv = _inverse_lower_2x2(lc[0])
+    lc_inv = inverse_lower_2x2(lc[0])
     row = -lc_inv @ (x[:, 0, :].T @ inv_chol)
     row = jax.lax.dynamic_update_slice(row, lc_inv, (jnp.zeros_like(n), 2 * n))
     return w[0], row
@@ -304,12 +304,6 @@ def _extension_terms(inv_chol, white, n, cross, S_new, nu_new, candidate):
     r = nu_new - jnp.einsum("rja,r->ja", X, jnp.where(in_h, white, 0.0))
     w = whiten(lc, r)
     return w, X, lc
-
-
-def _inverse_lower_2x2(L):
-    """Inverse of a lower-triangular 2x2 matrix."""
-    l00, l10, l11 = L[0, 0], L[1, 0], L[1, 1]
-    return jnp.array([[1.0 / l00, 0.0], [-l10 / (l00 * l11), 1.0 / l11]], dtype=L.dtype)
 
 
 def _check_max_nodes(max_nodes) -> None:

@@ -44,9 +44,9 @@ import jax.numpy as jnp
 from jax import lax
 from jax.scipy.special import logsumexp
 
-from jaxslam.linalg import joseph_update, symmetrize
+from jaxslam.linalg import adjugate_2x2, joseph_update, symmetrize
 from jaxslam.models.sensors import SensorModel, detection_probability
-from jaxslam.particles.landmarks import adjugate_2x2, landmark_init, log_normal_2d
+from jaxslam.particles.landmarks import landmark_init, log_normal_2d
 
 LANDMARK_WEIGHT = 0.5
 """A merged component of at least this weight stands for a landmark

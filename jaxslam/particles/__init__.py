@@ -5,9 +5,7 @@ from jaxslam.particles.estimate import HEADING, WeightedEstimate, weighted_estim
 from jaxslam.particles.gaussian import sample_motion, sample_motions, sample_normal, sampling_factor
 from jaxslam.particles.landmarks import (
     Innovation,
-    adjugate_2x2,
     innovation,
-    inverse_2x2,
     landmark_init,
     landmark_posterior,
     log_normal_2d,
@@ -42,12 +40,10 @@ __all__ = [
     "WeightedEstimate",
     "WeightedResampler",
     "adaptive",
-    "adjugate_2x2",
     "effective_sample_size",
     "filter_sequence",
     "get_resampler",
     "innovation",
-    "inverse_2x2",
     "landmark_init",
     "landmark_posterior",
     "log_mean_weight",

@@ -13,23 +13,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxslam.linalg import joseph_update, symmetrize
+from jaxslam.linalg import inverse_2x2, joseph_update, symmetrize
 from jaxslam.models.sensors import SensorModel
 
 _LOG_2PI = math.log(2.0 * math.pi)
-
-
-def adjugate_2x2(s):
-    """Adjugate (..., 2, 2) and determinant (...) of symmetric (..., 2, 2) matrices (inverse = adj / det)."""
-    a, b, c = s[..., 0, 0], 0.5 * (s[..., 0, 1] + s[..., 1, 0]), s[..., 1, 1]
-    det = a * c - b * b
-    return jnp.stack([jnp.stack([c, -b], -1), jnp.stack([-b, a], -1)], -2), det
-
-
-def inverse_2x2(s):
-    """Inverse and determinant of symmetric positive-definite (..., 2, 2) matrices, closed form."""
-    adj, det = adjugate_2x2(s)
-    return adj / det[..., None, None], det
 
 
 def log_normal_2d(maha, log_det):

@@ -249,15 +249,20 @@ def joseph_update(p, k, h, r):
     return symmetrize(p + (k @ s @ k.T - khp - jnp.swapaxes(khp, -1, -2)))
 
 
-def is_full_rank(cov, rcond=1e-12):
+def is_full_rank(cov, rcond=None):
     """(...) True where the symmetric PSD matrices cov (..., n, n) are numerically
     positive definite: det(C) > rcond * prod(diag C) (the ratio is the product of
     the conditional-variance fractions, 0 for a singular matrix).
 
-    det(C) is the squared product of the Cholesky pivots; a matrix whose
-    factorisation breaks down (NaN) is not full rank.
+    rcond defaults to 1e-12 or, if larger, 100 eps of cov's dtype: rounding
+    leaves a singular matrix with a ratio of order eps (about 1e-8 in
+    float32), which must not count as full rank. det(C) is the squared product
+    of the Cholesky pivots; a matrix whose factorisation breaks down (NaN) is
+    not full rank.
     """
     cov = jnp.asarray(cov)
+    if rcond is None:
+        rcond = max(1e-12, 100.0 * float(jnp.finfo(cov.dtype).eps))
     pivots = jnp.diagonal(cholesky(cov), axis1=-2, axis2=-1)
     diag = jnp.prod(jnp.diagonal(cov, axis1=-2, axis2=-1), axis=-1)
     det = jnp.prod(pivots * pivots, axis=-1)

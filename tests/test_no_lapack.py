@@ -180,6 +180,15 @@ def test_kernels_flag_what_is_not_positive_definite():
     assert bool(is_full_rank(_spd(8, 1)[0])) and not bool(is_full_rank(np.diag([1.0] * 7 + [0.0])))
 
 
+def test_a_float32_singular_covariance_is_not_full_rank():
+    """Rounding leaves a rank-2 float32 G G^T with a det ratio of order 1e-8: above 1e-12, below 100 eps."""
+    rng = np.random.default_rng(0)
+    singular = [jnp.asarray(g @ g.T) for g in (jnp.asarray(rng.normal(size=(3, 2)), jnp.float32) for _ in range(20))]
+    assert not any(bool(is_full_rank(c)) for c in singular)
+    assert any(bool(is_full_rank(c, rcond=1e-12)) for c in singular)  # a fixed 1e-12 would let some through
+    assert bool(is_full_rank(jnp.asarray(_spd(3, 1)[0], jnp.float32)))
+
+
 @pytest.mark.parametrize("n", [3, 7])
 def test_kernel_gradients_equal_lapack_gradients(n):
     """Reverse and forward mode through the kernels equal those of jnp.linalg (eager, one matrix)."""

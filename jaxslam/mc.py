@@ -232,7 +232,8 @@ def _filter_chunk(fn, spec: FilterSpec, data: SimData, filter_key, start: int, n
 CHUNK_FORMAT = 2
 """Version of the saved chunks' contents: chunks saved under another are recomputed."""
 UNREADABLE = (OSError, EOFError, ValueError, KeyError, NotImplementedError, zipfile.BadZipFile)
-"""What reading a truncated or corrupt chunk file raises."""
+"""What reading a truncated or corrupt chunk file raises (zipfile raises NotImplementedError for a
+damaged header that names an unknown compression method)."""
 CHUNK_NAME = re.compile(r"chunk_(\d+)\.npz")
 """Name of a stored chunk file; the number is its first run."""
 

@@ -32,31 +32,38 @@ NOISE_OPTIONS = {
 
 
 def _add_filter_options(p: argparse.ArgumentParser) -> None:
-    from jaxslam.filters.rbphd import WEIGHTINGS
-    from jaxslam.filters.registry import FILTERS
+    """--filter, every option the filter families declare, --capacity, the study and noise options."""
+    from jaxslam.filters.registry import FILTERS, OPTIONS
 
-    p.add_argument("--filter", default="ekf", choices=sorted(FILTERS), help="filter to run (default: ekf)")
-    p.add_argument("--joseph", action="store_true", help="EKF family: Joseph-form covariance update (default: the standard form)")
-    p.add_argument("--iekf-iterations", type=int, default=None, help="iekf: Gauss-Newton passes of the iterated update (default 3)")
-    p.add_argument("--particles", type=int, default=None, help="particle filters: number of particles (default 100)")
-    p.add_argument(
-        "--association",
-        default=None,
-        choices=["known", "ml", "nn", "jcbb"],
-        help="known (the labels; the default); EKF family (ekf, fej, iekf): nn or jcbb; particle filters: ml (maximum likelihood)",
-    )
+    names = ", ".join(f"{name} ({family.names[name]})" for name, family in FILTERS.items())
+    p.add_argument("--filter", default="ekf", choices=list(FILTERS), metavar="FILTER", help=f"filter to run, one of: {names} (default: ekf)")
+    for declarations in OPTIONS.values():
+        first = declarations[0]
+        helps = "; ".join(dict.fromkeys(d.help for d in declarations if d.help))
+        if first.type is bool:
+            p.add_argument(first.cli_flag, dest=first.name, action="store_const", const=True, default=None, help=helps)
+        else:
+            choices = None if any(d.choices is None for d in declarations) else list(dict.fromkeys(c for d in declarations for c in d.choices))
+            p.add_argument(first.cli_flag, dest=first.name, type=first.type, default=None, choices=choices, help=helps)
     p.add_argument("--capacity", type=int, default=None, help="map slots (default: the true landmark count; twice it with nn/jcbb)")
-    p.add_argument("--gate-accept", type=float, default=None, help="nn/jcbb: pairing gate on the squared Mahalanobis distance [chi-square, 2 dof] (default: the scenario's, else 9.21)")
-    p.add_argument("--gate-new", type=float, default=None, help="nn/jcbb: an unpaired observation beyond this squared Mahalanobis distance creates a landmark (default 25)")
-    p.add_argument("--detection-prob", type=float, default=None, help="rbphd, mhfastslam: the filter's detection probability P_D, in (0, 1] (default: the scenario's)")
-    p.add_argument("--clutter-rate", type=float, default=None, help="rbphd, mhfastslam: the filter's clutter rate [points per scan] (default: the scenario's; rbphd needs > 0 and takes 0.1 for a clutter-free scenario)")
-    p.add_argument("--weighting", default=None, choices=WEIGHTINGS, help="rbphd: the particle weight (default cluster; see jaxslam.filters.rbphd)")
-    p.add_argument("--innovation-gate", type=float, default=None, help="EKF family with known association: leave out observations of mapped landmarks whose squared Mahalanobis innovation exceeds this (2 dof; e.g. 13.82, the 99.9 %% quantile; default: use every observation)")
-    p.add_argument("--max-misses", type=int, default=0, help="nn/jcbb: delete a landmark after this many in-view scans unmatched (default 0: never)")
-    p.add_argument("--confirm-after", type=int, default=0, help="nn/jcbb: a landmark is tentative until matched this many times (default 0: off)")
     _add_study_options(p, out_help="output directory, created if missing; finished chunks in DIR/chunks are reused (required)")
     for name, doc in NOISE_OPTIONS.items():
         p.add_argument("--" + name.replace("_", "-"), type=float, default=None, help=f"override the {doc} (default: the data's or scenario's)")
+
+
+def filter_options(args, sensing: dict | None = None) -> dict:
+    """The options of --filter from the command line: those given, then (for a scenario)
+    the defaults its sensing {"detection_prob", "clutter_rate", "gates"} gives.
+    An option the filter does not declare is a ValueError naming the filters it applies to."""
+    from jaxslam.filters.registry import OPTIONS, FILTERS, scenario_options
+
+    given = {name: getattr(args, name) for name in OPTIONS if getattr(args, name, None) is not None}
+    for name in given:
+        declared = FILTERS[args.filter].option(name)
+        if declared is None or not declared.applies_to(args.filter):
+            users = [f for f, family in FILTERS.items() if (o := family.option(name)) is not None and o.applies_to(f)]
+            raise ValueError(f"{OPTIONS[name][0].cli_flag} applies to --filter {', '.join(users)} only, not {args.filter}")
+    return {**scenario_options(args.filter, sensing or {}), **given}
 
 
 def _add_study_options(p: argparse.ArgumentParser, out_help: str, out_default: str | None = None) -> None:
@@ -86,117 +93,52 @@ def _covs(noise: dict):
     return np.diag([noise["sigma_v"] ** 2, noise["sigma_w"] ** 2]), np.diag([noise["sigma_r"] ** 2, noise["sigma_b"] ** 2])
 
 
-def _association_option(args, association: str, gates):
-    """The filter's `association` option from --association and the gate options."""
-    from jaxslam.filters.ekf_association import AssociationConfig
-    from jaxslam.filters.registry import EKF_ASSOCIATIONS, PARTICLE_FILTERS
+def map_capacity(args, true_count: int | None, options: dict) -> int:
+    """--capacity, or the filter family's capacity for `true_count` true landmarks."""
+    from jaxslam.filters.registry import family
 
-    if args.filter in PARTICLE_FILTERS:
-        if args.filter not in ("fastslam1", "fastslam2"):
-            raise ValueError(f"--association does not apply to {args.filter} (it associates by its own hypotheses)")
-        if association not in ("known", "ml"):
-            raise ValueError(f"--association for {args.filter} must be known or ml, got {association}")
-        return association
-    if association not in EKF_ASSOCIATIONS or args.filter == "ideal":
-        raise ValueError(f"--association for {args.filter} must be {' or '.join(EKF_ASSOCIATIONS) if args.filter != 'ideal' else 'known (it linearises at the true landmarks)'}, got {association}")
-    if association == "known":
-        return association
-    accept, new = gates if gates is not None else (None, None)
-    accept = args.gate_accept if args.gate_accept is not None else accept
-    new = args.gate_new if args.gate_new is not None else new
-    given = {"gate_accept": accept, "gate_new": new}
-    return AssociationConfig(method=association, max_misses=args.max_misses, confirm_after=args.confirm_after, **{k: v for k, v in given.items() if v is not None})
-
-
-SET_FILTERS = ("rbphd", "mhfastslam")
-EKF_FILTERS = ("ekf", "fej", "ideal", "iekf")
-
-
-def _gate_option(args) -> dict:
-    """The filter's `innovation_gate` option from --innovation-gate ({} when not given; EKF family only)."""
-    gate = getattr(args, "innovation_gate", None)
-    if gate is None:
-        return {}
-    if args.filter not in EKF_FILTERS:
-        raise ValueError(f"--innovation-gate applies to the EKF family ({', '.join(EKF_FILTERS)}) with known association, got --filter {args.filter}")
-    return {"innovation_gate": float(gate)}  # the filter's config checks its value and the association
-"""Filters that model missed detections and clutter."""
-RBPHD_MIN_CLUTTER = 0.1
-"""Clutter rate [per scan] rbphd assumes for a clutter-free scenario (its weights need a positive clutter intensity)."""
-
-
-def _sensing_options(args, sensing: dict) -> dict:
-    """The filter's detection_prob and clutter_rate: the options, else the scenario's (`sensing`)."""
-    out = {}
-    for name in ("detection_prob", "clutter_rate"):
-        value = getattr(args, name, None)
-        value = sensing.get(name) if value is None else value
-        if value is not None:
-            out[name] = float(value)
-    if args.filter == "rbphd" and out.get("clutter_rate", 1.0) <= 0:
-        out["clutter_rate"] = RBPHD_MIN_CLUTTER
-    return out
-
-
-def map_capacity(args, true_count: int | None) -> int:
-    """--capacity, or the true landmark count (twice it with unknown association)."""
     if getattr(args, "capacity", None) is not None:
         if args.capacity < 1:
             raise ValueError(f"--capacity must be positive, got {args.capacity}")
         return args.capacity
     if true_count is None:
         raise ValueError("the data has no landmark labels or truth: give the map size with --capacity")
-    return 2 * true_count if getattr(args, "association", None) in ("nn", "jcbb") else true_count
+    return family(args.filter).default_capacity(true_count, options)
 
 
-def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_cov, num_landmarks, dt, scenario, fingerprint, gates=None, sensing=None):
+def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_cov, true_count, slots, dt, scenario, fingerprint, sensing=None):
     """Run a Monte-Carlo study and write its results; returns the summary.
 
-    gates: the scenario's (pairing, new-landmark) gates for unknown association,
-    or None; sensing: its {"detection_prob", "clutter_rate"}, or None.
+    true_count: the true landmark count (None when unknown); slots: K, the
+    observation slots of the scans; sensing: the scenario's
+    {"detection_prob", "clutter_rate", "gates"}, or None.
     """
     from jaxslam import mc
-    from jaxslam.filters.registry import PARTICLE_FILTERS, make_filter
+    from jaxslam.filters.registry import make_filter
 
     control_cov, meas_cov = _covs(noise)
-    options = {"joseph": True} if args.joseph else {}
-    if args.iekf_iterations is not None:
-        if args.filter != "iekf":
-            raise ValueError("--iekf-iterations applies to --filter iekf only")
-        options["iterations"] = args.iekf_iterations
-    if getattr(args, "particles", None) is not None:
-        if args.filter not in PARTICLE_FILTERS:
-            raise ValueError(f"--particles applies to the particle filters {PARTICLE_FILTERS} only")
-        options["particles"] = args.particles
-    association = getattr(args, "association", None)
-    if association is not None:
-        options["association"] = _association_option(args, association, gates)
-    if args.filter in SET_FILTERS:
-        options.update(_sensing_options(args, sensing or {}))
-    if getattr(args, "weighting", None) is not None:
-        if args.filter != "rbphd":
-            raise ValueError("--weighting applies to --filter rbphd only")
-        options["weighting"] = args.weighting
-    options.update(_gate_option(args))
-    spec = make_filter(args.filter, motion, sensor, num_landmarks, dt, control_cov, meas_cov, **options)
+    options = filter_options(args, sensing)
+    num_landmarks = map_capacity(args, true_count, options)
+    filt, params = make_filter(args.filter, motion, sensor, num_landmarks, dt, control_cov, meas_cov, slots=slots, **options)
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
     result = mc.run_monte_carlo(
-        spec,
+        filt,
+        params,
         source,
         runs,
         initial_cov=initial_cov,
         key=jax.random.PRNGKey(getattr(args, "seed", 0) + 1),
         chunk=args.chunk,
         out_dir=args.out,
-        fingerprint={**fingerprint, "filter": args.filter, "joseph": args.joseph, **{k: str(v) for k, v in options.items()}, "noise": noise, "capacity": num_landmarks},
+        fingerprint={**fingerprint, "filter": args.filter, **{k: str(v) for k, v in options.items()}, "noise": noise, "capacity": num_landmarks},
         progress=not args.no_progress,
         num_landmarks=num_landmarks,
     )
     wall = time.perf_counter() - t0
     summary = mc.summarize(result, filter_name=args.filter, scenario=scenario, wall_s=wall)
     summary.update(noise=noise, noise_source=noise_source, motion_model=motion.to_dict(), sensor_model=sensor.to_dict())
-    estimates = {k: getattr(result, k) for k in ("pose_mean", "pose_cov", "nis", "nis_dof", "map_means", "map_active")}
+    estimates = {k: v for k in ("pose_mean", "pose_cov", "nis", "nis_dof", "map_means", "map_active") if (v := getattr(result, k)) is not None}
     written = [os.path.join(args.out, "estimates.npz")]
     write_npz(written[0], estimates)
     if result.truth_pose is not None or getattr(args, "always_summary", False):
@@ -229,7 +171,12 @@ def _print_summary(s: dict) -> None:
     if "association_accuracy" in s:
         rows.append(("association accuracy", f"{100 * s['association_accuracy']:.2f} % ({100 * s['association_mispaired']:.2f} % mispaired)"))
         rows.append(("detections labelled right", f"{100 * s['association_accuracy_detections']:.2f} % (clutter paired {100 * s['clutter_paired']:.2f} %)"))
-    rows += [("ANIS / dof", f"{s['anis']:.3f}"), ("NIS steps inside bounds", f"{100 * s['frac_inside_nis']:.1f} %"), ("wall time [s]", f"{s['wall_s']:.2f}")]
+    if "landmark_count_final" in s:
+        count = s["landmark_count_final"]
+        rows.append(("landmarks estimated / seen", f"{count['estimated']:.1f} / {count['true']:.1f}"))
+    if "anis" in s:
+        rows += [("ANIS / dof", f"{s['anis']:.3f}"), ("NIS steps inside bounds", f"{100 * s['frac_inside_nis']:.1f} %")]
+    rows.append(("wall time [s]", f"{s['wall_s']:.2f}"))
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"  {k:<{width}}  {v}")
@@ -251,19 +198,18 @@ def _scenario_study(args):
         noise=noise,
         noise_source={k: ("scenario" if v == "data" else v) for k, v in source.items()},
         initial_cov=scenario.initial_cov,
-        num_landmarks=map_capacity(args, len(scenario.landmarks)),
+        true_count=len(scenario.landmarks),
+        slots=scenario.max_obs,
         dt=scenario.dt,
         scenario=scenario.name,
         fingerprint=fingerprint,
-        gates=scenario.gates,
-        sensing={"detection_prob": scenario.detection_prob, "clutter_rate": scenario.clutter_rate},
+        sensing={"detection_prob": scenario.detection_prob, "clutter_rate": scenario.clutter_rate, "gates": scenario.gates},
     )
 
 
 def cmd_demo(args):
     print(f"jaxslam demo: {args.runs}-run EKF-SLAM consistency study on 'bench' -> {args.out}")
-    args.filter, args.scenario, args.joseph, args.iekf_iterations = "ekf", "bench", False, None
-    args.particles = args.association = None
+    args.filter, args.scenario = "ekf", "bench"
     for name in NOISE_OPTIONS:
         setattr(args, name, None)
     _scenario_study(args)
@@ -297,7 +243,6 @@ def cmd_run(args):
         true_count = int(data.label[data.valid].max(initial=-1)) + 1 or None
         if true_count is None and getattr(args, "association", None) in (None, "known"):
             raise ValueError(f"{args.data}: no labelled observations; known association needs landmark labels (or use --association nn|jcbb --capacity N)")
-    num_landmarks = map_capacity(args, true_count)
     _study(
         args,
         source=mc.data_source(data),
@@ -307,7 +252,8 @@ def cmd_run(args):
         noise=noise,
         noise_source=source,
         initial_cov=meta.initial_cov,
-        num_landmarks=num_landmarks,
+        true_count=true_count,
+        slots=data.z.shape[2],
         dt=data.dt,
         scenario=meta.scenario,
         fingerprint={"data": os.path.abspath(args.data), "mtime": os.path.getmtime(args.data)},
@@ -347,8 +293,8 @@ def cmd_tune(args):
     if missing:
         raise ValueError(f"no starting values for {missing}: give --init")
     control_cov, meas_cov = _covs(initial)
-    spec = make_filter(args.filter, motion, sensor, num_landmarks, data.dt, control_cov, meas_cov, **_gate_option(args))
-    objective = functools.partial(get_objective(args.objective), spec, initial_cov=initial_cov)
+    filt, params = make_filter(args.filter, motion, sensor, num_landmarks, data.dt, control_cov, meas_cov, slots=data.z.shape[2], **filter_options(args))
+    objective = functools.partial(get_objective(args.objective), filt, params, initial_cov=initial_cov)
     t0 = time.perf_counter()
     result = fit(
         lambda p, b: objective(p, b),

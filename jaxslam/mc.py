@@ -11,6 +11,7 @@ not depend on the chunk size.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import re
@@ -24,13 +25,14 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from jaxslam.analysis import association_accuracy, consistency_summary, gospa_batch, map_nees, pose_nees, rmse_overall, rmse_over_time
+from jaxslam.analysis import consistency_summary, gospa_batch, map_nees, pose_nees, rmse_overall, rmse_over_time
+from jaxslam.analysis.run_metrics import RunTruth, run_metrics
 from jaxslam.files import json_text, write_json, write_npz
-from jaxslam.filters.registry import FilterSpec
+from jaxslam.filters.base import Filter, run
 from jaxslam.linalg import is_full_rank
 from jaxslam.sim.scenarios import Scenario
 from jaxslam.sim.simulate import SimData, simulate
-from jaxslam.types import Gaussian, Observations
+from jaxslam.types import Gaussian, Observations, Truth
 
 RunSource = Callable[[int, int], SimData]
 """(first_run, count) -> SimData of those runs."""
@@ -39,10 +41,10 @@ RunSource = Callable[[int, int], SimData]
 class StudyResult(NamedTuple):
     """Per-run results (NumPy), R runs, T steps, L landmarks.
 
-    pose_mean (R, T, 3), pose_cov (R, T, 3, 3), nis, nis_dof, log_likelihood
-    (R, T), map_means (R, L, 2), map_covs (R, L, 2, 2), map_active (R, L),
+    pose_mean (R, T, 3), pose_cov (R, T, 3, 3), log_likelihood (R, T), map_means (R, L, 2), map_covs (R, L, 2, 2), map_active (R, L),
     overflow (R,) dropped observations, nees_pose (R, T) and nees_map_final
     (R,) (NaN without truth), truth_pose (R, T, 3) or None, landmarks (R, L, 2) or None.
+    Filters with an innovation (`jaxslam.types.Innovation`) add nis, nis_dof (R, T).
     Filters with unknown association add (None otherwise) association_right and
     association_observations, association_mispaired (R,): observations
     labelled right (see `jaxslam.analysis.association`; needs labelled
@@ -60,8 +62,6 @@ class StudyResult(NamedTuple):
 
     pose_mean: np.ndarray
     pose_cov: np.ndarray
-    nis: np.ndarray
-    nis_dof: np.ndarray
     log_likelihood: np.ndarray
     map_means: np.ndarray
     map_covs: np.ndarray
@@ -71,6 +71,8 @@ class StudyResult(NamedTuple):
     nees_map_final: np.ndarray
     truth_pose: np.ndarray | None
     landmarks: np.ndarray | None
+    nis: np.ndarray | None = None
+    nis_dof: np.ndarray | None = None
     association_right: np.ndarray | None = None
     association_observations: np.ndarray | None = None
     association_mispaired: np.ndarray | None = None
@@ -112,58 +114,51 @@ def _fit_rows(a, rows: int):
     return jnp.concatenate([a, jnp.zeros((rows - a.shape[0],) + a.shape[1:], a.dtype)])
 
 
-def _chunk_filter(spec: FilterSpec, initial_cov):
-    """jit(vmap(run)) over runs, params passed in (no recompilation when they change)."""
-    p0 = jnp.asarray(initial_cov)
+def _filter_run(filt: Filter, params, prior_cov, x0, controls, obs: Observations, key, truth_pose, landmarks, has_truth) -> dict:
+    """One run filtered, and its per-run results (the arrays of `StudyResult`)."""
+    truth = Truth(truth_pose, landmarks) if filt.needs_truth else None
+    final, out = run(filt, params, Gaussian(x0, prior_cov.astype(x0.dtype)), controls, obs, key if filt.uses_key else None, truth)
+    estimate = filt.final_map(final)
+    core = out.core
+    # the NEES of a singular pose covariance (e.g. the first step from an exactly
+    # known pose) is undefined: NaN, left out of the averages
+    nees_p = jnp.where(has_truth & is_full_rank(core.pose_cov[:, :3, :3]), pose_nees(core.pose_mean, core.pose_cov, truth_pose), jnp.nan)
+    nees_m = jnp.nan
+    if estimate.joint_cov is not None and filt.labelled_map:  # map slot i is true landmark i
+        true_slots = _fit_rows(landmarks, estimate.means.shape[0])
+        nees_m = jnp.where(has_truth, map_nees(estimate.means, estimate.joint_cov, true_slots, estimate.active)[0], jnp.nan)
+    steps, true_count = controls.shape[0], landmarks.shape[0]
+    seen = jnp.zeros((steps, true_count + 1), bool)
+    seen = seen.at[jnp.arange(steps)[:, None], jnp.where(obs.valid & (obs.label >= 0), obs.label, true_count)].set(True, mode="drop")
+    seen = jax.lax.cummax(seen[:, :-1].astype(jnp.int32), axis=0).astype(bool)
+    return dict(
+        **run_metrics(out, RunTruth(obs, true_count, estimate.means.shape[0])),
+        landmarks_seen=seen[-1],
+        true_count_seen=jnp.sum(seen, axis=1).astype(jnp.int32),
+        pose_mean=core.pose_mean[:, :3],
+        pose_cov=core.pose_cov[:, :3, :3],
+        log_likelihood=core.log_likelihood,
+        map_means=estimate.means,
+        map_covs=estimate.covs,
+        map_active=estimate.active,
+        overflow=jnp.sum(core.overflow),
+        nees_pose=nees_p,
+        nees_map_final=nees_m,
+    )
 
-    def one(params, x0, controls, obs, key, truth_pose, landmarks, has_truth):
-        truth = {"truth_pose": truth_pose, "landmarks": landmarks} if spec.needs_truth else {}
-        final, out = spec.run(params, Gaussian(x0, p0.astype(x0.dtype)), controls, obs, key, **truth)
-        means, covs, active, joint = spec.final_map(final)
-        # the NEES of a singular pose covariance (e.g. the first step from an exactly
-        # known pose) is undefined: NaN, left out of the averages
-        nees_p = jnp.where(has_truth & is_full_rank(out.pose_cov[:, :3, :3]), pose_nees(out.pose_mean, out.pose_cov, truth_pose), jnp.nan)
-        # with unknown association the filter's slots are not the true landmarks' indices
-        slots_are_truth = joint is not None and getattr(spec.config, "association", None) is None
-        nees_m = jnp.where(has_truth, map_nees(means, joint, _fit_rows(landmarks, means.shape[0]), active)[0], jnp.nan) if slots_are_truth else jnp.nan
-        overflow = getattr(final, "overflow", jnp.zeros((), jnp.int32))
-        extra = {}
-        if getattr(out, "labels", None) is not None:
-            counts = association_accuracy(obs.label, obs.valid, out.labels, out.created, landmarks.shape[0], means.shape[0])
-            extra = dict(
-                {f"association_{name}": jnp.sum(count) for name, count in counts._asdict().items()},
-                landmarks_created=jnp.sum(out.created & obs.valid).astype(jnp.int32),
-                association_truncated=jnp.sum(out.truncated).astype(jnp.int32),
-            )
-        if getattr(out, "landmark_count", None) is not None:
-            extra["landmark_count"] = out.landmark_count
-        if getattr(out, "gated", None) is not None:
-            extra["observations_gated"] = jnp.sum(out.gated).astype(jnp.int32)
-        seen = jnp.zeros((controls.shape[0], landmarks.shape[0] + 1), bool)
-        seen = seen.at[jnp.arange(controls.shape[0])[:, None], jnp.where(obs.valid & (obs.label >= 0), obs.label, landmarks.shape[0])].set(True, mode="drop")
-        seen = jax.lax.cummax(seen[:, :-1].astype(jnp.int32), axis=0).astype(bool)
-        return dict(
-            **extra,
-            landmarks_seen=seen[-1],
-            true_count_seen=jnp.sum(seen, axis=1).astype(jnp.int32),
-            pose_mean=out.pose_mean[:, :3],
-            pose_cov=out.pose_cov[:, :3, :3],
-            nis=out.nis,
-            nis_dof=out.nis_dof,
-            log_likelihood=out.log_likelihood,
-            map_means=means,
-            map_covs=covs,
-            map_active=active,
-            overflow=overflow,
-            nees_pose=nees_p,
-            nees_map_final=nees_m,
-        )
 
-    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, None)))
+@functools.partial(jax.jit, static_argnums=0)
+def _filter_runs(filt: Filter, params, prior_cov, x0, controls, obs, keys, truth_pose, landmarks, has_truth) -> dict:
+    """`_filter_run` vmapped over a chunk of runs; one compiled program per filter (hashable) and shapes,
+    params and the initial covariance are inputs (changing them does not recompile)."""
+    return jax.vmap(functools.partial(_filter_run, filt), in_axes=(None, None, 0, 0, 0, 0, 0, 0, None))(
+        params, prior_cov, x0, controls, obs, keys, truth_pose, landmarks, has_truth
+    )
 
 
 def run_monte_carlo(
-    spec: FilterSpec,
+    filt: Filter,
+    params,
     source: RunSource,
     runs: int,
     *,
@@ -175,7 +170,7 @@ def run_monte_carlo(
     progress: bool = True,
     num_landmarks: int | None = None,
 ) -> StudyResult:
-    """Filter `runs` runs from `source` with `spec`, `chunk` runs at a time.
+    """Filter `runs` runs from `source` with the filter `filt` and its `params`, `chunk` runs at a time.
 
     With `out_dir`, every finished chunk is saved to out_dir/chunks/ together
     with a manifest holding `fingerprint` (a JSON-able description of the
@@ -189,7 +184,6 @@ def run_monte_carlo(
         raise ValueError(f"chunk must be positive, got {chunk}")
     chunk = min(chunk, runs)
     filter_key = jax.random.PRNGKey(0) if key is None else key
-    fn = _chunk_filter(spec, initial_cov)
     store = _ChunkStore(out_dir, fingerprint) if out_dir else None
     parts, truths, lms = [], [], []
     starts = range(0, runs, chunk)
@@ -204,7 +198,7 @@ def run_monte_carlo(
             if part is None:
                 end = store.next_start(pos, start + count) if store else start + count
                 sub = data.select(slice(pos - start, end - start))
-                part = {k: v[: end - pos] for k, v in _filter_chunk(fn, spec, _pad(sub, chunk), filter_key, pos, num_landmarks).items()}
+                part = {k: v[: end - pos] for k, v in _filter_chunk(filt, params, initial_cov, _pad(sub, chunk), filter_key, pos, num_landmarks).items()}
                 if store:
                     store.save(pos, part)
             parts.append(part)
@@ -215,17 +209,18 @@ def run_monte_carlo(
     return StudyResult(**merged, truth_pose=truth, landmarks=landmarks)
 
 
-def _filter_chunk(fn, spec: FilterSpec, data: SimData, filter_key, start: int, num_landmarks):
+def _filter_chunk(filt: Filter, params, initial_cov, data: SimData, filter_key, start: int, num_landmarks):
     r = data.runs
     keys = jax.vmap(lambda i: jax.random.fold_in(filter_key, i))(jnp.arange(start, start + r))
     has_truth = data.truth_pose is not None
-    if spec.needs_truth and not (has_truth and data.landmarks is not None):
-        raise ValueError(f"filter {spec.name!r} linearises at the true states and needs the true poses and landmarks; the data has no truth")
+    if filt.needs_truth and not (has_truth and data.landmarks is not None):
+        raise ValueError(f"filter {filt.name!r} linearises at the true states and needs the true poses and landmarks; the data has no truth")
     truth = data.truth_pose if has_truth else np.zeros(data.controls.shape[:2] + (3,))
     n_lm = num_landmarks if num_landmarks is not None else (data.landmarks.shape[1] if data.landmarks is not None else 1)
     lms = data.landmarks if data.landmarks is not None and has_truth else np.zeros((r, n_lm, 2))
     obs = Observations(jnp.asarray(data.z), jnp.asarray(data.valid), jnp.asarray(data.label, dtype=jnp.int32))
-    out = fn(spec.params, jnp.asarray(data.initial_pose), jnp.asarray(data.controls), obs, keys, jnp.asarray(truth), jnp.asarray(lms), has_truth and data.landmarks is not None)
+    x0 = jnp.asarray(data.initial_pose)
+    out = _filter_runs(filt, params, jnp.asarray(initial_cov), x0, jnp.asarray(data.controls), obs, keys, jnp.asarray(truth), jnp.asarray(lms), has_truth and data.landmarks is not None)
     return {k: np.asarray(v) for k, v in out.items()}
 
 
@@ -352,20 +347,20 @@ def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: f
             summary["clutter_paired"] = float(result.association_clutter_paired.sum() / max(int(result.association_clutter.sum()), 1))
     if result.truth_pose is not None:
         acc = rmse_overall(result.pose_mean, result.truth_pose)
-        cons = consistency_summary(result.nees_pose, result.nis, result.nis_dof, confidence=confidence)
+        cons = _consistency(result, confidence)
         summary.update(
             pos_rmse_m=float(acc["pos_rmse_m"]),
             heading_rmse_deg=float(acc["heading_rmse_deg"]),
             anees_pose=cons["anees_pose"],
             anees_pose_bounds=[float(b) for b in cons["anees_pose_bounds"]],
             frac_inside_pose=cons["frac_inside_pose"],
-            anis=cons["anis"],
-            frac_inside_nis=cons["frac_inside_nis"],
         )
+        if result.nis is not None:
+            summary.update(anis=cons["anis"], frac_inside_nis=cons["frac_inside_nis"])
         if np.any(np.isfinite(result.nees_map_final)):
             summary["anees_map_final"] = float(np.nanmean(result.nees_map_final / np.maximum(2 * result.map_active.sum(-1), 1)))
-    else:
-        cons = consistency_summary(np.full(result.nis.shape, np.nan), result.nis, result.nis_dof, confidence=confidence)
+    elif result.nis is not None:
+        cons = _consistency(result, confidence)
         summary.update(anis=cons["anis"], frac_inside_nis=cons["frac_inside_nis"])
     if result.landmarks is not None and result.landmarks_seen is not None:
         settings = {**GOSPA_DEFAULTS, **(gospa or {})}
@@ -377,6 +372,13 @@ def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: f
             summary["landmark_count_final"] = {"estimated": float(result.landmark_count[:, -1].mean()), "true": float(result.true_count_seen[:, -1].mean())}
     summary["log_likelihood_per_run"] = float(result.log_likelihood.sum(-1).mean())
     return summary
+
+
+def _consistency(result: StudyResult, confidence: float) -> dict:
+    """`consistency_summary` of a study: pose NEES (NaN without truth) and NIS (zero dof for a filter without one)."""
+    nees = result.nees_pose if result.truth_pose is not None else np.full(result.log_likelihood.shape, np.nan)
+    nis, dof = (result.nis, result.nis_dof) if result.nis is not None else (np.zeros(nees.shape), np.zeros(nees.shape))
+    return consistency_summary(nees, nis, dof, confidence=confidence)
 
 
 def write_figures(result: StudyResult, out_dir: str, *, dt: float, label: str, confidence: float = 0.95) -> list[str]:
@@ -399,9 +401,8 @@ def write_figures(result: StudyResult, out_dir: str, *, dt: float, label: str, c
                 title=f"{label}: run 0",
             )
         )
-    nees = result.nees_pose if result.truth_pose is not None else np.full(result.nis.shape, np.nan)
-    cons = consistency_summary(nees, result.nis, result.nis_dof, confidence=confidence)
-    pose_test, nis_test = cons["pose_test"], cons["nis_test"]
+    cons = _consistency(result, confidence)
+    pose_test, nis_test = cons["pose_test"], (cons["nis_test"] if result.nis is not None else None)
     if result.truth_pose is not None:
         paths.append(
             plotting.plot_consistency(
@@ -409,8 +410,8 @@ def write_figures(result: StudyResult, out_dir: str, *, dt: float, label: str, c
                 t,
                 pose_test.average,
                 (pose_test.lower, pose_test.upper),
-                anis=nis_test.normalised,
-                anis_bounds=(nis_test.normalised_lower, nis_test.normalised_upper),
+                anis=None if nis_test is None else nis_test.normalised,
+                anis_bounds=None if nis_test is None else (nis_test.normalised_lower, nis_test.normalised_upper),
                 label=label,
             )
         )

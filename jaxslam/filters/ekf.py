@@ -88,12 +88,15 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxslam.baselines import numpy_ekf
+from jaxslam.filters.base import BenchSetup, Built, Family, Option
+from jaxslam.filters.base import check_truth as check_truth_arrays
 from jaxslam.filters.ekf_association import AssociationConfig, associate, landmark_bookkeeping, own_innovation_covariances
 from jaxslam.filters.ekf_initialise import write_new_rows, write_new_rows_reverse, write_rows
 from jaxslam.filters.ekf_update import small_matmul as _small_matmul
@@ -102,8 +105,9 @@ from jaxslam.filters.ekf_update import touched_update, touched_update_reverse
 from jaxslam.linalg import cho_solve, cholesky, joseph_update, log_det_chol, symmetrize, whiten
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
-from jaxslam.types import Gaussian, Observations
-from jaxslam.validation import as_finite_array, check_filter_inputs, check_positive_number, is_concrete
+from jaxslam.sim import bench_scenario
+from jaxslam.types import AssociationDecisions, GateCount, Gaussian, Innovation, LandmarkMarginals, MapEstimate, Observations, StepOutput, Truth
+from jaxslam.validation import check_filter_inputs, check_positive_number
 
 JACOBIANS = ("ekf", "fej", "ideal")
 DERIVATIVES = ("reverse", "any")
@@ -196,31 +200,24 @@ class EKFState(NamedTuple):
 class EKFOutput(NamedTuple):
     """Per-step summary.
 
-    pose_mean (D,), pose_cov (D, D); landmark_means (L, 2), landmark_covs
-    (L, 2, 2) and active (L,) (None when config.landmark_outputs is False);
-    nis (): normalised innovation squared of the batch update, nis_dof ():
-    its degrees of freedom (2 x updated observations, 0 when none);
-    log_likelihood (): log N(innovations; 0, S) of the batch (0 when none).
-    With unknown association (None otherwise): labels (K,) int32 the slot each
-    observation was given (-1: rejected or no room), created (K,) bool whether
-    it created its landmark, truncated () bool whether JCBB's effort bound
-    stopped its search early or more landmarks were compatible than it searches.
-    With config.innovation_gate (None otherwise): gated () int32, the
+    core: pose_mean (D,), pose_cov (D, D), log_likelihood () = log N(innovations;
+    0, S) of the batch (0 when none), overflow () observations whose label does
+    not fit the capacity (or, with unknown association, that found no room);
+    innovation: nis () of the batch update and nis_dof () (2 x updated
+    observations, 0 when none); landmarks: the map at the step
+    (config.landmark_outputs, else None); association: with unknown
+    association (else None) the slot each observation was given (-1: rejected
+    or no room), whether it created its landmark, and whether JCBB's effort
+    bound stopped its search early or more landmarks were compatible than it
+    searches; gating: with config.innovation_gate (else None) the
     observations the gate left out.
     """
 
-    pose_mean: jax.Array
-    pose_cov: jax.Array
-    landmark_means: jax.Array | None
-    landmark_covs: jax.Array | None
-    active: jax.Array | None
-    nis: jax.Array
-    nis_dof: jax.Array
-    log_likelihood: jax.Array
-    labels: jax.Array | None = None
-    created: jax.Array | None = None
-    truncated: jax.Array | None = None
-    gated: jax.Array | None = None
+    core: StepOutput
+    innovation: Innovation
+    landmarks: LandmarkMarginals | None = None
+    association: AssociationDecisions | None = None
+    gating: GateCount | None = None
 
 
 def init(params: EKFParams, prior: Gaussian, config: EKFConfig) -> EKFState:
@@ -238,21 +235,11 @@ def init(params: EKFParams, prior: Gaussian, config: EKFConfig) -> EKFState:
 
 def check_truth(config: EKFConfig, controls, truth_pose, landmarks):
     """(truth_pose (T, 3), landmarks (L, 2)) for the "ideal" variant, (None, None)
-    for the others (which ignore the truth). Missing or misshapen truth for
-    "ideal" is a ValueError; values are checked when concrete."""
+    for the others (which ignore the truth); as `jaxslam.filters.base.check_truth`."""
     if config.jacobians != "ideal":
         return None, None
-    if truth_pose is None or landmarks is None:
-        raise ValueError("jacobians='ideal' needs the true poses and landmarks: pass truth_pose (T, 3) and landmarks (L, 2)")
-    t_steps, L = np.shape(controls)[0], config.num_landmarks
-    if np.shape(truth_pose) != (t_steps, 3):
-        raise ValueError(f"truth_pose must have shape ({t_steps}, 3), got {np.shape(truth_pose)}")
-    if np.shape(landmarks) != (L, 2):
-        raise ValueError(f"landmarks must have shape ({L}, 2), got {np.shape(landmarks)}")
-    for name, a in (("truth_pose", truth_pose), ("landmarks", landmarks)):
-        if is_concrete(a):
-            as_finite_array(name, a)
-    return jnp.asarray(truth_pose), jnp.asarray(landmarks)
+    given = None if truth_pose is None or landmarks is None else Truth(truth_pose, landmarks)
+    return tuple(check_truth_arrays(given, np.shape(controls)[0], config.num_landmarks, "ideal"))
 
 
 def _check_step_truth(config: EKFConfig, truth_pose, landmarks, need_landmarks=True):
@@ -581,25 +568,21 @@ def step(params: EKFParams, state: EKFState, control, obs: Observations, key=Non
             obs, gated = _gate_innovations(params, state, mean, vehicle_rows, obs, config, truth_pose, landmarks)
     else:
         obs, created, overflow, truncated = _associate(params, state, mean, vehicle_rows, obs, config)
-        association = (obs.label, created, truncated)
+        association = AssociationDecisions(obs.label, created, truncated)
     predicted = state._replace(mean=mean)
     cov, vehicle_rows, dmean, nis, log_det, w = _update(params, state, mean, vehicle_rows, obs, config, truth_pose, landmarks)
     mean, cov, active, lin_lms = _new_landmarks(params, state, cov, mean + dmean, vehicle_rows, obs, config, truth_pose, landmarks)
     state = state._replace(mean=mean, cov=cov, active=active, overflow=state.overflow + overflow, lin_landmarks=lin_lms)
     if association is not None:
-        state = _manage_landmarks(state, predicted, predicted.mean[: config.motion.dim], obs, association[1], config)
-    return state, _output(state, *_update_statistics(nis, log_det, w), config, association, gated)
+        state = _manage_landmarks(state, predicted, predicted.mean[: config.motion.dim], obs, association.created, config)
+    return state, _output(state, *_update_statistics(nis, log_det, w), overflow, config, association, gated)
 
 
-def _output(state: EKFState, nis, dof, loglik, config: EKFConfig, association=None, gated=None) -> EKFOutput:
+def _output(state: EKFState, nis, dof, loglik, overflow, config: EKFConfig, association=None, gated=None) -> EKFOutput:
     d, L = config.motion.dim, config.num_landmarks
-    lm_means = lm_covs = active = None
-    if config.landmark_outputs:
-        lm_means = state.mean[d:].reshape(L, 2)
-        lm_covs = landmark_marginals(state.cov, d, L)
-        active = state.active
-    labels, created, truncated = (None, None, None) if association is None else association
-    return EKFOutput(state.mean[:d], state.cov[:d, :d], lm_means, lm_covs, active, nis, dof, loglik, labels, created, truncated, gated)
+    core = StepOutput(state.mean[:d], state.cov[:d, :d], loglik, overflow)
+    landmarks = LandmarkMarginals(state.mean[d:].reshape(L, 2), landmark_marginals(state.cov, d, L), state.active) if config.landmark_outputs else None
+    return EKFOutput(core, Innovation(nis, dof), landmarks, association, None if gated is None else GateCount(gated))
 
 
 def landmark_marginals(cov, d: int, num_landmarks: int):
@@ -608,39 +591,175 @@ def landmark_marginals(cov, d: int, num_landmarks: int):
     return jnp.einsum("iaib->iab", blocks)
 
 
-def run(params: EKFParams, prior: Gaussian, controls, observations: Observations, key=None, *, config: EKFConfig, truth_pose=None, landmarks=None):
-    """Filter a whole sequence: controls (T, m), observations with leading axis T.
-
-    jacobians="ideal" needs truth_pose (T, 3), the true pose after each
-    control, and landmarks (L, 2), the true landmarks (other variants ignore
-    them). Returns (final state, EKFOutput stacked over T). Invalid slots of
-    z are ignored (they may hold any finite value). Shapes are checked always,
-    values (NaN, positive-definite noise) whenever the inputs are concrete.
-    """
-    check_filter_inputs(
-        state_dim=config.motion.dim,
-        control_dim=config.motion.control_dim,
-        covariances={"control_cov": (params.control_cov, config.motion.control_dim), "meas_cov": (params.meas_cov, 2)},
-        prior=prior,
-        controls=controls,
-        observations=observations,
-    )
-    truth_pose, landmarks = check_truth(config, controls, truth_pose, landmarks)
-    state = init(params, prior, config)
-
-    def body(state, inputs):
-        u, obs, true_pose = inputs
-        return step(params, state, u, obs, config=config, truth_pose=true_pose, landmarks=landmarks)
-
-    if config.derivative == "any":
-        # the update's rule is a linearisation that reverse mode transposes; each step
-        # is recomputed from its carried state rather than storing that linearisation
-        # (bench: 16 kB per run and step, against 44 kB stored)
-        body = jax.checkpoint(body, prevent_cse=False)
-    return jax.lax.scan(body, state, (controls, observations, truth_pose))
-
-
-def final_map(state: EKFState, config: EKFConfig):
-    """(means (L, 2), marginal covs (L, 2, 2), active (L,), joint map cov (2L, 2L)) of a state."""
+def final_map(state: EKFState, config: EKFConfig) -> MapEstimate:
+    """The map of a state: means (L, 2), marginal covs (L, 2, 2), active (L,), joint map cov (2L, 2L)."""
     d, L = config.motion.dim, config.num_landmarks
-    return state.mean[d:].reshape(L, 2), landmark_marginals(state.cov, d, L), state.active, state.cov[d:, d:]
+    return MapEstimate(state.mean[d:].reshape(L, 2), landmark_marginals(state.cov, d, L), state.active, state.cov[d:, d:])
+
+
+@dataclasses.dataclass(frozen=True)
+class EKF:
+    """EKF-SLAM with its config bound: the `jaxslam.filters.base.Filter` of this module.
+
+    `jaxslam.filters.base.run(build(config), params, prior, controls,
+    observations, truth=Truth(poses (T, 3), landmarks (L, 2)))` filters a
+    sequence; the truth is needed by jacobians="ideal" only. Invalid slots of
+    z are ignored (they may hold any finite value). With
+    derivative="any" each step is recomputed in the backward pass from its
+    carried state rather than storing the update's linearisation (bench:
+    16 kB per run and step, against 44 kB stored).
+    """
+
+    config: EKFConfig
+    name: str = "ekf"
+    uses_key: ClassVar[bool] = False
+
+    @property
+    def needs_truth(self) -> bool:
+        return self.config.jacobians == "ideal"
+
+    @property
+    def labelled_map(self) -> bool:
+        return self.config.association is None
+
+    @property
+    def remat(self) -> bool:
+        return self.config.derivative == "any"
+
+    def check(self, params: EKFParams, prior: Gaussian, controls, observations: Observations) -> None:
+        motion = self.config.motion
+        check_filter_inputs(
+            state_dim=motion.dim,
+            control_dim=motion.control_dim,
+            covariances={"control_cov": (params.control_cov, motion.control_dim), "meas_cov": (params.meas_cov, 2)},
+            prior=prior,
+            controls=controls,
+            observations=observations,
+        )
+
+    def init(self, params: EKFParams, prior: Gaussian, key=None) -> EKFState:
+        return init(params, prior, self.config)
+
+    def step(self, params: EKFParams, state: EKFState, control, observations: Observations, key=None, truth: Truth | None = None):
+        truth_pose, landmarks = (None, None) if truth is None else truth
+        return step(params, state, control, observations, config=self.config, truth_pose=truth_pose, landmarks=landmarks)
+
+    def final_map(self, state: EKFState) -> MapEstimate:
+        return final_map(state, self.config)
+
+
+def build(config: EKFConfig, name: str = "ekf") -> EKF:
+    """The filter object of `config` (registry name `name`)."""
+    return EKF(config, name)
+
+
+ASSOCIATIONS = ("known", "nn", "jcbb")
+"""Values of the `association` option: the scans' labels, nearest neighbour, JCBB."""
+VARIANTS = {
+    "ekf": "EKF-SLAM, Jacobians at the current estimates",
+    "fej": "first-estimates Jacobians (Huang, Mourikis and Roumeliotis 2008)",
+    "ideal": "Jacobians at the true states (a reference; needs the truth)",
+    "iekf": "iterated EKF update (Gauss-Newton passes, Bell and Cathey 1993)",
+}
+_UNKNOWN_ASSOCIATION = ("ekf", "fej", "iekf")
+IEKF_ITERATIONS = 3
+"""Gauss-Newton passes of "iekf" unless `iterations` is given."""
+
+
+def association_config(association, gate_accept=None, gate_new=None, max_misses=0, confirm_after=0) -> AssociationConfig | None:
+    """None for "known" (or None); an AssociationConfig for "nn" / "jcbb" with the given gates
+    (None: AssociationConfig's defaults) and landmark management; an AssociationConfig as given."""
+    if association is None or association == "known":
+        return None
+    if isinstance(association, AssociationConfig):
+        return association
+    if association not in ASSOCIATIONS:
+        raise ValueError(f"EKF association must be one of {', '.join(ASSOCIATIONS)} or an AssociationConfig, got {association!r}")
+    gates = {k: v for k, v in (("gate_accept", gate_accept), ("gate_new", gate_new)) if v is not None}
+    return AssociationConfig(method=association, max_misses=max_misses, confirm_after=confirm_after, **gates)
+
+
+def make(
+    name: str,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+    control_cov,
+    meas_cov,
+    *,
+    slots: int | None = None,
+    joseph: bool = False,
+    iterations: int | None = None,
+    association="known",
+    gate_accept: float | None = None,
+    gate_new: float | None = None,
+    max_misses: int = 0,
+    confirm_after: int = 0,
+    innovation_gate: float | None = None,
+    derivative: str = "reverse",
+) -> Built:
+    """The EKF-family filter `name` (VARIANTS) and its params; the options are those of `OPTIONS`
+    (`association` may also be a full `AssociationConfig`); `slots` is not needed."""
+    del slots
+    if name not in VARIANTS:
+        raise ValueError(f"unknown EKF variant {name!r}; known: {', '.join(VARIANTS)}")
+    if iterations is not None and name != "iekf":
+        raise ValueError("iterations applies to iekf only")
+    config = EKFConfig(
+        motion,
+        sensor,
+        num_landmarks,
+        float(dt),
+        joseph=joseph,
+        landmark_outputs=False,
+        jacobians={"fej": "fej", "ideal": "ideal"}.get(name, "ekf"),
+        iterations=(IEKF_ITERATIONS if iterations is None else iterations) if name == "iekf" else 1,
+        association=association_config(association, gate_accept, gate_new, max_misses, confirm_after),
+        innovation_gate=innovation_gate,
+        derivative=derivative,
+    )
+    return Built(build(config, name), EKFParams(jnp.asarray(control_cov), jnp.asarray(meas_cov)))
+
+
+def _scenario_gates(index: int):
+    return lambda sensing: None if sensing.get("gates") is None else sensing["gates"][index]
+
+
+OPTIONS = (
+    Option("joseph", bool, False, "Joseph-form covariance update (default: the standard form)"),
+    Option("iterations", int, None, f"iekf: Gauss-Newton passes of the iterated update (default {IEKF_ITERATIONS})", variants=("iekf",), flag="iekf-iterations"),
+    Option("association", str, "known", "known (the labels; the default), nn (nearest neighbour) or jcbb (with landmark management)", choices=ASSOCIATIONS, variants=_UNKNOWN_ASSOCIATION),
+    Option("gate_accept", float, None, "nn/jcbb: pairing gate on the squared Mahalanobis distance [chi-square, 2 dof] (default: the scenario's, else 9.21)", variants=_UNKNOWN_ASSOCIATION, from_scenario=_scenario_gates(0)),
+    Option("gate_new", float, None, "nn/jcbb: an unpaired observation beyond this squared Mahalanobis distance creates a landmark (default: the scenario's, else 25)", variants=_UNKNOWN_ASSOCIATION, from_scenario=_scenario_gates(1)),
+    Option("max_misses", int, 0, "nn/jcbb: delete a landmark after this many in-view scans unmatched (default 0: never)", variants=_UNKNOWN_ASSOCIATION),
+    Option("confirm_after", int, 0, "nn/jcbb: a landmark is tentative until matched this many times (default 0: off)", variants=_UNKNOWN_ASSOCIATION),
+    Option("innovation_gate", float, None, "known association: leave out observations of mapped landmarks whose squared Mahalanobis innovation exceeds this (2 dof; e.g. 13.82, the 99.9 %% quantile; default: use every observation)"),
+    Option("derivative", str, "reverse", "how gradients are taken: reverse (reverse mode only, fastest) or any (forward mode too)", choices=DERIVATIVES),
+)
+
+
+def default_capacity(true_count: int, options: dict) -> int:
+    """The map capacity for `true_count` landmarks: twice it with unknown association (room for false ones)."""
+    return 2 * true_count if options.get("association", "known") != "known" else true_count
+
+
+def _numpy_reference(filt: EKF, params: EKFParams, data, initial_cov, runs: int, seed: int) -> None:
+    """`jaxslam.baselines.numpy_ekf` on the first `runs` runs of `data` (SimData), float64."""
+    del seed
+    c = filt.config
+    numpy_ekf.filter_runs(
+        data.controls[:runs], data.z[:runs], data.valid[:runs], data.label[:runs], data.initial_pose[:runs],
+        initial_cov, np.asarray(params.control_cov, np.float64), np.asarray(params.meas_cov, np.float64),
+        motion=c.motion, sensor=c.sensor, num_landmarks=c.num_landmarks, dt=c.dt,
+    )  # fmt: skip
+
+
+FAMILY = Family(
+    VARIANTS,
+    make,
+    OPTIONS,
+    default_capacity=default_capacity,
+    bench=BenchSetup(scenario=bench_scenario, options=lambda particles, landmarks: {}, reference=_numpy_reference, numpy_runs=10),
+)
+"""EKF-SLAM as the registry, the command line and `bench` see it."""

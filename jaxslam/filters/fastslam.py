@@ -74,21 +74,25 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from jaxslam.filters import particle_options
+from jaxslam.baselines import numpy_fastslam
+from jaxslam.filters.base import BenchSetup, Built, Family, Option
 from jaxslam.linalg import joseph_update, symmetrize
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
+from jaxslam.sim import bench_scenario
 from jaxslam.validation import check_int, check_noise_covariances, check_positive_number
 from jaxslam.particles.estimate import weighted_estimate
 from jaxslam.particles.gaussian import sample_motion, sample_normal, sampling_factor
 from jaxslam.particles.landmarks import Innovation, innovation, landmark_init, landmark_posterior, new_landmark_log_likelihood
 from jaxslam.particles.resampling import adaptive, effective_sample_size, get_resampler, resample, uniform_log_weights
-from jaxslam.particles.sequence import filter_sequence
-from jaxslam.types import Gaussian, Observations
+from jaxslam.types import Gaussian, Innovation, MapEstimate, Observations, ParticleDiagnostics, StepOutput
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,24 +178,20 @@ class FastSLAMState(NamedTuple):
 class FastSLAMOutput(NamedTuple):
     """Per-step summary.
 
-    pose_mean (D,), pose_cov (D, D): weighted particle estimate (heading
-    averaged on the circle, its deviations wrapped); map_index () int32: the
-    highest-weight particle (index into the state after resampling); ess ():
-    effective sample size of the updated weights, in [1, N]; resampled ()
-    bool; nis (), nis_dof (): the MAP particle's normalised innovation
-    squared over its updates of existing landmarks (with the innovation
-    covariances that weighted it) and 2 x their number; log_likelihood ():
-    log sum_i W_i w_i, the particle estimate of log p(z_t | z_1:t-1).
+    core: pose_mean (D,), pose_cov (D, D) the weighted particle estimate
+    (heading averaged on the circle, its deviations wrapped), log_likelihood
+    () = log sum_i W_i w_i, the particle estimate of log p(z_t | z_1:t-1),
+    overflow () the most observations a particle dropped for lack of map
+    capacity; innovation: the MAP particle's normalised innovation squared
+    over its updates of existing landmarks (with the innovation covariances
+    that weighted it) and 2 x their number; particles: the highest-weight
+    particle (index into the state after resampling), the effective sample
+    size of the updated weights and whether they were resampled.
     """
 
-    pose_mean: jax.Array
-    pose_cov: jax.Array
-    map_index: jax.Array
-    ess: jax.Array
-    resampled: jax.Array
-    nis: jax.Array
-    nis_dof: jax.Array
-    log_likelihood: jax.Array
+    core: StepOutput
+    innovation: Innovation
+    particles: ParticleDiagnostics
 
 
 class ParticleUpdate(NamedTuple):
@@ -388,12 +388,11 @@ def step(params: FastSLAMParams, state: FastSLAMState, control, obs: Observation
     resampler = adaptive(get_resampler(config.resampler), config.ess_threshold, config.stop_gradient)
     ancestors, new_log_w, resampled = resampler(k_resample, est.log_weights, n)
     map_index = jnp.argmax(est.log_weights[ancestors]).astype(jnp.int32)
-    overflow = state.overflow + jnp.max(update.dropped)
-    state = FastSLAMState(resample(particles, ancestors), new_log_w, map_index, overflow)
-    ess = effective_sample_size(est.log_weights)
-    nis, nis_dof = update.nis[est.best], update.nis_dof[est.best]
-    out = FastSLAMOutput(est.pose_mean, est.pose_cov, map_index, ess, resampled, nis, nis_dof, est.log_likelihood)
-    return state, out
+    state = FastSLAMState(resample(particles, ancestors), new_log_w, map_index, state.overflow + jnp.max(update.dropped))
+    step_overflow = jnp.max(update.dropped)
+    core = StepOutput(est.pose_mean, est.pose_cov, est.log_likelihood, step_overflow)
+    diagnostics = ParticleDiagnostics(map_index, effective_sample_size(est.log_weights), resampled)
+    return state, FastSLAMOutput(core, Innovation(update.nis[est.best], update.nis_dof[est.best]), diagnostics)
 
 
 def check_run_inputs(motion: MotionModel, controls, observations: Observations):
@@ -407,20 +406,10 @@ def check_run_inputs(motion: MotionModel, controls, observations: Observations):
     return controls
 
 
-def run(params: FastSLAMParams, prior: Gaussian, controls, observations: Observations, key, *, config: FastSLAMConfig):
-    """Filter a whole sequence: controls (T, m), observations with leading axis T.
-
-    Returns (final state, FastSLAMOutput stacked over T).
-    """
-    controls = check_run_inputs(config.motion, controls, observations)
-    start = functools.partial(init, params, prior, config)
-    return filter_sequence(start, functools.partial(step, params, config=config), controls, observations, key)
-
-
-def final_map(state: FastSLAMState):
-    """(means (L, 2), covs (L, 2, 2), active (L,), None): the MAP particle's map (no joint covariance)."""
+def final_map(state: FastSLAMState) -> MapEstimate:
+    """The MAP particle's map: means (L, 2), covs (L, 2, 2), active (L,) (no joint covariance)."""
     p, i = state.particles, state.map_index
-    return p.means[i], p.covs[i], p.active[i], None
+    return MapEstimate(p.means[i], p.covs[i], p.active[i])
 
 
 def particle_maps(state: FastSLAMState):
@@ -429,14 +418,86 @@ def particle_maps(state: FastSLAMState):
     return p.means, p.covs, p.active, jnp.exp(state.log_weights)
 
 
-def make_spec(name: str, motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float, control_cov, meas_cov, *, particles: int = 100, **options):
-    """The `FilterSpec` of "fastslam1" or "fastslam2" with N = `particles`; `options` are those of `FastSLAMConfig`
-    (association, resampler, ess_threshold, stop_gradient, new_landmark_gate, max_misses, min_seen)."""
-    from jaxslam.filters.registry import FilterSpec  # the registry imports this module
+@dataclasses.dataclass(frozen=True)
+class FastSLAM:
+    """FastSLAM with its config bound: the `jaxslam.filters.base.Filter` of this module.
 
-    versions = {"fastslam1": 1, "fastslam2": 2}
-    if name not in versions:
-        raise ValueError(f"unknown FastSLAM variant {name!r}; known: {', '.join(versions)}")
-    config = FastSLAMConfig(motion, sensor, num_landmarks, float(dt), num_particles=particles, version=versions[name], **options)
-    params = make_params(control_cov, meas_cov, config)
-    return FilterSpec(name, config, params, functools.partial(run, config=config), final_map)
+    `key` in init samples the version-1 poses; in step it is split into the
+    particles' keys and the resampling key.
+    """
+
+    config: FastSLAMConfig
+    name: str = "fastslam"
+    uses_key: ClassVar[bool] = True
+    needs_truth: ClassVar[bool] = False
+    remat: ClassVar[bool] = False
+
+    @property
+    def labelled_map(self) -> bool:
+        return self.config.association == "known"
+
+    def check(self, params: FastSLAMParams, prior: Gaussian, controls, observations: Observations) -> None:
+        check_run_inputs(self.config.motion, controls, observations)
+
+    def init(self, params: FastSLAMParams, prior: Gaussian, key) -> FastSLAMState:
+        return init(params, prior, self.config, key)
+
+    def step(self, params: FastSLAMParams, state: FastSLAMState, control, observations: Observations, key, truth=None):
+        return step(params, state, control, observations, key, config=self.config)
+
+    def final_map(self, state: FastSLAMState) -> MapEstimate:
+        return final_map(state)
+
+
+def build(config: FastSLAMConfig, name: str | None = None) -> FastSLAM:
+    """The filter object of `config` (registry name `name`, default "fastslam1" or "fastslam2" by version)."""
+    return FastSLAM(config, name or f"fastslam{config.version}")
+
+
+VERSIONS = {"fastslam1": 1, "fastslam2": 2}
+VARIANTS = {
+    "fastslam1": "FastSLAM 1.0, motion-model proposal (Montemerlo et al. 2002)",
+    "fastslam2": "FastSLAM 2.0, proposal from the current observations (Montemerlo et al. 2003)",
+}
+DEFAULT_PARTICLES = 100
+
+
+def make(name: str, motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float, control_cov, meas_cov, *, slots: int | None = None, particles: int = DEFAULT_PARTICLES, **options) -> Built:
+    """The filter "fastslam1" or "fastslam2" with N = `particles` and its params; `options` are
+    the other `OPTIONS` (fields of `FastSLAMConfig`); `slots` is not needed."""
+    del slots
+    if name not in VERSIONS:
+        raise ValueError(f"unknown FastSLAM variant {name!r}; known: {', '.join(VERSIONS)}")
+    config = FastSLAMConfig(motion, sensor, num_landmarks, float(dt), num_particles=particles, version=VERSIONS[name], **options)
+    return Built(build(config, name), make_params(control_cov, meas_cov, config))
+
+
+OPTIONS = (
+    particle_options.PARTICLES,
+    Option("association", str, "known", "fastslam1/2: known (the labels) or ml (per-particle maximum likelihood)", choices=("known", "ml")),
+    particle_options.RESAMPLER,
+    particle_options.ESS_THRESHOLD,
+    particle_options.STOP_GRADIENT,
+    Option("new_landmark_gate", float, 25.0, "fastslam1/2 with ml: squared Mahalanobis distance that sets the new-landmark likelihood p0 (default 25)"),
+    particle_options.MAX_MISSES,
+    particle_options.MIN_SEEN,
+)
+
+
+def _numpy_reference(filt: FastSLAM, params: FastSLAMParams, data, initial_cov, runs: int, seed: int) -> None:
+    """`jaxslam.baselines.numpy_fastslam` (known association) on the first `runs` runs of `data`, noise from NumPy with `seed`."""
+    c = filt.config
+    numpy_fastslam.filter_runs(
+        data.controls[:runs], data.z[:runs], data.valid[:runs], data.label[:runs], data.initial_pose[:runs],
+        initial_cov, np.asarray(params.control_cov, np.float64), np.asarray(params.meas_cov, np.float64), version=c.version,
+        num_particles=c.num_particles, motion=c.motion, sensor=c.sensor, num_landmarks=c.num_landmarks, dt=c.dt, seed=seed,
+    )  # fmt: skip
+
+
+FAMILY = Family(
+    VARIANTS,
+    make,
+    OPTIONS,
+    bench=BenchSetup(scenario=bench_scenario, options=lambda particles, landmarks: {"particles": particles}, reference=_numpy_reference, numpy_runs=2),
+)
+"""FastSLAM 1.0 and 2.0 as the registry, the command line and `bench` see them (bench: known association)."""

@@ -60,23 +60,27 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxslam.association.gating import BAILEY_GATE_AUGMENT, NEW, chi2_gate
 from jaxslam.filters import fastslam
+from jaxslam.filters import particle_options
+from jaxslam.baselines import numpy_mhfastslam
+from jaxslam.filters.base import BenchSetup, Built, Family, Option
 from jaxslam.filters.fastslam import FastSLAMOutput, FastSLAMParams, FastSLAMState, Particles, final_map, particle_maps
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel, clutter_intensity
+from jaxslam.sim import cluttered_bench
 from jaxslam.validation import check_int, is_number
 from jaxslam.particles.estimate import weighted_estimate
 from jaxslam.particles.gaussian import sample_motions
 from jaxslam.particles.landmarks import innovation, new_landmark_log_likelihood
 from jaxslam.particles.resampling import effective_sample_size, get_resampler, resample, uniform_log_weights
-from jaxslam.particles.sequence import filter_sequence
-from jaxslam.types import Gaussian, Observations
+from jaxslam.types import Gaussian, Innovation, MapEstimate, Observations, ParticleDiagnostics, StepOutput
 
 __all__ = [
     "CLUTTER",
@@ -88,9 +92,9 @@ __all__ = [
     "hypotheses",
     "init",
     "make_params",
-    "make_spec",
+    "build",
+    "make",
     "particle_maps",
-    "run",
     "step",
 ]
 
@@ -308,38 +312,102 @@ def step(params: FastSLAMParams, state: FastSLAMState, control, obs: Observation
         map_index = jnp.argmax(log_w[ancestors]).astype(jnp.int32)
         new_state = FastSLAMState(drawn, uniform_log_weights(n, log_w.dtype), map_index, state.overflow + jnp.max(dropped))
         nis_dof = 2.0 * jnp.sum(hyp.assignment[best] >= 0).astype(log_w.dtype)
-        out = FastSLAMOutput(
-            est.pose_mean, est.pose_cov, map_index, effective_sample_size(log_w), jnp.ones((), bool), hyp.nis[best], nis_dof, est.log_likelihood
-        )
-        return new_state, out
+        core = StepOutput(est.pose_mean, est.pose_cov, est.log_likelihood, jnp.max(dropped))
+        diagnostics = ParticleDiagnostics(map_index, effective_sample_size(log_w), jnp.ones((), bool))
+        return new_state, FastSLAMOutput(core, Innovation(hyp.nis[best], nis_dof), diagnostics)
 
     def skip(_):
         est = weighted_estimate(state.log_weights, poses, particles.pose_cov)
         map_index = jnp.argmax(est.log_weights).astype(jnp.int32)
-        out = FastSLAMOutput(est.pose_mean, est.pose_cov, map_index, effective_sample_size(est.log_weights), jnp.zeros((), bool), zero, zero, est.log_likelihood)
-        return FastSLAMState(particles, est.log_weights, map_index, state.overflow), out
+        core = StepOutput(est.pose_mean, est.pose_cov, est.log_likelihood, jnp.zeros((), jnp.int32))
+        diagnostics = ParticleDiagnostics(map_index, effective_sample_size(est.log_weights), jnp.zeros((), bool))
+        return FastSLAMState(particles, est.log_weights, map_index, state.overflow), FastSLAMOutput(core, Innovation(zero, zero), diagnostics)
 
     # a step without a scan only moves the particles (a real branch unless the filter is vmapped)
     return jax.lax.cond(jnp.any(obs.valid), observe, skip, None)
 
 
-def run(params: FastSLAMParams, prior: Gaussian, controls, observations: Observations, key, *, config: MHFastSLAMConfig):
-    """Filter a whole sequence: controls (T, m), observations with leading axis T.
+@dataclasses.dataclass(frozen=True)
+class MHFastSLAM:
+    """MH-FastSLAM with its config bound: the `jaxslam.filters.base.Filter` of this module."""
 
-    Returns (final state, FastSLAMOutput stacked over T).
-    """
-    controls = fastslam.check_run_inputs(config.motion, controls, observations)
-    start = functools.partial(init, params, prior, config)
-    return filter_sequence(start, functools.partial(step, params, config=config), controls, observations, key)
+    config: MHFastSLAMConfig
+    name: str = "mhfastslam"
+    uses_key: ClassVar[bool] = True
+    needs_truth: ClassVar[bool] = False
+    labelled_map: ClassVar[bool] = False
+    remat: ClassVar[bool] = False
+
+    def check(self, params: FastSLAMParams, prior: Gaussian, controls, observations: Observations) -> None:
+        fastslam.check_run_inputs(self.config.motion, controls, observations)
+
+    def init(self, params: FastSLAMParams, prior: Gaussian, key) -> FastSLAMState:
+        return init(params, prior, self.config, key)
+
+    def step(self, params: FastSLAMParams, state: FastSLAMState, control, observations: Observations, key, truth=None):
+        return step(params, state, control, observations, key, config=self.config)
+
+    def final_map(self, state: FastSLAMState) -> MapEstimate:
+        return final_map(state)
 
 
-def make_spec(name: str, motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float, control_cov, meas_cov, *, particles: int = 100, **options):
-    """The `FilterSpec` of "mhfastslam" with N = `particles`; `options` are those of `MHFastSLAMConfig` (max_hypotheses,
-    gate_confidence, detection_prob, clutter_rate, new_landmark_weight, resampler, max_misses, min_seen)."""
-    from jaxslam.filters.registry import FilterSpec  # the registry imports this module
+def build(config: MHFastSLAMConfig, name: str = "mhfastslam") -> MHFastSLAM:
+    """The filter object of `config`."""
+    return MHFastSLAM(config, name)
 
-    if name != "mhfastslam":
-        raise ValueError(f"unknown MH-FastSLAM variant {name!r}; known: mhfastslam")
+
+VARIANTS = {"mhfastslam": "multiple-hypothesis FastSLAM, branching over the associations of every observation (Adams et al. 2014)"}
+
+
+def make(name: str, motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float, control_cov, meas_cov, *, slots: int | None = None, particles: int = fastslam.DEFAULT_PARTICLES, **options) -> Built:
+    """The filter "mhfastslam" with N = `particles` and its params; `options` are the other
+    `OPTIONS` (fields of `MHFastSLAMConfig`); `slots` is not needed."""
+    del slots
+    if name not in VARIANTS:
+        raise ValueError(f"unknown MH-FastSLAM variant {name!r}; known: {', '.join(VARIANTS)}")
     config = MHFastSLAMConfig(motion, sensor, num_landmarks, float(dt), num_particles=particles, **options)
-    params = make_params(control_cov, meas_cov, config)
-    return FilterSpec(name, config, params, functools.partial(run, config=config), final_map)
+    return Built(build(config, name), make_params(control_cov, meas_cov, config))
+
+
+OPTIONS = (
+    particle_options.PARTICLES,
+    Option("max_hypotheses", int, None, "mhfastslam: hypotheses M >= N kept per scan before resampling (default 2000)"),
+    Option("gate_confidence", float, 0.99, "mhfastslam: chi-square confidence of the pairing gate (2 dof; default 0.99)"),
+    particle_options.DETECTION_PROB,
+    Option("clutter_rate", float, None, "mhfastslam: the filter's clutter rate [points per scan] (default: the scenario's, else 0)", from_scenario=lambda sensing: sensing.get("clutter_rate")),
+    Option("new_landmark_weight", float, None, "mhfastslam: factor of a new-landmark hypothesis [1 / measurement units] (default: p0 at squared Mahalanobis distance 25)"),
+    particle_options.RESAMPLER,
+    particle_options.MAX_MISSES,
+    particle_options.MIN_SEEN,
+)
+
+
+HYPOTHESES_PER_PARTICLE = 10
+"""`bench` keeps M = 10 N hypotheses per scan."""
+
+
+def _numpy_reference(filt: MHFastSLAM, params: FastSLAMParams, data, initial_cov, runs: int, seed: int) -> None:
+    """`jaxslam.baselines.numpy_mhfastslam` on the first `runs` runs of `data`, noise from NumPy with `seed`."""
+    c = filt.config
+    numpy_mhfastslam.filter_runs(
+        data.controls[:runs], data.z[:runs], data.valid[:runs], data.initial_pose[:runs],
+        initial_cov, np.asarray(params.control_cov, np.float64), np.asarray(params.meas_cov, np.float64), num_particles=c.num_particles, seed=seed,
+        motion=c.motion, sensor=c.sensor, num_landmarks=c.num_landmarks, dt=c.dt, max_hypotheses=c.max_hypotheses,
+        gate_confidence=c.gate_confidence, detection_prob=c.detection_prob, clutter_rate=c.clutter_rate,
+        max_misses=c.max_misses, min_seen=c.min_seen,
+    )  # fmt: skip
+
+
+FAMILY = Family(
+    VARIANTS,
+    make,
+    OPTIONS,
+    bench=BenchSetup(
+        scenario=cluttered_bench,
+        options=lambda particles, landmarks: {"particles": particles, "max_hypotheses": HYPOTHESES_PER_PARTICLE * particles},
+        reference=_numpy_reference,
+        numpy_runs=2,
+        capacity=lambda landmarks: 2 * landmarks,
+    ),
+)
+"""MH-FastSLAM as the registry, the command line and `bench` see it (bench: the cluttered `bench`, map capacity 2 L)."""

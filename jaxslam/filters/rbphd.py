@@ -57,7 +57,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -66,14 +66,17 @@ from jax import lax
 from jax.scipy.special import logsumexp
 
 from jaxslam.filters import gmphd
+from jaxslam.baselines import numpy_rbphd
+from jaxslam.filters.base import BenchSetup, Built, Family, Option
+from jaxslam.filters import particle_options
 from jaxslam.filters.gmphd import GaussianMixture
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel, clutter_intensity, detection_probability
+from jaxslam.sim import cluttered_bench
 from jaxslam.particles.estimate import weighted_estimate
 from jaxslam.particles.gaussian import sample_motions, sample_normal
 from jaxslam.particles.resampling import adaptive, effective_sample_size, get_resampler, resample, uniform_log_weights
-from jaxslam.particles.sequence import filter_sequence
-from jaxslam.types import Gaussian, Observations
+from jaxslam.types import Gaussian, LandmarkCount, MapEstimate, Observations, ParticleDiagnostics, StepOutput
 from jaxslam.validation import check_filter_inputs, check_int, check_noise_covariances, check_positive_number, is_concrete
 
 WEIGHTINGS = ("empty_map", "single_feature", "cluster")
@@ -95,7 +98,9 @@ class RBPHDConfig:
     dropped; merge_threshold: squared Mahalanobis distance of the greedy
     merge; resampler: scheme name (`jaxslam.particles.RESAMPLERS`);
     ess_threshold: resample when ESS < ess_threshold N; stop_gradient:
-    stop-gradient resampling (Scibior and Wood 2021).
+    stop-gradient resampling (Scibior and Wood 2021); slots: K, the
+    observation slots of the scans to come (the state keeps the last scan
+    for the next birth; required).
     """
 
     motion: MotionModel
@@ -109,9 +114,12 @@ class RBPHDConfig:
     resampler: str = "systematic"
     ess_threshold: float = 0.75
     stop_gradient: bool = False
+    slots: int | None = None
 
     def __post_init__(self):
-        for name in ("num_particles", "capacity"):
+        if self.slots is None:
+            raise ValueError("RB-PHD-SLAM keeps the last scan for the next birth: give slots, the observation slots K of the scans")
+        for name in ("num_particles", "capacity", "slots"):
             check_int(name, getattr(self, name))
         if self.weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
@@ -171,25 +179,20 @@ class RBPHDState(NamedTuple):
 class RBPHDOutput(NamedTuple):
     """Per-step summary.
 
-    pose_mean (D,), pose_cov (D, D): weighted particle estimate (heading
-    averaged on the circle); map_index () int32: highest-weight particle
-    (index into the state after resampling); ess (): effective sample size
-    of the updated weights; resampled () bool; nis (), nis_dof (): always 0
-    (the PHD update associates no measurement with a landmark, so there is
-    no innovation to normalise); log_likelihood (): log sum_i W_i g_i, the
-    particle estimate of log p(Z_k | Z_1:k-1) (0 without a scan);
-    landmark_count () int32: round(PHD mass) of the MAP particle's map.
+    core: pose_mean (D,), pose_cov (D, D) the weighted particle estimate
+    (heading averaged on the circle), log_likelihood () = log sum_i W_i g_i,
+    the particle estimate of log p(Z_k | Z_1:k-1) (0 without a scan),
+    overflow () the most landmark-weight components a particle's cap
+    dropped; particles: the highest-weight particle (index into the state
+    after resampling), the effective sample size of the updated weights and
+    whether they were resampled; cardinality: round(PHD mass) of the MAP
+    particle's map. There is no NIS: the PHD update associates no
+    measurement with a landmark, so there is no innovation to normalise.
     """
 
-    pose_mean: jax.Array
-    pose_cov: jax.Array
-    map_index: jax.Array
-    ess: jax.Array
-    resampled: jax.Array
-    nis: jax.Array
-    nis_dof: jax.Array
-    log_likelihood: jax.Array
-    landmark_count: jax.Array
+    core: StepOutput
+    particles: ParticleDiagnostics
+    cardinality: LandmarkCount
 
 
 class Correction(NamedTuple):
@@ -287,10 +290,11 @@ def correct(params: RBPHDParams, pose, scan_pose, phd: GaussianMixture, last_z, 
     return reduced.mixture, Correction(log_w, updated.predicted_mass, updated.updated_mass, reduced.capped_landmarks)
 
 
-def init(params: RBPHDParams, prior: Gaussian, config: RBPHDConfig, key, slots: int) -> RBPHDState:
+def init(params: RBPHDParams, prior: Gaussian, config: RBPHDConfig, key) -> RBPHDState:
     """N poses sampled from the prior (mean (D,), cov (D, D)) with `key`, empty
-    maps, equal weights, no previous scan; `slots` K of the scans to come."""
+    maps, equal weights, no previous scan."""
     del params
+    slots = config.slots
     n = config.num_particles
     dtype = jnp.result_type(prior.mean, prior.cov, float)
     mean, cov = jnp.asarray(prior.mean, dtype), jnp.asarray(prior.cov, dtype)
@@ -339,56 +343,84 @@ def step(params: RBPHDParams, state: RBPHDState, control, obs: Observations, key
         jnp.where(scan, obs.valid, state.last_valid),
         state.overflow + jnp.max(correction.capped_landmarks),
     )
-    zero = jnp.zeros((), dtype)
-    out = RBPHDOutput(est.pose_mean, est.pose_cov, map_index, effective_sample_size(log_w), resampled, zero, zero, est.log_likelihood, landmark_count)
-    return state, out
+    core = StepOutput(est.pose_mean, est.pose_cov, est.log_likelihood, jnp.max(correction.capped_landmarks))
+    diagnostics = ParticleDiagnostics(map_index, effective_sample_size(log_w), resampled)
+    return state, RBPHDOutput(core, diagnostics, LandmarkCount(landmark_count))
 
 
-def run(params: RBPHDParams, prior: Gaussian, controls, observations: Observations, key, *, config: RBPHDConfig):
-    """Filter a whole sequence: controls (T, m), observations with leading axis T.
-
-    Returns (final state, RBPHDOutput stacked over T).
-    """
-    check_filter_inputs(
-        state_dim=config.motion.dim,
-        control_dim=config.motion.control_dim,
-        covariances={"control_cov": (params.control_cov, config.motion.control_dim), "meas_cov": (params.meas_cov, 2)},
-        prior=prior,
-        controls=controls,
-        observations=observations,
-    )
-    rates = (params.detection_prob, params.clutter_rate, params.birth_weight)
-    if all(is_concrete(v) for v in rates):
-        _check_rates(*rates)
-    start = functools.partial(init, params, prior, config, slots=observations.z.shape[1])
-    return filter_sequence(start, functools.partial(step, params, config=config), jnp.asarray(controls), observations, key)
+def _mixture_map(phd: GaussianMixture) -> MapEstimate:
+    """The map of a PHD: its components, active for the round(mass) heaviest, with their weights."""
+    return MapEstimate(phd.means, phd.covs, gmphd.extract(phd), weights=phd.weights)
 
 
-def map_estimate(state: RBPHDState):
-    """The MAP map: (means (C, 2), covs (C, 2, 2), weights (C,), active (C,)) of
-    the highest-weight particle's PHD; active marks its round(mass) heaviest components."""
-    phd = jax.tree.map(lambda leaf: leaf[state.map_index], state.particles.phd)
-    return phd.means, phd.covs, phd.weights, gmphd.extract(phd)
+def map_estimate(state: RBPHDState) -> MapEstimate:
+    """The MAP map: the highest-weight particle's PHD, means (C, 2), covs (C, 2, 2),
+    active (C,) marking its round(mass) heaviest components, weights (C,)."""
+    return _mixture_map(jax.tree.map(lambda leaf: leaf[state.map_index], state.particles.phd))
 
 
 def eap_estimate(state: RBPHDState, config: RBPHDConfig):
     """The EAP map: the average PHD sum_i W_i v_i over the particles, reduced
     (prune, merge, cap at C) with the config's thresholds: (means (C, 2),
-    covs (C, 2, 2), weights (C,), active (C,)) as in `map_estimate`."""
+    covs (C, 2, 2), active (C,), weights (C,)) as in `map_estimate`."""
     phd = state.particles.phd
     n, c = phd.weights.shape
     pooled = GaussianMixture((jnp.exp(state.log_weights)[:, None] * phd.weights).reshape(n * c), phd.means.reshape(n * c, 2), phd.covs.reshape(n * c, 2, 2))
-    reduced = gmphd.reduce(pooled, config.capacity, config.prune_threshold, config.merge_threshold).mixture
-    return reduced.means, reduced.covs, reduced.weights, gmphd.extract(reduced)
+    return _mixture_map(gmphd.reduce(pooled, config.capacity, config.prune_threshold, config.merge_threshold).mixture)
 
 
-def final_map(state: RBPHDState):
-    """(means (C, 2), covs (C, 2, 2), active (C,), None): the MAP map (no joint covariance)."""
-    means, covs, _, active = map_estimate(state)
-    return means, covs, active, None
+@dataclasses.dataclass(frozen=True)
+class RBPHD:
+    """RB-PHD-SLAM with its config bound: the `jaxslam.filters.base.Filter` of this module.
+
+    `final_map` is the MAP map (`map_estimate`); `key` in init samples the
+    poses, in step it is split into the motion-noise and resampling keys.
+    """
+
+    config: RBPHDConfig
+    name: str = "rbphd"
+    uses_key: ClassVar[bool] = True
+    needs_truth: ClassVar[bool] = False
+    labelled_map: ClassVar[bool] = False
+    remat: ClassVar[bool] = False
+
+    def check(self, params: RBPHDParams, prior: Gaussian, controls, observations: Observations) -> None:
+        check_filter_inputs(
+            state_dim=self.config.motion.dim,
+            control_dim=self.config.motion.control_dim,
+            covariances={"control_cov": (params.control_cov, self.config.motion.control_dim), "meas_cov": (params.meas_cov, 2)},
+            prior=prior,
+            controls=controls,
+            observations=observations,
+        )
+        if observations.z.shape[-2] != self.config.slots:
+            raise ValueError(f"rbphd was built for scans of {self.config.slots} observation slots, got {observations.z.shape[-2]}: build it with slots={observations.z.shape[-2]}")
+        rates = (params.detection_prob, params.clutter_rate, params.birth_weight)
+        if all(is_concrete(v) for v in rates):
+            _check_rates(*rates)
+
+    def init(self, params: RBPHDParams, prior: Gaussian, key) -> RBPHDState:
+        return init(params, prior, self.config, key)
+
+    def step(self, params: RBPHDParams, state: RBPHDState, control, observations: Observations, key, truth=None):
+        return step(params, state, control, observations, key, config=self.config)
+
+    def final_map(self, state: RBPHDState) -> MapEstimate:
+        return map_estimate(state)
 
 
-def make_spec(
+def build(config: RBPHDConfig, name: str = "rbphd") -> RBPHD:
+    """The filter object of `config`."""
+    return RBPHD(config, name)
+
+
+VARIANTS = {"rbphd": "RB-PHD-SLAM, a GM-PHD map per trajectory particle, no association (Mullane et al. 2011)"}
+DEFAULT_PARTICLES = 50
+MIN_CLUTTER_RATE = 0.1
+"""Clutter rate [per scan] assumed for a clutter-free scenario (the weights need a positive clutter intensity)."""
+
+
+def make(
     name: str,
     motion: MotionModel,
     sensor: SensorModel,
@@ -397,22 +429,61 @@ def make_spec(
     control_cov,
     meas_cov,
     *,
-    particles: int = 50,
-    capacity: int | None = None,
+    slots: int | None = None,
+    particles: int = DEFAULT_PARTICLES,
+    mixture_capacity: int | None = None,
     detection_prob: float = 0.95,
     clutter_rate: float = 1.0,
     birth_weight: float = 0.01,
     **options,
-):
-    """The `FilterSpec` of "rbphd": N = `particles`, mixture capacity C =
-    `capacity` (default 2 num_landmarks), the `RBPHDParams` rates; `options`
-    are those of `RBPHDConfig` (weighting, prune_threshold, merge_threshold,
-    resampler, ess_threshold, stop_gradient)."""
-    from jaxslam.filters.registry import FilterSpec  # the registry imports this module
-
-    if name != "rbphd":
-        raise ValueError(f"unknown RB-PHD variant {name!r}; known: rbphd")
+) -> Built:
+    """The filter "rbphd" and its params: N = `particles`, mixture capacity C =
+    `mixture_capacity` (default 2 num_landmarks), K = `slots`, the `RBPHDParams`
+    rates; `options` are the other `OPTIONS` (fields of `RBPHDConfig`)."""
+    if name not in VARIANTS:
+        raise ValueError(f"unknown RB-PHD variant {name!r}; known: {', '.join(VARIANTS)}")
     check_int("num_landmarks", num_landmarks)
-    config = RBPHDConfig(motion, sensor, float(dt), num_particles=particles, capacity=2 * num_landmarks if capacity is None else capacity, **options)
-    params = make_params(control_cov, meas_cov, detection_prob, clutter_rate, birth_weight, config)
-    return FilterSpec(name, config, params, functools.partial(run, config=config), final_map)
+    config = RBPHDConfig(motion, sensor, float(dt), num_particles=particles, capacity=2 * num_landmarks if mixture_capacity is None else mixture_capacity, slots=slots, **options)
+    return Built(build(config, name), make_params(control_cov, meas_cov, detection_prob, clutter_rate, birth_weight, config))
+
+
+def _scenario_clutter(sensing: dict):
+    rate = sensing.get("clutter_rate")
+    return None if rate is None else max(float(rate), MIN_CLUTTER_RATE)
+
+
+OPTIONS = (
+    particle_options.PARTICLES,
+    Option("mixture_capacity", int, None, "rbphd: mixture components C per particle (default: twice the map capacity)"),
+    particle_options.DETECTION_PROB,
+    Option("clutter_rate", float, None, f"rbphd: the filter's clutter rate [points per scan], > 0 (default: the scenario's, at least {MIN_CLUTTER_RATE}, else 1)", from_scenario=_scenario_clutter),
+    Option("birth_weight", float, 0.01, "rbphd: PHD weight of each birth component (default 0.01)"),
+    Option("weighting", str, "cluster", "rbphd: the particle weight (default cluster; see jaxslam.filters.rbphd)", choices=WEIGHTINGS),
+    Option("prune_threshold", float, 1e-5, "rbphd: mixture components of weight <= this are dropped (default 1e-5)"),
+    Option("merge_threshold", float, 4.0, "rbphd: squared Mahalanobis distance of the greedy merge (default 4)"),
+    particle_options.RESAMPLER,
+    particle_options.ESS_THRESHOLD,
+    particle_options.STOP_GRADIENT,
+)
+
+
+def _numpy_reference(filt: RBPHD, params: RBPHDParams, data, initial_cov, runs: int, seed: int) -> None:
+    """`jaxslam.baselines.numpy_rbphd` on the first `runs` runs of `data`, noise from NumPy with `seed`."""
+    c = filt.config
+    f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
+    numpy_rbphd.filter_runs(
+        data.controls[:runs], data.z[:runs], data.valid[:runs], data.initial_pose[:runs],
+        initial_cov, f64(params.control_cov), f64(params.meas_cov),
+        detection_prob=float(params.detection_prob), clutter_rate=float(params.clutter_rate), birth_weight=float(params.birth_weight),
+        num_particles=c.num_particles, motion=c.motion, sensor=c.sensor, dt=c.dt, capacity=c.capacity, prune_threshold=c.prune_threshold,
+        merge_threshold=c.merge_threshold, ess_threshold=c.ess_threshold, weighting=c.weighting, seed=seed,
+    )  # fmt: skip
+
+
+FAMILY = Family(
+    VARIANTS,
+    make,
+    OPTIONS,
+    bench=BenchSetup(scenario=cluttered_bench, options=lambda particles, landmarks: {"particles": particles}, reference=_numpy_reference, numpy_runs=2),
+)
+"""RB-PHD-SLAM as the registry, the command line and `bench` see it (bench: the cluttered `bench`, C = 2 L, birth weight 0.01)."""

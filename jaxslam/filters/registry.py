@@ -1,105 +1,89 @@
-"""Filters by name: what the Monte-Carlo runner and the command line build.
+"""Filters by name: the families the filter modules declare, read by the command line, `bench`,
+the Monte-Carlo runner and the experiments.
 
-A `FilterSpec` bundles a filter's static config, its differentiable params,
-`run(params, prior, controls, observations, key) -> (final_state, outputs)`
-(outputs carry at least pose_mean, pose_cov, nis, nis_dof, log_likelihood
-per step) and `final_map(final_state) -> (means (L, 2), covs (L, 2, 2),
-active (L,), joint map cov (2L, 2L) or None)`. A spec with `needs_truth`
-(the EKF linearised at the true states) takes the keywords `truth_pose`
-(T, 3) and `landmarks` (L, 2) in `run` as well.
-
-The EKF family: "ekf" (Jacobians at the current estimates), "fej" (first-
-estimates Jacobians, Huang et al.), "ideal" (Jacobians at the true states),
-"iekf" (iterated update, `iterations` Gauss-Newton passes, default 3).
-"ekf", "fej" and "iekf" take `association` = "known" (the scans' labels,
-default) | "nn" | "jcbb" or a full `AssociationConfig` (unknown association
-with landmark management, `jaxslam.filters.ekf_association`), and with known
-association `innovation_gate` (outlier rejection), and `derivative`
-("reverse" or "any", see `jaxslam.filters.ekf.EKFConfig`).
-Particle filters: "fastslam1", "fastslam2" (options `particles`,
-`association` = "known" | "ml", see `jaxslam.filters.fastslam.make_spec`).
-"mhfastslam": multiple-hypothesis FastSLAM, branching each particle over the
-associations of every observation (`jaxslam.filters.mh_fastslam.make_spec`).
-"rbphd": RB-PHD-SLAM, a GM-PHD map per trajectory particle, no association
-(`jaxslam.filters.rbphd.make_spec`).
+Every filter module declares a `jaxslam.filters.base.Family` (its filter
+names, how to make one, its options); this module only collects them, so a
+new family is one module and one line here. `make_filter` builds a filter by
+name; `FILTERS` maps every name to its family; `OPTIONS` holds every
+declared option by name (an option shared by several families, such as
+`particles`, is one entry).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import functools
-from typing import Any, Callable
-
-import jax.numpy as jnp
-
 from jaxslam.filters import ekf, fastslam, mh_fastslam, rbphd
-from jaxslam.filters.ekf_association import AssociationConfig
+from jaxslam.filters.base import Built, Family, Option
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 
-
-@dataclasses.dataclass(frozen=True)
-class FilterSpec:
-    name: str
-    config: Any
-    params: Any
-    run: Callable
-    final_map: Callable
-    needs_truth: bool = False
+FAMILIES: tuple[Family, ...] = (ekf.FAMILY, fastslam.FAMILY, mh_fastslam.FAMILY, rbphd.FAMILY)
+FILTERS: dict[str, Family] = {name: family for family in FAMILIES for name in family.names}
+"""Every filter name, with the family that builds it."""
 
 
-EKF_ASSOCIATIONS = ("known", "nn", "jcbb")
+def _collect_options() -> dict[str, tuple[Option, ...]]:
+    """Every option name with its declarations (one per family that has it); they must agree on the type."""
+    options: dict[str, tuple[Option, ...]] = {}
+    for family in FAMILIES:
+        for option in family.options:
+            same = options.get(option.name, ())
+            if same and same[0].type is not option.type:
+                raise TypeError(f"option {option.name!r} is declared as {same[0].type.__name__} and {option.type.__name__}")
+            if option not in same:
+                options[option.name] = same + (option,)
+    return options
 
 
-def ekf_association(association) -> AssociationConfig | None:
-    """None for "known" (or None), an AssociationConfig for "nn" / "jcbb" (default gates) or as given."""
-    if association is None or association == "known":
-        return None
-    if isinstance(association, AssociationConfig):
-        return association
-    if association in EKF_ASSOCIATIONS:
-        return AssociationConfig(method=association)
-    raise ValueError(f"EKF association must be one of {', '.join(EKF_ASSOCIATIONS)} or an AssociationConfig, got {association!r}")
+OPTIONS: dict[str, tuple[Option, ...]] = _collect_options()
 
 
-def _ekf_spec(name, motion, sensor, num_landmarks, dt, control_cov, meas_cov, *, joseph=False, jacobians="ekf", iterations=1, association=None, innovation_gate=None, derivative="reverse"):
-    config = ekf.EKFConfig(
-        motion,
-        sensor,
-        num_landmarks,
-        float(dt),
-        joseph=joseph,
-        landmark_outputs=False,
-        jacobians=jacobians,
-        iterations=iterations,
-        association=ekf_association(association),
-        innovation_gate=innovation_gate,
-        derivative=derivative,
-    )
-    params = ekf.EKFParams(jnp.asarray(control_cov), jnp.asarray(meas_cov))
-    run, final_map = functools.partial(ekf.run, config=config), functools.partial(ekf.final_map, config=config)
-    return FilterSpec(name, config, params, run, final_map, needs_truth=jacobians == "ideal")
+def family(name: str) -> Family:
+    """The family of filter `name`; a ValueError naming the known filters otherwise."""
+    if name not in FILTERS:
+        raise ValueError(f"unknown filter {name!r}; known filters: {', '.join(sorted(FILTERS))}")
+    return FILTERS[name]
 
 
-FILTERS: dict[str, Callable[..., FilterSpec]] = {
-    "ekf": functools.partial(_ekf_spec, "ekf"),
-    "fej": functools.partial(_ekf_spec, "fej", jacobians="fej"),
-    "ideal": functools.partial(_ekf_spec, "ideal", jacobians="ideal"),
-    "iekf": functools.partial(_ekf_spec, "iekf", iterations=3),
-    "fastslam1": functools.partial(fastslam.make_spec, "fastslam1"),
-    "fastslam2": functools.partial(fastslam.make_spec, "fastslam2"),
-    "mhfastslam": functools.partial(mh_fastslam.make_spec, "mhfastslam"),
-    "rbphd": functools.partial(rbphd.make_spec, "rbphd"),
-}
-PARTICLE_FILTERS = ("fastslam1", "fastslam2", "mhfastslam", "rbphd")
+def option_for(name: str, option: str) -> Option:
+    """The declaration of `option` for filter `name`; a ValueError when it does not apply."""
+    declared = family(name).option(option)
+    if declared is None or not declared.applies_to(name):
+        users = sorted(n for n, f in FILTERS.items() if (o := f.option(option)) is not None and o.applies_to(n))
+        raise ValueError(f"option {option!r} does not apply to {name}" + (f" (it applies to {', '.join(users)})" if users else ""))
+    return declared
 
 
 def make_filter(
-    name: str, motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float, control_cov, meas_cov, **options
-) -> FilterSpec:
-    """Build the named filter for the given models, map capacity and noise covariances."""
-    if name not in FILTERS:
-        raise ValueError(f"unknown filter {name!r}; known filters: {', '.join(sorted(FILTERS))}")
+    name: str, motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float, control_cov, meas_cov, *, slots: int | None = None, **options
+) -> Built:
+    """The named filter and its params for the given models, map capacity L, step dt [s],
+    noise covariances and K = `slots` observation slots per scan.
+
+    options: the family's declared options (`FILTERS[name].options`); None
+    means the option's default. An option the filter does not declare, or
+    a value outside its choices, is a ValueError.
+    """
+    chosen = family(name)
     if num_landmarks < 1:
         raise ValueError(f"the map capacity must be positive, got {num_landmarks}")
-    return FILTERS[name](motion, sensor, num_landmarks, dt, control_cov, meas_cov, **options)
+    given = {}
+    for key, value in options.items():
+        declared = option_for(name, key)
+        if value is None:
+            continue
+        if declared.choices is not None and isinstance(value, str) and value not in declared.choices:
+            raise ValueError(f"{key} for {name} must be one of {', '.join(declared.choices)}, got {value!r}")
+        given[key] = value
+    return chosen.make(name, motion, sensor, num_landmarks, dt, control_cov, meas_cov, slots=slots, **given)
+
+
+def scenario_options(name: str, sensing: dict) -> dict:
+    """The options of filter `name` whose defaults come from a scenario's sensing
+    ({"detection_prob", "clutter_rate", "gates"}), with those defaults (None-valued ones left out)."""
+    out = {}
+    for option in family(name).options:
+        if option.from_scenario is not None and option.applies_to(name):
+            value = option.from_scenario(sensing)
+            if value is not None:
+                out[option.name] = value
+    return out

@@ -29,7 +29,6 @@ from jaxslam.particles.resampling import (
     systematic,
     uniform_log_weights,
 )
-from jaxslam.particles.sequence import filter_sequence
 
 __all__ = [
     "HEADING",
@@ -41,7 +40,6 @@ __all__ = [
     "WeightedResampler",
     "adaptive",
     "effective_sample_size",
-    "filter_sequence",
     "get_resampler",
     "innovation",
     "landmark_init",

@@ -1,7 +1,9 @@
 """Tuning objectives: pure functions of (natural noise params, batch of runs).
 
-Each objective runs a filter over a batch of runs (vmapped) with the noise
-covariances built from the parameters and reduces its outputs to a scalar:
+Each objective `f(filt, params, natural, batch, initial_cov)` runs a filter
+(`jaxslam.filters.base.Filter` and its params) over a batch of runs (vmapped)
+with the noise covariances built from the natural parameters and reduces its
+outputs to a scalar:
 - `nll`: negative log marginal likelihood of the observations, the sum over
   steps of the filter's innovation log-likelihoods, averaged over runs. Exact
   for linear-Gaussian models; for EKF-SLAM it is the EKF's approximation,
@@ -9,7 +11,7 @@ covariances built from the parameters and reduces its outputs to a scalar:
   carries no likelihood). For particle filters the filter's log_likelihood is
   the log of the particle estimate of p(z_t | z_1:t-1); with stop-gradient
   resampling its gradient is the Fisher-identity score estimate.
-- `nis`: calibration of the normalised innovation squared,
+- `nis`: (filters with an `Innovation`) calibration of the normalised innovation squared,
   log(sum NIS / sum dof)^2 (zero when the NIS matches its degrees of freedom;
   needs no ground truth);
 - `nees`: log(ANEES / 3)^2 of the pose (needs truth);
@@ -28,7 +30,8 @@ from jaxslam.analysis import pose_error, pose_nees
 from jaxslam.linalg import is_full_rank
 from jaxslam.sim.simulate import SimData
 from jaxslam.tuning.parameters import noise_covariances
-from jaxslam.types import Gaussian, Observations
+from jaxslam.filters.base import Filter, run
+from jaxslam.types import Gaussian, Innovation, Observations
 
 
 class Batch(NamedTuple):
@@ -51,26 +54,30 @@ def make_batch(data: SimData, runs, key) -> Batch:
     return Batch(jnp.asarray(sel.controls), obs, jnp.asarray(sel.initial_pose), truth, keys)
 
 
-def filter_outputs(spec, natural: dict, batch: Batch, initial_cov):
-    """Per-step outputs of `spec`'s filter on every run of the batch (leading axis B)."""
+def filter_outputs(filt: Filter, params, natural: dict, batch: Batch, initial_cov):
+    """Per-step outputs of the filter on every run of the batch (leading axis B), with its
+    params' noise covariances replaced by those of the natural values."""
     q, r = noise_covariances(natural)
-    params = spec.params._replace(control_cov=q, meas_cov=r)
+    params = params._replace(control_cov=q, meas_cov=r)
     p0 = jnp.asarray(initial_cov, float)
 
     def one(x0, u, obs, key):
-        return spec.run(params, Gaussian(x0, p0), u, obs, key)[1]
+        return run(filt, params, Gaussian(x0, p0), u, obs, key if filt.uses_key else None)[1]
 
     return jax.vmap(one)(batch.initial_pose, batch.controls, batch.observations, batch.keys)
 
 
-def nll(spec, natural, batch, initial_cov):
-    out = filter_outputs(spec, natural, batch, initial_cov)
-    return -jnp.mean(jnp.sum(out.log_likelihood, axis=-1))
+def nll(filt, params, natural, batch, initial_cov):
+    out = filter_outputs(filt, params, natural, batch, initial_cov)
+    return -jnp.mean(jnp.sum(out.core.log_likelihood, axis=-1))
 
 
-def nis(spec, natural, batch, initial_cov):
-    out = filter_outputs(spec, natural, batch, initial_cov)
-    return jnp.log(jnp.sum(out.nis) / jnp.maximum(jnp.sum(out.nis_dof), 1.0)) ** 2
+def nis(filt, params, natural, batch, initial_cov):
+    out = filter_outputs(filt, params, natural, batch, initial_cov)
+    innovation = next((extra for extra in out[1:] if type(extra) is Innovation), None)
+    if innovation is None:
+        raise ValueError(f"the nis objective needs a filter with an innovation; {filt.name} has none")
+    return jnp.log(jnp.sum(innovation.nis) / jnp.maximum(jnp.sum(innovation.nis_dof), 1.0)) ** 2
 
 
 def _require_truth(batch: Batch, name: str):
@@ -78,9 +85,9 @@ def _require_truth(batch: Batch, name: str):
         raise ValueError(f"the {name} objective needs ground truth (truth_pose) in the data")
 
 
-def nees(spec, natural, batch, initial_cov):
+def nees(filt, params, natural, batch, initial_cov):
     _require_truth(batch, "nees")
-    out = filter_outputs(spec, natural, batch, initial_cov)
+    out = filter_outputs(filt, params, natural, batch, initial_cov).core
     cov = out.pose_cov[..., :3, :3]
     usable = jax.lax.stop_gradient(is_full_rank(cov))  # NEES undefined for a singular covariance
     safe_cov = jnp.where(usable[..., None, None], cov, jnp.eye(3))
@@ -89,9 +96,9 @@ def nees(spec, natural, batch, initial_cov):
     return jnp.log(anees / 3.0) ** 2
 
 
-def rmse(spec, natural, batch, initial_cov):
+def rmse(filt, params, natural, batch, initial_cov):
     _require_truth(batch, "rmse")
-    out = filter_outputs(spec, natural, batch, initial_cov)
+    out = filter_outputs(filt, params, natural, batch, initial_cov).core
     err = pose_error(out.pose_mean[..., :3], batch.truth_pose)
     return jnp.sqrt(jnp.mean(jnp.sum(err[..., :2] ** 2, axis=-1)))
 

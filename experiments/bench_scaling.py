@@ -1,6 +1,6 @@
 """How EKF-SLAM filtering time grows with runs, landmarks and steps: JAX (batched) against NumPy.
 
-Each point is one `jaxslam.bench.bench_ekf` measurement on the `bench`
+Each point is one `jaxslam.bench.bench("ekf", ...)` measurement on the `bench`
 scenario (filtering only, after a compile call; the NumPy reference on a few
 of the same runs: its per-run time is what scales, so its total time for R
 runs is that per-run time times R). Three sweeps, the other two sizes fixed:
@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxslam import files  # noqa: E402
-from jaxslam.bench import bench_ekf  # noqa: E402
+from jaxslam.bench import bench  # noqa: E402
 
 FULL = {
     "runs": dict(values=[1, 4, 16, 64, 256, 1024, 4096], steps=200, landmarks=20),
@@ -47,11 +47,11 @@ def growth_exponent(sizes, times) -> float:
 
 
 def sweep(name: str, values, dtype: str, **fixed) -> list[dict]:
-    """bench_ekf at every value of `name`, the other sizes fixed; one row per point."""
+    """bench("ekf") at every value of `name`, the other sizes fixed; one row per point."""
     rows = []
     for value in values:
         sizes = dict(fixed, **{name: value})
-        result = bench_ekf(sizes["runs"], sizes["steps"], landmarks=sizes["landmarks"], dtype=dtype, numpy_runs=min(sizes["runs"], NUMPY_RUNS))
+        result = bench("ekf", sizes["runs"], sizes["steps"], landmarks=sizes["landmarks"], dtype=dtype, numpy_runs=min(sizes["runs"], NUMPY_RUNS))
         result["numpy_wall_s"] = result["numpy_us_per_step_run"] * sizes["runs"] * sizes["steps"] * 1e-6
         rows.append(result)
         print(f"{name}={value}: JAX {result['us_per_step_run']:.2f} us, NumPy {result['numpy_us_per_step_run']:.1f} us per step and run, speedup {result['speedup_vs_numpy']:.1f}x", flush=True)

@@ -42,14 +42,13 @@ def child(repeats: int, runs: int, steps: int, seed: int) -> None:
     from jaxslam.sim import get_scenario, simulate
 
     s = get_scenario("bench", steps=steps)
-    spec = make_filter("ekf", s.motion, s.sensor, len(s.landmarks), s.dt, s.control_cov, s.meas_cov)
+    filt, params = make_filter("ekf", s.motion, s.sensor, len(s.landmarks), s.dt, s.control_cov, s.meas_cov)
     data = simulate(s, runs, jax.random.PRNGKey(seed))
-    fn = mc._chunk_filter(spec, s.initial_cov)
     key = jax.random.PRNGKey(seed + 1)
     print("ready", flush=True)
     for i in range(repeats):
         t0 = time.perf_counter()
-        out = mc._filter_chunk(fn, spec, data, key, 0, None)  # blocks on the outputs, as the runner does
+        out = mc._filter_chunk(filt, params, s.initial_cov, data, key, 0, None, False)  # blocks on the outputs, as the runner does
         print(f"done {i} {time.perf_counter() - t0:.4f} {float(out['nees_pose'][:, 1:].mean()):.6f}", flush=True)
 
 

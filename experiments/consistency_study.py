@@ -45,11 +45,11 @@ def run_filter(name, scenario, runs, *, seed, chunk, iterations, progress, store
     store: a directory keeping the finished chunks, so that an interrupted study resumes.
     """
     options = {"iterations": iterations} if name == "iekf" else {}
-    spec = make_filter(name, scenario.motion, scenario.sensor, len(scenario.landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, **options)
+    filt, params = make_filter(name, scenario.motion, scenario.sensor, len(scenario.landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, **options)
     source = mc.scenario_source(scenario, jax.random.PRNGKey(seed))
     fingerprint = {"scenario": scenario.name, "steps": scenario.steps, "runs": runs, "seed": seed, "noise": scenario.noise(), "filter": name, **options}
     t0 = time.perf_counter()
-    result = mc.run_monte_carlo(spec, source, runs, initial_cov=scenario.initial_cov, chunk=chunk, progress=progress, out_dir=store, fingerprint=fingerprint)
+    result = mc.run_monte_carlo(filt, params, source, runs, initial_cov=scenario.initial_cov, chunk=chunk, progress=progress, out_dir=store, fingerprint=fingerprint)
     return result, time.perf_counter() - t0
 
 

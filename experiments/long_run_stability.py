@@ -20,7 +20,7 @@ precision) the study records:
     non-empty mixture components, and `pose_cov`.
 The filter runs in segments of --segment steps: a jitted `lax.scan` of the
 filter's own step (keys split as in its `run`, so the outputs are those of
-`spec.run`) carries the state from one segment to the next and puts out per
+the generic `run`) carries the state from one segment to the next and puts out per
 step the 2x2 statistics (closed form, inside the scan) and the dense
 covariances, whose eigenvalues are taken on the host (np.linalg.eigvalsh in
 float64 of the stored matrix). Step t is the state after controls[t] and scan t.
@@ -32,7 +32,7 @@ the library's default: about 1.1 ms per step on 2 cores, 110 s per 10^5
 steps), rbphd with --rbphd-particles (default 20: about 2 ms per step, 200 s;
 the library's 50 took about 9 ms per step, 15 min per precision), mixture
 capacity 2L = 40, the scenario's P_D = 1, clutter rate
-`jaxslam.cli.RBPHD_MIN_CLUTTER` per scan (bench has none; the weights need a
+`jaxslam.filters.rbphd.MIN_CLUTTER_RATE` per scan (bench has none; the weights need a
 clutter intensity), birth weight 0.01, the cluster weight. The whole study
 (8 configurations) takes about 17 minutes on 2 cores.
 
@@ -80,19 +80,19 @@ import os
 import subprocess
 import sys
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from filter_steps import init_and_step
 from study_output import new_figure, save_png, write_json, write_study
 
-from jaxslam.cli import RBPHD_MIN_CLUTTER
 from jaxslam.files import write_npz
-from jaxslam.filters import ekf, fastslam, rbphd
-from jaxslam.filters.registry import FilterSpec, make_filter
+from jaxslam.filters.rbphd import MIN_CLUTTER_RATE
+from jaxslam.filters.base import Filter
+from jaxslam.filters.registry import make_filter
 from jaxslam.linalg import wrap_angle
-from jaxslam.sim import get_scenario, simulate
+from jaxslam.sim import get_scenario, observation_slots, simulate
 from jaxslam.types import Gaussian, Observations
 
 FILTERS = ("ekf", "ekf_joseph", "fastslam2", "rbphd")
@@ -102,37 +102,50 @@ STRETCHES = 20
 """Stretches of steps with a negative smallest eigenvalue whose first steps are kept (per watched covariance)."""
 
 
-def build(name: str, scenario, particles: dict) -> tuple[FilterSpec, dict]:
-    """(spec, its options) of a configuration's filter on `scenario`; particles: {"fastslam2": N, "rbphd": N}."""
+class Configuration(NamedTuple):
+    """One configuration of the study: its name (FILTERS), the filter and its params."""
+
+    name: str
+    filter: Filter
+    params: object
+
+
+def build(name: str, scenario, particles: dict) -> tuple[Configuration, dict]:
+    """(the configuration, its options) of a configuration's filter on `scenario`; particles: {"fastslam2": N, "rbphd": N}."""
     options = {
         "ekf": {},
         "ekf_joseph": {"joseph": True},
         "fastslam2": {"particles": particles["fastslam2"]},
-        "rbphd": {"particles": particles["rbphd"], "detection_prob": scenario.detection_prob, "clutter_rate": RBPHD_MIN_CLUTTER},
+        "rbphd": {"particles": particles["rbphd"], "detection_prob": scenario.detection_prob, "clutter_rate": MIN_CLUTTER_RATE},
     }[name]
     base = "ekf" if name.startswith("ekf") else name
-    spec = make_filter(base, scenario.motion, scenario.sensor, len(scenario.landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, **options)
-    return spec, options
+    filt, params = make_filter(base, scenario.motion, scenario.sensor, len(scenario.landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, slots=observation_slots(scenario), **options)
+    return Configuration(name, filt, params), options
 
 
-def watched(spec: FilterSpec, state, out):
-    """The covariances of one step: (dense, small).
+def _ekf_covariances(state, out):
+    keep = jnp.concatenate([jnp.ones(state.mean.shape[0] - 2 * state.active.shape[0], bool), jnp.repeat(state.active, 2)])
+    return {"cov": (state.cov, keep)}, {}
 
-    dense: {name: (matrix (n, n), kept rows (n,) bool)}, eigenvalues on the
-    host over the kept rows; small: {name: (covs (M, 2, 2), in use (M,) bool)}.
-    """
-    cfg = spec.config
-    if isinstance(cfg, ekf.EKFConfig):
-        keep = jnp.concatenate([jnp.ones(cfg.motion.dim, bool), jnp.repeat(state.active, 2)])
-        return {"cov": (state.cov, keep)}, {}
-    pose = {"pose_cov": (out.pose_cov, jnp.ones(out.pose_cov.shape[0], bool))}
-    if isinstance(cfg, fastslam.FastSLAMConfig):
-        p = state.particles
-        return pose, {"landmark_covs": (p.covs.reshape(-1, 2, 2), p.active.reshape(-1))}
-    if isinstance(cfg, rbphd.RBPHDConfig):
-        phd = state.particles.phd
-        return pose, {"component_covs": (phd.covs.reshape(-1, 2, 2), phd.weights.reshape(-1) > 0)}
-    raise ValueError(f"no watched covariances for filter {spec.name!r}")
+
+def _pose_cov(out):
+    return {"pose_cov": (out.core.pose_cov, jnp.ones(out.core.pose_cov.shape[0], bool))}
+
+
+def _fastslam_covariances(state, out):
+    p = state.particles
+    return _pose_cov(out), {"landmark_covs": (p.covs.reshape(-1, 2, 2), p.active.reshape(-1))}
+
+
+def _rbphd_covariances(state, out):
+    phd = state.particles.phd
+    return _pose_cov(out), {"component_covs": (phd.covs.reshape(-1, 2, 2), phd.weights.reshape(-1) > 0)}
+
+
+WATCHED = {"ekf": _ekf_covariances, "ekf_joseph": _ekf_covariances, "fastslam2": _fastslam_covariances, "rbphd": _rbphd_covariances}
+"""The covariances of one step of each configuration, watched(state, out) -> (dense, small):
+dense {name: (matrix (n, n), kept rows (n,) bool)}, eigenvalues on the host over the kept rows;
+small {name: (covs (M, 2, 2), in use (M,) bool)}."""
 
 
 def two_by_two_stats(covs, use):
@@ -178,17 +191,18 @@ def floating_leaves(tree) -> list:
     return [(jax.tree_util.keystr(path, simple=True, separator="."), leaf) for path, leaf in flat if jnp.issubdtype(leaf.dtype, jnp.floating)]
 
 
-def segment_runner(spec: FilterSpec, step):
+def segment_runner(config: Configuration):
     """jit(run_segment)(state, controls (S, m), observations (leading axis S), keys (S, 2)) -> (state, per-step
     records: pose_mean (S, D); finite (S, leaves) bool, per floating leaf of {"state", "output"} (`floating_leaves`);
-    dense and small as in `watched`, small as their `two_by_two_stats`). step: the filter's, as `init_and_step` gives it."""
+    dense and small as in `WATCHED`, small as their `two_by_two_stats`)."""
+    watched = WATCHED[config.name]
 
     def body(state, inputs):
         u, obs, key = inputs
-        state, out = step(spec.params, state, u, obs, key)
-        dense, small = watched(spec, state, out)
+        state, out = config.filter.step(config.params, state, u, obs, key)
+        dense, small = watched(state, out)
         finite = jnp.stack([jnp.all(jnp.isfinite(leaf)) for _, leaf in floating_leaves({"state": state, "output": out})])
-        return state, {"pose_mean": out.pose_mean, "finite": finite, "dense": dense, "small": {k: two_by_two_stats(*v) for k, v in small.items()}}
+        return state, {"pose_mean": out.core.pose_mean, "finite": finite, "dense": dense, "small": {k: two_by_two_stats(*v) for k, v in small.items()}}
 
     return jax.jit(lambda state, controls, observations, keys: jax.lax.scan(body, state, (controls, observations, keys)))
 
@@ -241,7 +255,7 @@ def summarise_covariance(low, ratio, asym, windows: int) -> dict:
 
 
 def long_run(
-    spec: FilterSpec, controls, observations: Observations, initial_pose, initial_cov, truth_pose, key, *, segment: int = 500, windows: int = 1000, progress: bool = False
+    config: Configuration, controls, observations: Observations, initial_pose, initial_cov, truth_pose, key, *, segment: int = 500, windows: int = 1000, progress: bool = False
 ) -> dict:
     """Filter one run in segments of `segment` steps and summarise its stability.
 
@@ -258,13 +272,13 @@ def long_run(
         return jnp.asarray(a, jnp.result_type(float)) if np.issubdtype(np.asarray(a).dtype, np.floating) else jnp.asarray(a)
 
     controls, observations = to_jax(controls), jax.tree.map(to_jax, observations)
-    init, step = init_and_step(spec)
+    filt, params = config.filter, config.params
     k_init, k_steps = jax.random.split(key)
-    state = init(spec.params, Gaussian(to_jax(initial_pose), to_jax(initial_cov)), k_init, observations.z.shape[1])
+    state = filt.init(params, Gaussian(to_jax(initial_pose), to_jax(initial_cov)), k_init)
     keys = jax.random.split(k_steps, t_steps)
-    first = jax.eval_shape(step, spec.params, state, controls[0], jax.tree.map(lambda a: a[0], observations), keys[0])
+    first = jax.eval_shape(filt.step, params, state, controls[0], jax.tree.map(lambda a: a[0], observations), keys[0])
     names = [name for name, _ in floating_leaves({"state": first[0], "output": first[1]})]
-    run_segment, compiled, compile_s = segment_runner(spec, step), {}, 0.0
+    run_segment, compiled, compile_s = segment_runner(config), {}, 0.0
     t0 = time.perf_counter()
     pose, dense, small, first_bad, bad_leaves, done = [], {}, {}, None, [], 0
     while done < t_steps and first_bad is None:
@@ -352,7 +366,7 @@ def run_configurations(args, dtype: str, filters, steps: int, particles: dict) -
     observations = Observations(data["z"], data["valid"], data["label"])
     path = os.path.join(args.out, RESULTS)
     for name in filters:
-        spec, options = build(name, scenario, particles)
+        config, options = build(name, scenario, particles)
         settings = {"filter": name, "dtype": dtype, "steps": steps, "seed": args.seed, "options": options, "segment": args.segment, "windows": args.windows}
         tag = f"{name}/{dtype}"
         if read_study(path)["configurations"].get(tag, {}).get("settings") == json.loads(json.dumps(settings)):
@@ -360,7 +374,7 @@ def run_configurations(args, dtype: str, filters, steps: int, particles: dict) -
             continue
         print(f"{tag}: {steps} steps", flush=True)
         result = long_run(
-            spec, data["controls"], observations, data["initial_pose"], scenario.initial_cov, data["truth_pose"], jax.random.PRNGKey(args.seed + 1),
+            config, data["controls"], observations, data["initial_pose"], scenario.initial_cov, data["truth_pose"], jax.random.PRNGKey(args.seed + 1),
             segment=args.segment, windows=args.windows, progress=True,
         )
         study = read_study(path)

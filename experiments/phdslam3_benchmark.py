@@ -43,7 +43,6 @@ over time for every N and odometry). Finished chunks of runs are kept under
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import time
 
@@ -58,7 +57,7 @@ from jaxslam.filters import rbphd
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim.cluttered import phdslam3
 from jaxslam.sim.scenarios import integrate
-from jaxslam.sim.simulate import simulate
+from jaxslam.sim.simulate import observation_slots, simulate
 
 PUBLISHED = {
     1: {"pos_rmse_m": 3.45, "heading_rmse_deg": 0.42, "gospa_final": 46.84},
@@ -67,12 +66,12 @@ PUBLISHED = {
 }
 """PHD-SLAM 3.0 on this set, 100 runs (Kaltiokallio et al. 2024; jaxslam/data/phdslam3_README.md)."""
 
-SETTINGS = {"capacity": 200, "birth_weight": 0.01, "prune_threshold": 1e-5, "merge_threshold": 4.0}
+SETTINGS = {"mixture_capacity": 200, "birth_weight": 0.01, "prune_threshold": 1e-5, "merge_threshold": 4.0}
 
 
 def build(scenario, particles: int, weighting: str):
-    """The rbphd spec with N = `particles`, the particle weight `weighting` and the benchmark's settings."""
-    spec = make_filter(
+    """The rbphd filter and its params with N = `particles`, the particle weight `weighting` and the benchmark's settings."""
+    return make_filter(
         "rbphd",
         scenario.motion,
         scenario.sensor,
@@ -83,10 +82,10 @@ def build(scenario, particles: int, weighting: str):
         particles=particles,
         detection_prob=scenario.detection_prob,
         clutter_rate=scenario.clutter_rate,
+        slots=observation_slots(scenario),
         weighting=weighting,
         **SETTINGS,
     )
-    return dataclasses.replace(spec, run=jax.custom_batching.sequential_vmap(spec.run))
 
 
 def parse_runs_for(text: str) -> dict[int, int]:
@@ -103,7 +102,7 @@ def parse_runs_for(text: str) -> dict[int, int]:
 def time_per_step(scenario, particles: int, weighting: str, steps: int, seed: int) -> float:
     """Milliseconds per step of one run on the first `steps` steps (compiled ahead of the timed call)."""
     short = scenario.truncated(steps)
-    return ms_per_step(build(short, particles, weighting), simulate(short, 1, jax.random.PRNGKey(seed + 1)), short.initial_cov)
+    return ms_per_step(*build(short, particles, weighting), simulate(short, 1, jax.random.PRNGKey(seed + 1)), short.initial_cov)
 
 
 def odometry_runs(scenario, runs: int, key) -> np.ndarray:
@@ -154,12 +153,13 @@ def main(argv=None):
     table, results = {}, {}
     for n in counts:
         runs = runs_for.get(n, runs_default)
-        spec = build(scenario, n, args.weighting)
+        filt, params = build(scenario, n, args.weighting)
         fingerprint = {"scenario": scenario.name, "steps": scenario.steps, "seed": args.seed, "particles": n, "weighting": args.weighting, "settings": SETTINGS}
         store = os.path.join(args.out, "runs", f"{args.weighting}_N{n}")
         t0 = time.perf_counter()
         result = mc.run_monte_carlo(
-            spec,
+            filt,
+            params,
             mc.scenario_source(scenario, key),
             runs,
             initial_cov=scenario.initial_cov,
@@ -167,7 +167,8 @@ def main(argv=None):
             out_dir=store,
             fingerprint=fingerprint,
             progress=not args.no_progress,
-            num_landmarks=SETTINGS["capacity"],
+            num_landmarks=SETTINGS["mixture_capacity"],
+            sequential=True,
         )
         wall = filtering_time(store, fingerprint, time.perf_counter() - t0)
         s = mc.summarize(result, filter_name="rbphd", scenario=scenario.name, wall_s=wall)

@@ -64,7 +64,7 @@ same options resumes.
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 import os
 import time
 from typing import NamedTuple
@@ -72,7 +72,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from filter_steps import init_and_step
 from step_timing import ms_per_step
 from study_output import filtering_time, new_figure, save_png, write_study
 
@@ -80,10 +79,12 @@ from jaxslam import mc
 from jaxslam.analysis import gospa_batch, rmse_overall
 from jaxslam.filters import rbphd
 from jaxslam.filters.ekf_association import AssociationConfig
-from jaxslam.filters.registry import FilterSpec, make_filter
+from jaxslam.filters.base import Built, Filter
+from jaxslam.filters.registry import make_filter
 from jaxslam.sim.cluttered import clutter_carpark
 from jaxslam.sim.scenarios import integrate
-from jaxslam.sim.simulate import simulate
+from jaxslam.sim.simulate import observation_slots, simulate
+from jaxslam.types import AssociationDecisions, NormalisedInnovation, LandmarkCount, MapEstimate, StepOutput
 
 FILTERS = ("rbphd", "fastslam1", "mhfastslam", "ekf")
 LABELS = {"rbphd": "RB-PHD-SLAM", "fastslam1": "FastSLAM 1.0 (ML)", "mhfastslam": "MH-FastSLAM", "ekf": "JCBB-EKF-SLAM"}
@@ -98,7 +99,7 @@ def filter_settings(name: str, scenario, particles: int, hypotheses: int, weight
     if name == "rbphd":
         options = dict(
             particles=particles,
-            capacity=2 * m,
+            mixture_capacity=2 * m,
             detection_prob=scenario.detection_prob,
             clutter_rate=max(scenario.clutter_rate, MIN_FILTER_CLUTTER),
             birth_weight=0.01,
@@ -116,37 +117,30 @@ def filter_settings(name: str, scenario, particles: int, hypotheses: int, weight
     raise ValueError(f"unknown filter {name!r}; known: {', '.join(FILTERS)}")
 
 
-def build(name: str, scenario, particles: int, hypotheses: int, weighting: str = "empty_map") -> tuple[FilterSpec, dict]:
-    """The filter's spec and a JSON-able description of its settings."""
+def build(name: str, scenario, particles: int, hypotheses: int, weighting: str = "empty_map") -> tuple[Built, dict]:
+    """The filter and its params, and a JSON-able description of its settings."""
     capacity, options = filter_settings(name, scenario, particles, hypotheses, weighting)
-    spec = make_filter(name, scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, **options)
-    slots = spec.config.capacity if name == "rbphd" else capacity
-    return spec, {"map_slots": slots, **{k: (str(v) if isinstance(v, AssociationConfig) else v) for k, v in options.items()}}
+    built = make_filter(name, scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, slots=observation_slots(scenario), **options)
+    slots = built.filter.config.capacity if name == "rbphd" else capacity
+    return built, {"map_slots": slots, **{k: (str(v) if isinstance(v, AssociationConfig) else v) for k, v in options.items()}}
 
 
-class StepOutput(NamedTuple):
-    """Per-step outputs the Monte-Carlo runner reads: the filter's pose_mean
-    (D,), pose_cov (D, D), nis (), nis_dof (), log_likelihood (); landmark_count
-    () int32 landmarks of the map the filter reports; with unknown EKF
-    association labels (K,), created (K,), truncated () (None otherwise)."""
+class CheckpointedOutput(NamedTuple):
+    """The inner filter's core and extras (None where it has none) and the size of its map at the step."""
 
-    pose_mean: jax.Array
-    pose_cov: jax.Array
-    nis: jax.Array
-    nis_dof: jax.Array
-    log_likelihood: jax.Array
-    landmark_count: jax.Array
-    labels: jax.Array | None = None
-    created: jax.Array | None = None
-    truncated: jax.Array | None = None
+    core: StepOutput
+    innovation: NormalisedInnovation | None
+    association: AssociationDecisions | None
+    count: LandmarkCount
 
 
 class CheckpointedState(NamedTuple):
-    """The filter's final state and its maps at the S checkpoints: means (S, C, 2), active (S, C)."""
+    """The filter's state, its maps at the S checkpoints (means (S, C, 2), active (S, C)) and the step count."""
 
     state: object
     means: jax.Array
     active: jax.Array
+    steps: jax.Array
 
     @property
     def overflow(self):
@@ -160,53 +154,57 @@ def checkpoint_steps(steps: int, every: int) -> np.ndarray:
     return np.unique(np.append(np.arange(every - 1, steps, every), steps - 1))
 
 
-def checkpointed(spec: FilterSpec, at: np.ndarray, steps: int) -> FilterSpec:
-    """The spec run step by step, keeping its map after the steps `at` (S,) (the last is steps-1).
+@dataclasses.dataclass(frozen=True)
+class Checkpointed:
+    """A filter that keeps its map after the steps `at` (the last is steps - 1): a `Filter` itself.
 
-    Batched over runs (the Monte-Carlo runner vmaps it) it filters the runs
-    one after the other (`jax.custom_batching.sequential_vmap`): on the CPU a
-    vmapped filter pays for both branches of every `lax.cond` (RB-PHD-SLAM's
-    steps without a scan) and for the longest of every batched while loop
-    (mixture reduction, JCBB), while the filters are vectorised over
-    particles and landmarks already. Its run gives `StepOutput`s and a
-    `CheckpointedState`; its final map stacks the S maps, (S C, 2) means,
-    (S C, 2, 2) covs (zero but for the final map, the last C rows), (S C,)
-    active: `split_checkpoints` takes them apart. The random keys are split
-    as in the filters' `run`, so the outputs are those of `spec.run`.
+    slot_of_step: (T,) the checkpoint each step writes (S for none). Its
+    final map stacks the S maps, (S C, 2) means, (S C, 2, 2) covs (zero but
+    for the final map, the last C rows), (S C,) active: `split_checkpoints`
+    takes them apart. Its outputs are those of the inner filter (key
+    splitting of the generic run), with the map's size at every step.
     """
+
+    inner: Filter
+    slot_of_step: tuple[int, ...]
+
+    name = property(lambda self: self.inner.name)
+    config = property(lambda self: self.inner.config)
+    uses_key = property(lambda self: self.inner.uses_key)
+    needs_truth = property(lambda self: self.inner.needs_truth)
+    labelled_map = property(lambda self: self.inner.labelled_map)
+    remat = property(lambda self: self.inner.remat)
+
+    def check(self, params, prior, controls, observations):
+        self.inner.check(params, prior, controls, observations)
+
+    def init(self, params, prior, key):
+        state = self.inner.init(params, prior, key)
+        est = self.inner.final_map(state)
+        s = max(self.slot_of_step) + 1
+        return CheckpointedState(state, jnp.zeros((s,) + est.means.shape, est.means.dtype), jnp.zeros((s,) + est.active.shape, bool), jnp.zeros((), jnp.int32))
+
+    def step(self, params, state: CheckpointedState, control, observations, key, truth=None):
+        inner, out = self.inner.step(params, state.state, control, observations, key, truth)
+        est = self.inner.final_map(inner)
+        slot = jnp.asarray(self.slot_of_step)[state.steps]
+        kept = CheckpointedState(inner, state.means.at[slot].set(est.means, mode="drop"), state.active.at[slot].set(est.active, mode="drop"), state.steps + 1)
+        extras = {type(x): x for x in out[1:] if x is not None}
+        count = LandmarkCount(jnp.sum(est.active).astype(jnp.int32))
+        return kept, CheckpointedOutput(out.core, extras.get(NormalisedInnovation), extras.get(AssociationDecisions), count)
+
+    def final_map(self, state: CheckpointedState) -> MapEstimate:
+        covs = self.inner.final_map(state.state).covs
+        s, c = state.active.shape
+        stacked_covs = jnp.concatenate([jnp.zeros(((s - 1) * c, 2, 2), covs.dtype), covs])
+        return MapEstimate(state.means.reshape(s * c, 2), stacked_covs, state.active.reshape(s * c))
+
+
+def checkpointed(filt: Filter, at: np.ndarray, steps: int) -> Checkpointed:
+    """`filt` keeping its map after the steps `at` (S,)."""
     slot_of_step = np.full(steps, at.size, np.int32)
     slot_of_step[at] = np.arange(at.size)
-    init, step = init_and_step(spec)
-
-    def run(params, prior, controls, observations, key):
-        k_init, k_steps = jax.random.split(key)
-        state = init(params, prior, k_init, observations.z.shape[1])
-        means, _, active, _ = spec.final_map(state)
-        maps = (jnp.zeros((at.size,) + means.shape, means.dtype), jnp.zeros((at.size,) + active.shape, bool))
-
-        def body(carry, inputs):
-            state, (kept_means, kept_active) = carry
-            u, obs, k, slot = inputs
-            state, out = step(params, state, u, obs, k)
-            means, _, active, _ = spec.final_map(state)
-            kept = (kept_means.at[slot].set(means, mode="drop"), kept_active.at[slot].set(active, mode="drop"))
-            extra = (out.labels, out.created, out.truncated) if getattr(out, "labels", None) is not None else ()
-            summary = StepOutput(out.pose_mean, out.pose_cov, out.nis, out.nis_dof, out.log_likelihood, jnp.sum(active).astype(jnp.int32), *extra)
-            return (state, kept), summary
-
-        inputs = (controls, observations, jax.random.split(k_steps, controls.shape[0]), jnp.asarray(slot_of_step))
-        (state, (kept_means, kept_active)), outputs = jax.lax.scan(body, (state, maps), inputs)
-        return CheckpointedState(state, kept_means, kept_active), outputs
-
-    run = jax.custom_batching.sequential_vmap(run)
-
-    def final_map(final: CheckpointedState):
-        _, covs, _, _ = spec.final_map(final.state)
-        s, c = final.active.shape
-        stacked_covs = jnp.concatenate([jnp.zeros(((s - 1) * c, 2, 2), covs.dtype), covs])
-        return final.means.reshape(s * c, 2), stacked_covs, final.active.reshape(s * c), None
-
-    return FilterSpec(spec.name, spec.config, spec.params, run, final_map)
+    return Checkpointed(filt, tuple(int(s) for s in slot_of_step))
 
 
 def split_checkpoints(result: mc.StudyResult, checkpoints: int) -> tuple[mc.StudyResult, np.ndarray, np.ndarray]:
@@ -244,8 +242,8 @@ def time_per_step(name, rate, *, steps, runs, seed, pd, particles, hypotheses, w
     """Milliseconds per step of one run of `name` on the car park with `rate` clutter points per
     scan (mean over `runs` runs, compiled ahead of the timed calls)."""
     scenario = clutter_carpark(steps=steps, clutter_rate=rate, detection_prob=pd)
-    spec, _ = build(name, scenario, particles, hypotheses, weighting)
-    return ms_per_step(spec, simulate(scenario, runs, jax.random.PRNGKey(seed + 1)), scenario.initial_cov, runs)
+    (filt, params), _ = build(name, scenario, particles, hypotheses, weighting)
+    return ms_per_step(filt, params, simulate(scenario, runs, jax.random.PRNGKey(seed + 1)), scenario.initial_cov, runs)
 
 
 def parse_runs_for(text: str, names) -> dict[str, int]:
@@ -334,14 +332,15 @@ def main(argv=None):
     seen, odometry = reference_runs(scenario, most, key, at, args.chunk)
     table, results, counts, gospa_t, settings = {}, {}, {}, {}, {}
     for name in names:
-        base, settings[name] = build(name, scenario, args.particles, args.hypotheses, args.rbphd_weighting)
-        spec = checkpointed(base, at, scenario.steps)
+        (base, params), settings[name] = build(name, scenario, args.particles, args.hypotheses, args.rbphd_weighting)
+        filt = checkpointed(base, at, scenario.steps)
         fingerprint = {"scenario": scenario.name, "steps": scenario.steps, "loops": args.loops, "clutter": scenario.clutter_rate, "pd": scenario.detection_prob, "seed": args.seed, "filter": name, "settings": settings[name], "checkpoints": at.tolist()}
         n_runs = runs_for.get(name, runs)
         store = os.path.join(args.out, "runs", name if name != "rbphd" or args.rbphd_weighting == "empty_map" else f"rbphd_{args.rbphd_weighting}")
         t0 = time.perf_counter()
         result = mc.run_monte_carlo(
-            spec,
+            filt,
+            params,
             mc.scenario_source(scenario, key),
             n_runs,
             initial_cov=scenario.initial_cov,
@@ -350,6 +349,7 @@ def main(argv=None):
             fingerprint=fingerprint,
             progress=not args.no_progress,
             num_landmarks=settings[name]["map_slots"],
+            sequential=True,
         )
         wall = filtering_time(store, {**fingerprint, "chunk": min(args.chunk, n_runs)}, time.perf_counter() - t0)
         result, means, active = split_checkpoints(result, at.size)

@@ -38,14 +38,14 @@ from jaxslam.tuning import fit, get_objective, make_batch, noise_covariances, no
 MRCLAM_DEFAULT = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "mrclam", "dataset6")
 
 
-def _spec(motion, sensor, num_landmarks, dt, natural, innovation_gate=None, derivative="reverse"):
+def _filter(motion, sensor, num_landmarks, dt, natural, innovation_gate=None, derivative="reverse"):
     q, r = (np.asarray(a) for a in noise_covariances({k: jnp.asarray(v) for k, v in natural.items()}))
     return make_filter("ekf", motion, sensor, num_landmarks, dt, q, r, innovation_gate=innovation_gate, derivative=derivative)
 
 
 def _evaluate(motion, sensor, num_landmarks, data, natural, initial_cov):
-    spec = _spec(motion, sensor, num_landmarks, data.dt, natural)
-    res = mc.run_monte_carlo(spec, mc.data_source(data), data.runs, initial_cov=initial_cov, chunk=min(25, data.runs), progress=False)
+    filt, params = _filter(motion, sensor, num_landmarks, data.dt, natural)
+    res = mc.run_monte_carlo(filt, params, mc.data_source(data), data.runs, initial_cov=initial_cov, chunk=min(25, data.runs), progress=False)
     s = mc.summarize(res, filter_name="ekf", scenario="", wall_s=0.0)
     return {k: s[k] for k in ("pos_rmse_m", "heading_rmse_deg", "anees_pose", "anees_pose_bounds", "frac_inside_pose", "anis", "frac_inside_nis") if k in s}
 
@@ -56,8 +56,8 @@ def recovery(args, out, previous=None):
     s = get_scenario("bench", steps=args.steps)
     data = simulate(s, args.runs, jax.random.PRNGKey(10))
     truth = s.noise()
-    spec = _spec(s.motion, s.sensor, len(s.landmarks), s.dt, truth)
-    objective = functools.partial(get_objective("nll"), spec, initial_cov=s.initial_cov)
+    built = _filter(s.motion, s.sensor, len(s.landmarks), s.dt, truth)
+    objective = functools.partial(get_objective("nll"), *built, initial_cov=s.initial_cov)
     same = previous is not None and (previous.get("runs"), previous.get("steps"), previous.get("truth")) == (args.runs, args.steps, truth)
     rows = dict(previous["fits"]) if same else {}
     for scale in args.scales:
@@ -77,8 +77,8 @@ def _mrclam_summaries(motion, sensor, num_landmarks, data, natural, initial_cov,
     over all runs ("all", as `_evaluate`) and per robot (with the median and
     90th percentile of the heading error [deg], and the observations the
     innovation gate left out); the per-step ANEES over the runs."""
-    spec = _spec(motion, sensor, num_landmarks, data.dt, natural, innovation_gate)
-    res = mc.run_monte_carlo(spec, mc.data_source(data), data.runs, initial_cov=initial_cov, chunk=data.runs, progress=False)
+    filt, params = _filter(motion, sensor, num_landmarks, data.dt, natural, innovation_gate)
+    res = mc.run_monte_carlo(filt, params, mc.data_source(data), data.runs, initial_cov=initial_cov, chunk=data.runs, progress=False)
     keys = ("pos_rmse_m", "heading_rmse_deg", "anees_pose", "anees_pose_bounds", "frac_inside_pose", "anis", "frac_inside_nis", "observations_gated")
 
     def summary(sel):
@@ -115,8 +115,8 @@ def mrclam(args, out):
     L = train.landmarks.shape[1]
     gate = args.mrclam_gate if args.mrclam_gate > 0 else None
     fit_gate = args.mrclam_fit_gate if args.mrclam_fit_gate > 0 else None
-    spec = _spec(meta.motion, meta.sensor, L, train.dt, meta.noise, fit_gate)
-    objective = functools.partial(get_objective("nll"), spec, initial_cov=meta.initial_cov)
+    built = _filter(meta.motion, meta.sensor, L, train.dt, meta.noise, fit_gate)
+    objective = functools.partial(get_objective("nll"), *built, initial_cov=meta.initial_cov)
     t0 = time.perf_counter()
     res = fit(lambda p, b: objective(p, b), noise_parameterisation(), meta.noise, train, key=jax.random.PRNGKey(12), steps=args.mrclam_fit_steps, learning_rate=0.05, progress=not args.no_progress)
     wall = time.perf_counter() - t0
@@ -162,11 +162,11 @@ def mrclam(args, out):
 def gradient_check(args):
     s = get_scenario("bench", steps=30)
     data = simulate(s, 3, jax.random.PRNGKey(13))
-    spec = _spec(s.motion, s.sensor, len(s.landmarks), s.dt, s.noise())
+    built = _filter(s.motion, s.sensor, len(s.landmarks), s.dt, s.noise())
     batch = make_batch(data, np.arange(3), jax.random.PRNGKey(0))
     p = noise_parameterisation()
     free, frozen = p.unconstrain({k: 1.5 * v for k, v in s.noise().items()})
-    f = lambda u: get_objective("nll")(spec, p.constrain(u, frozen), batch, s.initial_cov)  # noqa: E731
+    f = lambda u: get_objective("nll")(*built, p.constrain(u, frozen), batch, s.initial_cov)  # noqa: E731
     grad = jax.grad(f)(free)
     rel = {}
     for k in free:
@@ -191,8 +191,8 @@ def cost(args):
     free, frozen = p.unconstrain(s.noise())
 
     def nll(derivative):
-        spec = _spec(s.motion, s.sensor, len(s.landmarks), s.dt, s.noise(), derivative=derivative)
-        return lambda u, b: get_objective("nll")(spec, p.constrain(u, frozen), b, s.initial_cov)
+        built = _filter(s.motion, s.sensor, len(s.landmarks), s.dt, s.noise(), derivative=derivative)
+        return lambda u, b: get_objective("nll")(*built, p.constrain(u, frozen), b, s.initial_cov)
 
     f = nll("reverse")
     fns = {"forward_s": jax.jit(f), "value_and_grad_s": jax.jit(value_and_grad_forward(nll("any"))), "value_and_grad_reverse_s": jax.jit(jax.value_and_grad(f))}

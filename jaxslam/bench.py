@@ -30,7 +30,7 @@ import numpy as np
 from jaxslam.batching import map_runs
 from jaxslam.filters.base import Filter, run
 from jaxslam.filters.registry import FILTERS, family, make_filter, scenario_options
-from jaxslam.sim import SimData, simulate
+from jaxslam.sim import SimData, observation_slots, simulate
 from jaxslam.types import Gaussian, Observations
 
 DTYPES = {"f64": np.float64, "f32": np.float32}
@@ -172,7 +172,7 @@ def bench(
     scenario = setup.scenario(steps, landmarks)
     sensing = {"detection_prob": scenario.detection_prob, "clutter_rate": scenario.clutter_rate, "gates": scenario.gates}
     options = {**scenario_options(name, sensing), **setup.options(particles, landmarks)}
-    filt, params = make_filter(name, scenario.motion, scenario.sensor, setup.capacity(landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, slots=scenario.max_obs, **options)
+    filt, params = make_filter(name, scenario.motion, scenario.sensor, setup.capacity(landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, slots=observation_slots(scenario), **options)
     data = _simulate_in_chunks(scenario, runs, jax.random.key(seed))
     compile_s, wall_s = _time_filter(filt, params, scenario, data, DTYPES[dtype], chunk, seed)
 

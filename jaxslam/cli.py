@@ -184,7 +184,7 @@ def _print_summary(s: dict) -> None:
 
 def _scenario_study(args):
     from jaxslam import mc
-    from jaxslam.sim import get_scenario
+    from jaxslam.sim import get_scenario, observation_slots
 
     scenario = get_scenario(args.scenario, steps=args.steps)
     noise, source = _noise(scenario.noise(), args)
@@ -199,7 +199,7 @@ def _scenario_study(args):
         noise_source={k: ("scenario" if v == "data" else v) for k, v in source.items()},
         initial_cov=scenario.initial_cov,
         true_count=len(scenario.landmarks),
-        slots=scenario.max_obs,
+        slots=observation_slots(scenario),
         dt=scenario.dt,
         scenario=scenario.name,
         fingerprint=fingerprint,

@@ -114,10 +114,13 @@ def _fit_rows(a, rows: int):
     return jnp.concatenate([a, jnp.zeros((rows - a.shape[0],) + a.shape[1:], a.dtype)])
 
 
-def _filter_run(filt: Filter, params, prior_cov, x0, controls, obs: Observations, key, truth_pose, landmarks, has_truth) -> dict:
+def _filter_run(filt: Filter, sequential: bool, params, prior_cov, x0, controls, obs: Observations, key, truth_pose, landmarks, has_truth) -> dict:
     """One run filtered, and its per-run results (the arrays of `StudyResult`)."""
     truth = Truth(truth_pose, landmarks) if filt.needs_truth else None
-    final, out = run(filt, params, Gaussian(x0, prior_cov.astype(x0.dtype)), controls, obs, key if filt.uses_key else None, truth)
+    filter_one = functools.partial(run, filt)
+    if sequential:
+        filter_one = jax.custom_batching.sequential_vmap(filter_one)
+    final, out = filter_one(params, Gaussian(x0, prior_cov.astype(x0.dtype)), controls, obs, key if filt.uses_key else None, truth)
     estimate = filt.final_map(final)
     core = out.core
     # the NEES of a singular pose covariance (e.g. the first step from an exactly
@@ -147,11 +150,11 @@ def _filter_run(filt: Filter, params, prior_cov, x0, controls, obs: Observations
     )
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _filter_runs(filt: Filter, params, prior_cov, x0, controls, obs, keys, truth_pose, landmarks, has_truth) -> dict:
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _filter_runs(filt: Filter, sequential: bool, params, prior_cov, x0, controls, obs, keys, truth_pose, landmarks, has_truth) -> dict:
     """`_filter_run` vmapped over a chunk of runs; one compiled program per filter (hashable) and shapes,
     params and the initial covariance are inputs (changing them does not recompile)."""
-    return jax.vmap(functools.partial(_filter_run, filt), in_axes=(None, None, 0, 0, 0, 0, 0, 0, None))(
+    return jax.vmap(functools.partial(_filter_run, filt, sequential), in_axes=(None, None, 0, 0, 0, 0, 0, 0, None))(
         params, prior_cov, x0, controls, obs, keys, truth_pose, landmarks, has_truth
     )
 
@@ -169,6 +172,7 @@ def run_monte_carlo(
     fingerprint: dict | None = None,
     progress: bool = True,
     num_landmarks: int | None = None,
+    sequential: bool = False,
 ) -> StudyResult:
     """Filter `runs` runs from `source` with the filter `filt` and its `params`, `chunk` runs at a time.
 
@@ -177,6 +181,12 @@ def run_monte_carlo(
     study) and the precision (`precision()`); a later call with the same
     fingerprint and precision reuses the saved runs, also with another
     `chunk` or more `runs` (only the runs not on disk are filtered).
+    sequential: filter the runs of a chunk one after the other
+    (`jax.custom_batching.sequential_vmap`) rather than vmapped: on the CPU
+    a vmapped filter pays for both branches of every `lax.cond` and for the
+    longest of every batched while loop, which costs more than it saves for
+    filters already vectorised over particles (RB-PHD-SLAM's mixture
+    reduction, JCBB).
     """
     if runs < 1:
         raise ValueError(f"runs must be positive, got {runs}")
@@ -198,7 +208,7 @@ def run_monte_carlo(
             if part is None:
                 end = store.next_start(pos, start + count) if store else start + count
                 sub = data.select(slice(pos - start, end - start))
-                part = {k: v[: end - pos] for k, v in _filter_chunk(filt, params, initial_cov, _pad(sub, chunk), filter_key, pos, num_landmarks).items()}
+                part = {k: v[: end - pos] for k, v in _filter_chunk(filt, params, initial_cov, _pad(sub, chunk), filter_key, pos, num_landmarks, sequential).items()}
                 if store:
                     store.save(pos, part)
             parts.append(part)
@@ -209,7 +219,7 @@ def run_monte_carlo(
     return StudyResult(**merged, truth_pose=truth, landmarks=landmarks)
 
 
-def _filter_chunk(filt: Filter, params, initial_cov, data: SimData, filter_key, start: int, num_landmarks):
+def _filter_chunk(filt: Filter, params, initial_cov, data: SimData, filter_key, start: int, num_landmarks, sequential: bool):
     r = data.runs
     keys = jax.vmap(lambda i: jax.random.fold_in(filter_key, i))(jnp.arange(start, start + r))
     has_truth = data.truth_pose is not None
@@ -220,7 +230,7 @@ def _filter_chunk(filt: Filter, params, initial_cov, data: SimData, filter_key, 
     lms = data.landmarks if data.landmarks is not None and has_truth else np.zeros((r, n_lm, 2))
     obs = Observations(jnp.asarray(data.z), jnp.asarray(data.valid), jnp.asarray(data.label, dtype=jnp.int32))
     x0 = jnp.asarray(data.initial_pose)
-    out = _filter_runs(filt, params, jnp.asarray(initial_cov), x0, jnp.asarray(data.controls), obs, keys, jnp.asarray(truth), jnp.asarray(lms), has_truth and data.landmarks is not None)
+    out = _filter_runs(filt, sequential, params, jnp.asarray(initial_cov), x0, jnp.asarray(data.controls), obs, keys, jnp.asarray(truth), jnp.asarray(lms), has_truth and data.landmarks is not None)
     return {k: np.asarray(v) for k, v in out.items()}
 
 

@@ -70,7 +70,7 @@ class StepOutput(NamedTuple):
     overflow: jax.Array
 
 
-class Innovation(NamedTuple):
+class NormalisedInnovation(NamedTuple):
     """The normalised innovation squared of a step's update (Gaussian filters).
 
     nis (): nu^T S^-1 nu over the step's updates; nis_dof (): its degrees of

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxslam.analysis.association import association_accuracy
-from jaxslam.types import AssociationDecisions, GateCount, Innovation, LandmarkCount, Observations
+from jaxslam.types import AssociationDecisions, GateCount, NormalisedInnovation, LandmarkCount, Observations
 
 
 class RunTruth(NamedTuple):
@@ -28,7 +28,7 @@ class RunTruth(NamedTuple):
     capacity: int
 
 
-def innovation_metrics(x: Innovation, truth: RunTruth) -> dict:
+def innovation_metrics(x: NormalisedInnovation, truth: RunTruth) -> dict:
     """nis, nis_dof (T,): the NIS sequence and its degrees of freedom."""
     return {"nis": x.nis, "nis_dof": x.nis_dof}
 
@@ -56,7 +56,7 @@ def count_metrics(x: LandmarkCount, truth: RunTruth) -> dict:
 
 
 METRICS: dict[type, Callable[[NamedTuple, RunTruth], dict]] = {
-    Innovation: innovation_metrics,
+    NormalisedInnovation: innovation_metrics,
     AssociationDecisions: association_metrics,
     GateCount: gate_metrics,
     LandmarkCount: count_metrics,

@@ -10,7 +10,7 @@ A filter is built from its static config (`ekf.build(config)`, `rbphd.build(conf
 
 `output` is a NamedTuple whose first field `core` is a `StepOutput` (pose
 mean and covariance, log-likelihood, overflow); its other fields are the
-family's typed extras (`jaxslam.types`: `Innovation`, `ParticleDiagnostics`,
+family's typed extras (`jaxslam.types`: `NormalisedInnovation`, `ParticleDiagnostics`,
 ...) or None where a configuration does not produce them. A filter without a
 quantity does not invent it; the metrics of `jaxslam.analysis.run_metrics`
 are chosen by the types of the extras present.
@@ -27,9 +27,9 @@ import dataclasses
 from typing import Any, Callable, NamedTuple, Protocol, TypeVar, runtime_checkable
 
 import jax
-from jaxtyping import Array, Float, Int, PRNGKeyArray
+from jaxtyping import Array, Float, PRNGKeyArray
 
-from jaxslam.types import Gaussian, MapEstimate, Observations, StepOutput, Truth
+from jaxslam.types import Gaussian, MapEstimate, Observations, Truth
 from jaxslam.validation import as_finite_array, is_concrete
 
 Params = TypeVar("Params")

@@ -106,7 +106,7 @@ from jaxslam.linalg import cho_solve, cholesky, joseph_update, log_det_chol, sym
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 from jaxslam.sim import bench_scenario
-from jaxslam.types import AssociationDecisions, GateCount, Gaussian, Innovation, LandmarkMarginals, MapEstimate, Observations, StepOutput, Truth
+from jaxslam.types import AssociationDecisions, GateCount, Gaussian, NormalisedInnovation, LandmarkMarginals, MapEstimate, Observations, StepOutput, Truth
 from jaxslam.validation import check_filter_inputs, check_positive_number
 
 JACOBIANS = ("ekf", "fej", "ideal")
@@ -214,7 +214,7 @@ class EKFOutput(NamedTuple):
     """
 
     core: StepOutput
-    innovation: Innovation
+    innovation: NormalisedInnovation
     landmarks: LandmarkMarginals | None = None
     association: AssociationDecisions | None = None
     gating: GateCount | None = None
@@ -582,7 +582,7 @@ def _output(state: EKFState, nis, dof, loglik, overflow, config: EKFConfig, asso
     d, L = config.motion.dim, config.num_landmarks
     core = StepOutput(state.mean[:d], state.cov[:d, :d], loglik, overflow)
     landmarks = LandmarkMarginals(state.mean[d:].reshape(L, 2), landmark_marginals(state.cov, d, L), state.active) if config.landmark_outputs else None
-    return EKFOutput(core, Innovation(nis, dof), landmarks, association, None if gated is None else GateCount(gated))
+    return EKFOutput(core, NormalisedInnovation(nis, dof), landmarks, association, None if gated is None else GateCount(gated))
 
 
 def landmark_marginals(cov, d: int, num_landmarks: int):

@@ -92,7 +92,7 @@ from jaxslam.particles.estimate import weighted_estimate
 from jaxslam.particles.gaussian import sample_motion, sample_normal, sampling_factor
 from jaxslam.particles.landmarks import Innovation, innovation, landmark_init, landmark_posterior, new_landmark_log_likelihood
 from jaxslam.particles.resampling import adaptive, effective_sample_size, get_resampler, resample, uniform_log_weights
-from jaxslam.types import Gaussian, Innovation, MapEstimate, Observations, ParticleDiagnostics, StepOutput
+from jaxslam.types import Gaussian, MapEstimate, NormalisedInnovation, Observations, ParticleDiagnostics, StepOutput
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,7 +190,7 @@ class FastSLAMOutput(NamedTuple):
     """
 
     core: StepOutput
-    innovation: Innovation
+    innovation: NormalisedInnovation
     particles: ParticleDiagnostics
 
 
@@ -392,7 +392,7 @@ def step(params: FastSLAMParams, state: FastSLAMState, control, obs: Observation
     step_overflow = jnp.max(update.dropped)
     core = StepOutput(est.pose_mean, est.pose_cov, est.log_likelihood, step_overflow)
     diagnostics = ParticleDiagnostics(map_index, effective_sample_size(est.log_weights), resampled)
-    return state, FastSLAMOutput(core, Innovation(update.nis[est.best], update.nis_dof[est.best]), diagnostics)
+    return state, FastSLAMOutput(core, NormalisedInnovation(update.nis[est.best], update.nis_dof[est.best]), diagnostics)
 
 
 def check_run_inputs(motion: MotionModel, controls, observations: Observations):

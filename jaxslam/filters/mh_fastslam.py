@@ -80,7 +80,7 @@ from jaxslam.particles.estimate import weighted_estimate
 from jaxslam.particles.gaussian import sample_motions
 from jaxslam.particles.landmarks import innovation, new_landmark_log_likelihood
 from jaxslam.particles.resampling import effective_sample_size, get_resampler, resample, uniform_log_weights
-from jaxslam.types import Gaussian, Innovation, MapEstimate, Observations, ParticleDiagnostics, StepOutput
+from jaxslam.types import Gaussian, NormalisedInnovation, MapEstimate, Observations, ParticleDiagnostics, StepOutput
 
 __all__ = [
     "CLUTTER",
@@ -314,14 +314,14 @@ def step(params: FastSLAMParams, state: FastSLAMState, control, obs: Observation
         nis_dof = 2.0 * jnp.sum(hyp.assignment[best] >= 0).astype(log_w.dtype)
         core = StepOutput(est.pose_mean, est.pose_cov, est.log_likelihood, jnp.max(dropped))
         diagnostics = ParticleDiagnostics(map_index, effective_sample_size(log_w), jnp.ones((), bool))
-        return new_state, FastSLAMOutput(core, Innovation(hyp.nis[best], nis_dof), diagnostics)
+        return new_state, FastSLAMOutput(core, NormalisedInnovation(hyp.nis[best], nis_dof), diagnostics)
 
     def skip(_):
         est = weighted_estimate(state.log_weights, poses, particles.pose_cov)
         map_index = jnp.argmax(est.log_weights).astype(jnp.int32)
         core = StepOutput(est.pose_mean, est.pose_cov, est.log_likelihood, jnp.zeros((), jnp.int32))
         diagnostics = ParticleDiagnostics(map_index, effective_sample_size(est.log_weights), jnp.zeros((), bool))
-        return FastSLAMState(particles, est.log_weights, map_index, state.overflow), FastSLAMOutput(core, Innovation(zero, zero), diagnostics)
+        return FastSLAMState(particles, est.log_weights, map_index, state.overflow), FastSLAMOutput(core, NormalisedInnovation(zero, zero), diagnostics)
 
     # a step without a scan only moves the particles (a real branch unless the filter is vmapped)
     return jax.lax.cond(jnp.any(obs.valid), observe, skip, None)

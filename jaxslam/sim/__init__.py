@@ -2,6 +2,6 @@
 
 from jaxslam.sim.bench_scenarios import bench_scenario, cluttered_bench
 from jaxslam.sim.scenarios import SCENARIOS, Scenario, get_scenario
-from jaxslam.sim.simulate import SimData, simulate, slots_needed
+from jaxslam.sim.simulate import SimData, observation_slots, simulate, slots_needed
 
-__all__ = ["SCENARIOS", "Scenario", "SimData", "bench_scenario", "cluttered_bench", "get_scenario", "simulate", "slots_needed"]
+__all__ = ["SCENARIOS", "Scenario", "SimData", "bench_scenario", "cluttered_bench", "get_scenario", "observation_slots", "simulate", "slots_needed"]

@@ -74,6 +74,13 @@ def slots_needed(scenario: Scenario) -> int:
     return int(np.asarray(vis).sum(1).max()) + clutter_slots(scenario.clutter_rate)
 
 
+def observation_slots(scenario: Scenario, max_obs: int | None = None) -> int:
+    """K, the observation slots of every scan `simulate` makes: `max_obs` (default the scenario's),
+    at most the landmarks plus the clutter tail."""
+    k_slots = scenario.max_obs if max_obs is None else int(max_obs)
+    return min(k_slots, len(scenario.landmarks) + clutter_slots(scenario.clutter_rate))
+
+
 def _simulate_run(key, scenario: Scenario, k_slots: int, c_slots: int):
     sensor = scenario.sensor
     truth = jnp.asarray(scenario.truth_pose)

@@ -11,7 +11,7 @@ outputs to a scalar:
   carries no likelihood). For particle filters the filter's log_likelihood is
   the log of the particle estimate of p(z_t | z_1:t-1); with stop-gradient
   resampling its gradient is the Fisher-identity score estimate.
-- `nis`: (filters with an `Innovation`) calibration of the normalised innovation squared,
+- `nis`: (filters with an `NormalisedInnovation`) calibration of the normalised innovation squared,
   log(sum NIS / sum dof)^2 (zero when the NIS matches its degrees of freedom;
   needs no ground truth);
 - `nees`: log(ANEES / 3)^2 of the pose (needs truth);
@@ -31,7 +31,7 @@ from jaxslam.linalg import is_full_rank
 from jaxslam.sim.simulate import SimData
 from jaxslam.tuning.parameters import noise_covariances
 from jaxslam.filters.base import Filter, run
-from jaxslam.types import Gaussian, Innovation, Observations
+from jaxslam.types import Gaussian, NormalisedInnovation, Observations
 
 
 class Batch(NamedTuple):
@@ -74,7 +74,7 @@ def nll(filt, params, natural, batch, initial_cov):
 
 def nis(filt, params, natural, batch, initial_cov):
     out = filter_outputs(filt, params, natural, batch, initial_cov)
-    innovation = next((extra for extra in out[1:] if type(extra) is Innovation), None)
+    innovation = next((extra for extra in out[1:] if type(extra) is NormalisedInnovation), None)
     if innovation is None:
         raise ValueError(f"the nis objective needs a filter with an innovation; {filt.name} has none")
     return jnp.log(jnp.sum(innovation.nis) / jnp.maximum(jnp.sum(innovation.nis_dof), 1.0)) ** 2

@@ -155,6 +155,8 @@ def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_c
 
 
 def _print_summary(s: dict) -> None:
+    from jaxslam.analysis.run_metrics import summary_rows
+
     rows = [("filter", s["filter"]), ("scenario", s["scenario"]), ("runs x steps", f"{s['runs']} x {s['steps']}")]
     if "pos_rmse_m" in s:
         lo, hi = s["anees_pose_bounds"]
@@ -164,18 +166,7 @@ def _print_summary(s: dict) -> None:
             ("pose ANEES (dof 3)", f"{s['anees_pose']:.3f}  95% bounds [{lo:.3f}, {hi:.3f}]"),
             ("steps inside bounds", f"{100 * s['frac_inside_pose']:.1f} %"),
         ]
-    if "observations_gated" in s:
-        rows.append(("observations gated out", str(s["observations_gated"])))
-    if "landmarks_created" in s:
-        rows.append(("landmarks created / run", f"{s['landmarks_created']:.1f}"))
-    if "association_accuracy" in s:
-        rows.append(("association accuracy", f"{100 * s['association_accuracy']:.2f} % ({100 * s['association_mispaired']:.2f} % mispaired)"))
-        rows.append(("detections labelled right", f"{100 * s['association_accuracy_detections']:.2f} % (clutter paired {100 * s['clutter_paired']:.2f} %)"))
-    if "landmark_count_final" in s:
-        count = s["landmark_count_final"]
-        rows.append(("landmarks estimated / seen", f"{count['estimated']:.1f} / {count['true']:.1f}"))
-    if "anis" in s:
-        rows += [("ANIS / dof", f"{s['anis']:.3f}"), ("NIS steps inside bounds", f"{100 * s['frac_inside_nis']:.1f} %")]
+    rows += summary_rows(s)
     rows.append(("wall time [s]", f"{s['wall_s']:.2f}"))
     width = max(len(k) for k, _ in rows)
     for k, v in rows:

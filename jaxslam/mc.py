@@ -26,7 +26,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from jaxslam.analysis import consistency_summary, gospa_batch, map_nees, pose_nees, rmse_overall, rmse_over_time
-from jaxslam.analysis.run_metrics import RunTruth, run_metrics
+from jaxslam.analysis.run_metrics import RunTruth, run_metrics, study_summary
 from jaxslam.files import json_text, write_json, write_npz
 from jaxslam.filters.base import Filter, run
 from jaxslam.linalg import is_full_rank
@@ -332,29 +332,16 @@ def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: f
     """The study's summary.json content (accuracy and consistency need truth;
     `dtype`: "f64" or "f32", the precision of the estimates).
 
-    With unknown association and labelled truth: `association_accuracy`,
-    `association_mispaired` (fractions of all valid observations),
-    `association_accuracy_detections` (of the observations of true
-    landmarks), `clutter_paired` (of the clutter points).
-    With true landmarks: `gospa_final` (mean over runs of the final-map GOSPA,
-    settings `gospa` or GOSPA_DEFAULTS), `gospa_parts_final` and, for filters
-    that estimate it, `landmark_count_final` {"estimated", "true"} (means over runs).
+    The entries of the metrics of the filter's extras come from
+    `jaxslam.analysis.run_metrics.study_summary` (e.g. `anis`,
+    `association_accuracy`, `landmark_count_final`). With true landmarks:
+    `gospa_final` (mean over runs of the final-map GOSPA, settings `gospa`
+    or GOSPA_DEFAULTS) and `gospa_parts_final`.
     """
     runs, steps = result.pose_mean.shape[:2]
     summary = {"filter": filter_name, "scenario": scenario, "runs": int(runs), "steps": int(steps), "dtype": f"f{8 * result.pose_mean.dtype.itemsize}", "wall_s": float(wall_s)}
     summary["overflow_observations"] = int(result.overflow.sum())
     summary["landmarks_active_final_mean"] = float(result.map_active.sum(-1).mean())
-    if result.observations_gated is not None:
-        summary["observations_gated"] = int(result.observations_gated.sum())
-    if result.landmarks_created is not None:
-        summary["landmarks_created"] = float(result.landmarks_created.mean())
-        summary["association_truncated_scans"] = int(result.association_truncated.sum())
-        if result.landmarks is not None:
-            total = max(int(result.association_observations.sum()), 1)
-            summary["association_accuracy"] = float(result.association_right.sum() / total)
-            summary["association_mispaired"] = float(result.association_mispaired.sum() / total)
-            summary["association_accuracy_detections"] = float(result.association_detections_right.sum() / max(int(result.association_detections.sum()), 1))
-            summary["clutter_paired"] = float(result.association_clutter_paired.sum() / max(int(result.association_clutter.sum()), 1))
     if result.truth_pose is not None:
         acc = rmse_overall(result.pose_mean, result.truth_pose)
         cons = _consistency(result, confidence)
@@ -365,21 +352,15 @@ def summarize(result: StudyResult, *, filter_name: str, scenario: str, wall_s: f
             anees_pose_bounds=[float(b) for b in cons["anees_pose_bounds"]],
             frac_inside_pose=cons["frac_inside_pose"],
         )
-        if result.nis is not None:
-            summary.update(anis=cons["anis"], frac_inside_nis=cons["frac_inside_nis"])
         if np.any(np.isfinite(result.nees_map_final)):
             summary["anees_map_final"] = float(np.nanmean(result.nees_map_final / np.maximum(2 * result.map_active.sum(-1), 1)))
-    elif result.nis is not None:
-        cons = _consistency(result, confidence)
-        summary.update(anis=cons["anis"], frac_inside_nis=cons["frac_inside_nis"])
+    summary.update(study_summary(result._asdict(), confidence))
     if result.landmarks is not None and result.landmarks_seen is not None:
         settings = {**GOSPA_DEFAULTS, **(gospa or {})}
         g = final_map_gospa(result, **settings)
         summary["gospa_final"] = float(g["distance"].mean())
         summary["gospa_parts_final"] = {k: float(g[k].mean()) for k in ("localisation", "missed", "false")}
         summary["gospa_settings"] = settings
-        if result.landmark_count is not None:
-            summary["landmark_count_final"] = {"estimated": float(result.landmark_count[:, -1].mean()), "true": float(result.true_count_seen[:, -1].mean())}
     summary["log_likelihood_per_run"] = float(result.log_likelihood.sum(-1).mean())
     return summary
 

@@ -120,6 +120,8 @@ def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_c
     options = filter_options(args, sensing)
     num_landmarks = map_capacity(args, true_count, options)
     filt, params = make_filter(args.filter, motion, sensor, num_landmarks, dt, control_cov, meas_cov, slots=slots, **options)
+    if filt.labelled_map and true_count is None:
+        raise ValueError(f"the data has no labelled observations; {args.filter} with known association needs landmark labels (or use --association nn|jcbb --capacity N)")
     os.makedirs(args.out, exist_ok=True)
     t0 = time.perf_counter()
     result = mc.run_monte_carlo(
@@ -232,8 +234,6 @@ def cmd_run(args):
         true_count = data.landmarks.shape[1]
     else:
         true_count = int(data.label[data.valid].max(initial=-1)) + 1 or None
-        if true_count is None and getattr(args, "association", None) in (None, "known"):
-            raise ValueError(f"{args.data}: no labelled observations; known association needs landmark labels (or use --association nn|jcbb --capacity N)")
     _study(
         args,
         source=mc.data_source(data),
@@ -327,6 +327,7 @@ def _add_dtype_option(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from jaxslam.filters.registry import FILTERS
     from jaxslam.sim import SCENARIOS
 
     scenarios = f"one of: {', '.join(sorted(SCENARIOS))}"
@@ -369,7 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_consistency)
 
     p = sub.add_parser("tune", help="fit noise parameters by gradient descent (optax)")
-    p.add_argument("--filter", default="ekf", help="filter whose noise is tuned (default ekf)")
+    p.add_argument("--filter", default="ekf", choices=list(FILTERS), metavar="FILTER", help=f"filter whose noise is tuned, one of: {', '.join(FILTERS)} (default ekf)")
     p.add_argument("--scenario", default=None, help=f"simulate runs of this scenario, {scenarios} (default: none; this or --data is required)")
     p.add_argument("--data", default=None, help="or tune on this .npz data file (default: none; this or --scenario is required)")
     p.add_argument("--runs", type=int, default=20, help="runs to simulate with --scenario (default 20)")

@@ -35,11 +35,12 @@ last level).
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float
 from scipy import stats
 
 from jaxslam.association.gating import (
@@ -97,17 +98,17 @@ class _Search(NamedTuple):
 
 
 def jcbb(
-    z,
-    valid,
-    zhat,
-    active,
-    C,
-    R,
+    z: Float[ArrayLike, "K 2"],
+    valid: Bool[ArrayLike, " K"],
+    zhat: Float[ArrayLike, "M 2"],
+    active: Bool[ArrayLike, " M"],
+    C: Float[ArrayLike, "M M 2 2"],
+    R: Float[ArrayLike, "2 2"],
     *,
-    residual=difference_residual,
+    residual: Callable[[Float[Array, " 2"], Float[Array, " 2"]], Float[Array, " 2"]] = difference_residual,
     confidence: float = 0.99,
-    gate_accept=None,
-    gate_new=BAILEY_GATE_AUGMENT,
+    gate_accept: Float[ArrayLike, ""] | None = None,
+    gate_new: Float[ArrayLike, ""] = BAILEY_GATE_AUGMENT,
     max_nodes: int = DEFAULT_MAX_NODES,
 ) -> JCBBResult:
     """Jointly compatible association of one scan.

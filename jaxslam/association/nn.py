@@ -5,11 +5,12 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from jaxslam.association.gating import REJECT, check_gate, check_gate_order, check_mask, check_shape, unpaired_labels
 
 
-def nearest_neighbour(D2, valid, gate_accept, gate_new):
+def nearest_neighbour(D2: Float[ArrayLike, "K M"], valid: Bool[ArrayLike, " K"], gate_accept: Float[ArrayLike, ""], gate_new: Float[ArrayLike, ""]) -> Int[Array, " K"]:
     """Greedy nearest-neighbour assignment from squared distances D2 (K, M).
 
     Pairs (k, i) with D2[k, i] < gate_accept are taken in increasing D2 order

@@ -18,9 +18,10 @@ from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
 
 
-def _sinc(x):
+def _sinc(x: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
     """sin(x)/x, finite with finite derivatives at x = 0."""
     return jnp.sinc(x / jnp.pi)
 
@@ -33,10 +34,10 @@ class MotionModel(abc.ABC):
     control_dim: ClassVar[int] = 2
 
     @abc.abstractmethod
-    def __call__(self, x, u, dt):
+    def __call__(self, x: Float[ArrayLike, " D"], u: Float[ArrayLike, " m"], dt: Float[ArrayLike, ""]) -> Float[Array, " D"]:
         """x' (dim,) from x (dim,), u (control_dim,), dt [s]."""
 
-    def jacobians(self, x, u, dt):
+    def jacobians(self, x: Float[ArrayLike, " D"], u: Float[ArrayLike, " m"], dt: Float[ArrayLike, ""]) -> tuple[Float[Array, "D D"], Float[Array, "D m"]]:
         """(F, G) = (df/dx, df/du) by forward-mode autodiff."""
         return jax.jacfwd(self, argnums=(0, 1))(x, u, dt)
 
@@ -60,7 +61,7 @@ class Unicycle(MotionModel):
     exact: bool = True
     name: ClassVar[str] = "unicycle"
 
-    def __call__(self, x, u, dt):
+    def __call__(self, x: Float[ArrayLike, " D"], u: Float[ArrayLike, " m"], dt: Float[ArrayLike, ""]) -> Float[Array, " D"]:
         v, w = u[0], u[1]
         th = x[2]
         if self.exact:
@@ -71,7 +72,7 @@ class Unicycle(MotionModel):
             dx, dy = v * dt * jnp.cos(th), v * dt * jnp.sin(th)
         return x + jnp.stack([dx, dy, w * dt])
 
-    def jacobians(self, x, u, dt):
+    def jacobians(self, x: Float[ArrayLike, " D"], u: Float[ArrayLike, " m"], dt: Float[ArrayLike, ""]) -> tuple[Float[Array, "D D"], Float[Array, "D m"]]:
         if self.exact:
             return super().jacobians(x, u, dt)
         v, th = u[0], x[2]
@@ -93,12 +94,12 @@ class Bicycle(MotionModel):
     wheelbase: float = 4.0
     name: ClassVar[str] = "bicycle"
 
-    def __call__(self, x, u, dt):
+    def __call__(self, x: Float[ArrayLike, " D"], u: Float[ArrayLike, " m"], dt: Float[ArrayLike, ""]) -> Float[Array, " D"]:
         v, g = u[0], u[1]
         a = x[2] + g
         return x + jnp.stack([v * dt * jnp.cos(a), v * dt * jnp.sin(a), v * dt * jnp.sin(g) / self.wheelbase])
 
-    def jacobians(self, x, u, dt):
+    def jacobians(self, x: Float[ArrayLike, " D"], u: Float[ArrayLike, " m"], dt: Float[ArrayLike, ""]) -> tuple[Float[Array, "D D"], Float[Array, "D m"]]:
         v, g = u[0], u[1]
         a = x[2] + g
         ca, sa = jnp.cos(a), jnp.sin(a)
@@ -132,7 +133,7 @@ class Ackermann(MotionModel):
     encoder_offset: float = 0.0
     name: ClassVar[str] = "ackermann"
 
-    def __call__(self, x, u, dt):
+    def __call__(self, x: Float[ArrayLike, " D"], u: Float[ArrayLike, " m"], dt: Float[ArrayLike, ""]) -> Float[Array, " D"]:
         t = jnp.tan(u[1])
         vc = u[0] / (1.0 - t * self.encoder_offset / self.wheelbase)
         th = x[2]
@@ -151,7 +152,7 @@ class ConstantVelocity(MotionModel):
     name: ClassVar[str] = "constant_velocity"
     dim: ClassVar[int] = 5
 
-    def __call__(self, x, u, dt):
+    def __call__(self, x: Float[ArrayLike, " D"], u: Float[ArrayLike, " m"], dt: Float[ArrayLike, ""]) -> Float[Array, " D"]:
         vel = x[3:5] + u
         pose = Unicycle(exact=True)(x[:3], vel, dt)
         return jnp.concatenate([pose, vel])
@@ -165,10 +166,10 @@ class RandomWalk(MotionModel):
     name: ClassVar[str] = "random_walk"
     control_dim: ClassVar[int] = 3
 
-    def __call__(self, x, u, dt):
+    def __call__(self, x: Float[ArrayLike, " D"], u: Float[ArrayLike, " m"], dt: Float[ArrayLike, ""]) -> Float[Array, " D"]:
         return x + u
 
-    def jacobians(self, x, u, dt):
+    def jacobians(self, x: Float[ArrayLike, " D"], u: Float[ArrayLike, " m"], dt: Float[ArrayLike, ""]) -> tuple[Float[Array, "D D"], Float[Array, "D m"]]:
         eye = jnp.eye(3, dtype=jnp.result_type(x, u))
         return eye, eye
 
@@ -178,7 +179,7 @@ MOTION_MODELS: dict[str, type[MotionModel]] = {
 }
 
 
-def make_motion_model(name: str, **params) -> MotionModel:
+def make_motion_model(name: str, **params: float | bool) -> MotionModel:
     """Build a motion model from its name and parameters (as written by `to_dict`)."""
     if name not in MOTION_MODELS:
         raise ValueError(f"unknown motion model {name!r}; known: {sorted(MOTION_MODELS)}")

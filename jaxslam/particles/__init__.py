@@ -1,6 +1,8 @@
 """Particle machinery shared by the particle filters: resampling, Gaussian sampling,
 weighted estimates, per-particle landmark EKFs and the scan over a sequence."""
 
+from __future__ import annotations
+
 from jaxslam.particles.estimate import HEADING, WeightedEstimate, weighted_estimate, weighted_pose
 from jaxslam.particles.gaussian import sample_motion, sample_motions, sample_normal, sampling_factor
 from jaxslam.particles.landmarks import (

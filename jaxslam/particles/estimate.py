@@ -7,6 +7,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax.scipy.special import logsumexp
+from jaxtyping import Array, ArrayLike, Float, Int
 
 from jaxslam.linalg import symmetrize, wrap_angle
 
@@ -14,7 +15,9 @@ HEADING = 2
 """Index of the heading [rad] in every motion model's state."""
 
 
-def weighted_pose(poses, pose_covs, log_weights, reference):
+def weighted_pose(
+    poses: Float[ArrayLike, "N D"], pose_covs: Float[ArrayLike, "N D D"] | None, log_weights: Float[ArrayLike, " N"], reference: Int[ArrayLike, ""]
+) -> tuple[Float[Array, " D"], Float[Array, "D D"]]:
     """Weighted mean (D,) and covariance (D, D) of particle poses (N, D).
 
     log_weights (N,) normalised; pose_covs (N, D, D): each particle's own pose
@@ -47,7 +50,7 @@ class WeightedEstimate(NamedTuple):
     pose_cov: jax.Array
 
 
-def weighted_estimate(log_weights, poses, pose_covs=None) -> WeightedEstimate:
+def weighted_estimate(log_weights: Float[ArrayLike, " N"], poses: Float[ArrayLike, "N D"], pose_covs: Float[ArrayLike, "N D D"] | None = None) -> WeightedEstimate:
     """Normalise unnormalised log-weights (N,) of particle poses (N, D) and estimate the pose.
 
     With the previous normalised log-weights plus the incremental ones,

@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
 
 from jaxslam.linalg import inverse_2x2, joseph_update, symmetrize
 from jaxslam.models.sensors import SensorModel
@@ -19,12 +20,12 @@ from jaxslam.models.sensors import SensorModel
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
-def log_normal_2d(maha, log_det):
+def log_normal_2d(maha: Float[ArrayLike, "..."], log_det: Float[ArrayLike, "..."]) -> Float[Array, "..."]:
     """log N of a 2-D residual from its squared Mahalanobis distance and the log-determinant of its covariance."""
     return -0.5 * (maha + log_det + 2.0 * _LOG_2PI)
 
 
-def new_landmark_log_likelihood(meas_cov, gate):
+def new_landmark_log_likelihood(meas_cov: Float[ArrayLike, "2 2"], gate: Float[ArrayLike, ""]) -> Float[Array, ""]:
     """log p0 = log N(d; 0, R) at d^T R^-1 d = gate: the ML score of making a new landmark."""
     _, det = inverse_2x2(meas_cov)
     return log_normal_2d(gate, jnp.log(det))
@@ -47,7 +48,15 @@ class Innovation(NamedTuple):
     log_lik: jax.Array
 
 
-def innovation(sensor: SensorModel, pose, pose_cov, m, p, r, z) -> Innovation:
+def innovation(
+    sensor: SensorModel,
+    pose: Float[ArrayLike, " D"],
+    pose_cov: Float[ArrayLike, "D D"] | None,
+    m: Float[ArrayLike, " 2"],
+    p: Float[ArrayLike, "2 2"],
+    r: Float[ArrayLike, "2 2"],
+    z: Float[ArrayLike, " 2"],
+) -> Innovation:
     """Predictive innovation of z (2,) for landmark (m (2,), p (2, 2)) from pose (D,).
 
     pose_cov (D, D): covariance of a pose not yet sampled; None: pose known.
@@ -61,13 +70,13 @@ def innovation(sensor: SensorModel, pose, pose_cov, m, p, r, z) -> Innovation:
     return Innovation(nu, meas_term, s_inv, hx, hm, nis, log_normal_2d(nis, jnp.log(det)))
 
 
-def landmark_posterior(inn: Innovation, m, p, r):
+def landmark_posterior(inn: Innovation, m: Float[ArrayLike, " 2"], p: Float[ArrayLike, "2 2"], r: Float[ArrayLike, "2 2"]) -> tuple[Float[Array, " 2"], Float[Array, "2 2"]]:
     """EKF update of one landmark (m (2,), p (2, 2)) from its innovation at a known pose (Joseph form)."""
     gain = p @ inn.hm.T @ inn.s_inv
     return m + gain @ inn.nu, joseph_update(p, gain, inn.hm, r)
 
 
-def landmark_init(sensor: SensorModel, pose, r, z):
+def landmark_init(sensor: SensorModel, pose: Float[ArrayLike, " D"], r: Float[ArrayLike, "2 2"], z: Float[ArrayLike, " 2"]) -> tuple[Float[Array, " 2"], Float[Array, "2 2"]]:
     """New landmark from z (2,) at a known pose (D,): mean inverse(pose, z) (2,), cov Gz R Gz^T (2, 2)."""
     _, gz = sensor.inverse_jacobians(pose, z)
     return sensor.inverse(pose, z), symmetrize(gz @ r @ gz.T)

@@ -36,24 +36,26 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jax.scipy.special import logsumexp
+from jax.typing import DTypeLike
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray, PyTree
 
 
 class Resampler(Protocol):
     """`(key, log_weights (N,), n static) -> ancestors (n,) int32`."""
 
-    def __call__(self, key: jax.Array, log_weights: jax.Array, n: int) -> jax.Array: ...
+    def __call__(self, key: PRNGKeyArray, log_weights: Float[Array, " N"], n: int) -> Int[Array, " n"]: ...
 
 
-WeightedResampler = Callable[[jax.Array, jax.Array, int], tuple[jax.Array, jax.Array]]
+WeightedResampler = Callable[[PRNGKeyArray, Float[Array, " N"], int], tuple[Int[Array, " n"], Float[Array, " n"]]]
 """`(key, log_weights (N,), n static) -> (ancestors (n,) int32, new_log_weights (n,))`."""
 
 AdaptiveResampler = Callable[
-    [jax.Array, jax.Array, int], tuple[jax.Array, jax.Array, jax.Array]
+    [PRNGKeyArray, Float[Array, " N"], int], tuple[Int[Array, " n"], Float[Array, " n"], Bool[Array, ""]]
 ]
 """`(key, log_weights (N,), n) -> (ancestors (n,), new_log_weights (n,), did_resample ())`."""
 
 
-def _check_log_weights(log_weights) -> jax.Array:
+def _check_log_weights(log_weights: Float[ArrayLike, " N"]) -> Float[Array, " N"]:
     """`log_weights` as a 1-D floating array, or a ValueError (static checks, jit-safe)."""
     log_weights = jnp.asarray(log_weights)
     if log_weights.ndim != 1 or log_weights.shape[0] == 0:
@@ -65,7 +67,7 @@ def _check_log_weights(log_weights) -> jax.Array:
     return log_weights
 
 
-def _check_count(n) -> int:
+def _check_count(n: int) -> int:
     """The offspring count `n` as a positive Python int, or a ValueError."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
         raise ValueError(
@@ -77,24 +79,24 @@ def _check_count(n) -> int:
     return int(n)
 
 
-def uniform_log_weights(n: int, dtype) -> jax.Array:
+def uniform_log_weights(n: int, dtype: DTypeLike) -> Float[Array, " n"]:
     """log(1/n) repeated n times, in `dtype`."""
     return jnp.full((n,), -math.log(n), dtype=dtype)
 
 
-def normalize_log_weights(log_weights: jax.Array) -> jax.Array:
+def normalize_log_weights(log_weights: Float[ArrayLike, " N"]) -> Float[Array, " N"]:
     """log_w - logsumexp(log_w), (N,) -> (N,): the log of weights summing to one."""
     log_weights = _check_log_weights(log_weights)
     return log_weights - logsumexp(log_weights)
 
 
-def effective_sample_size(log_weights: jax.Array) -> jax.Array:
+def effective_sample_size(log_weights: Float[ArrayLike, " N"]) -> Float[Array, ""]:
     """1 / sum_i w_i^2 with w the normalised weights, (N,) -> scalar in [1, N]."""
     log_w = normalize_log_weights(log_weights)
     return jnp.exp(-logsumexp(2.0 * log_w))
 
 
-def log_mean_weight(log_weights: jax.Array) -> jax.Array:
+def log_mean_weight(log_weights: Float[ArrayLike, " N"]) -> Float[Array, ""]:
     """log((1/N) sum_i exp(l_i)), (N,) -> scalar.
 
     With equally weighted particles (just resampled) and l their incremental
@@ -105,7 +107,7 @@ def log_mean_weight(log_weights: jax.Array) -> jax.Array:
     return logsumexp(log_weights) - math.log(log_weights.shape[0])
 
 
-def _inverse_cdf(uniforms: jax.Array, log_weights: jax.Array) -> jax.Array:
+def _inverse_cdf(uniforms: Float[Array, " n"], log_weights: Float[Array, " N"]) -> Int[Array, " n"]:
     """Parent index i with cdf_{i-1} <= u < cdf_i for each u in [0, 1), (n,) -> (n,) int32.
 
     The cdf is divided by its last entry, so it reaches exactly 1 at the last
@@ -121,14 +123,14 @@ def _inverse_cdf(uniforms: jax.Array, log_weights: jax.Array) -> jax.Array:
     return jnp.minimum(idx, log_weights.shape[0] - 1).astype(jnp.int32)
 
 
-def multinomial(key: jax.Array, log_weights: jax.Array, n: int) -> jax.Array:
+def multinomial(key: PRNGKeyArray, log_weights: Float[ArrayLike, " N"], n: int) -> Int[Array, " n"]:
     """n independent draws from the normalised weights, -> ancestors (n,) int32."""
     log_weights, n = _check_log_weights(log_weights), _check_count(n)
     u = jax.random.uniform(key, (n,), dtype=log_weights.dtype)
     return _inverse_cdf(u, log_weights)
 
 
-def stratified(key: jax.Array, log_weights: jax.Array, n: int) -> jax.Array:
+def stratified(key: PRNGKeyArray, log_weights: Float[ArrayLike, " N"], n: int) -> Int[Array, " n"]:
     """Stratified resampling, u_k = (k + U_k) / n with U_k iid uniform, -> (n,) int32."""
     log_weights, n = _check_log_weights(log_weights), _check_count(n)
     offsets = jax.random.uniform(key, (n,), dtype=log_weights.dtype)
@@ -136,7 +138,7 @@ def stratified(key: jax.Array, log_weights: jax.Array, n: int) -> jax.Array:
     return _inverse_cdf(u, log_weights)
 
 
-def systematic(key: jax.Array, log_weights: jax.Array, n: int) -> jax.Array:
+def systematic(key: PRNGKeyArray, log_weights: Float[ArrayLike, " N"], n: int) -> Int[Array, " n"]:
     """Systematic resampling, u_k = (k + U) / n with one uniform U, -> (n,) int32.
 
     Parent i gets floor(n w_i) or ceil(n w_i) copies.
@@ -147,7 +149,7 @@ def systematic(key: jax.Array, log_weights: jax.Array, n: int) -> jax.Array:
     return _inverse_cdf(u, log_weights)
 
 
-def residual(key: jax.Array, log_weights: jax.Array, n: int) -> jax.Array:
+def residual(key: PRNGKeyArray, log_weights: Float[ArrayLike, " N"], n: int) -> Int[Array, " n"]:
     """Residual resampling, -> ancestors (n,) int32.
 
     Parent i first gets floor(n w_i) copies (listed in parent order); the
@@ -260,7 +262,7 @@ def adaptive(
     return resample_adaptive
 
 
-def resample(tree, ancestors: jax.Array):
+def resample(tree: PyTree, ancestors: Int[ArrayLike, " n"]) -> PyTree:
     """Gather every leaf of a particle pytree along its leading axis: leaf (N, ...) -> (n, ...).
 
     `ancestors (n,)` integer indices in [0, N), as returned by a resampler.

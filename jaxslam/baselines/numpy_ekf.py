@@ -18,13 +18,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from jaxtyping import Bool, Float, Int
 from scipy.linalg import solve_triangular
 
 from jaxslam.models.motion import Bicycle, MotionModel, Unicycle
 from jaxslam.models.sensors import RangeBearing, SensorModel
 
 
-def wrap_angle(a):
+def wrap_angle(a: float | Float[np.ndarray, "*batch"]) -> float | Float[np.ndarray, "*batch"]:
     """Angles [rad] wrapped to (-pi, pi] (the convention of `jaxslam.linalg.wrap_angle`)."""
     return a - 2.0 * math.pi * np.ceil((a - math.pi) / (2.0 * math.pi))
 
@@ -38,7 +39,9 @@ def _sinc_and_derivative(x: float) -> tuple[float, float]:
     return s / x, (x * c - s) / (x * x)
 
 
-def motion_step(model: MotionModel, x: np.ndarray, u: np.ndarray, dt: float):
+def motion_step(
+    model: MotionModel, x: Float[np.ndarray, " 3"], u: Float[np.ndarray, " 2"], dt: float
+) -> tuple[Float[np.ndarray, " 3"], Float[np.ndarray, "3 3"], Float[np.ndarray, "3 2"]]:
     """(x' (3,), F = dx'/dx (3, 3), G = dx'/du (3, 2)) for the unicycle or bicycle model."""
     th, v = x[2], u[0]
     f = np.eye(3)
@@ -72,14 +75,16 @@ def motion_step(model: MotionModel, x: np.ndarray, u: np.ndarray, dt: float):
     raise ValueError(f"the NumPy reference has no {type(model).__name__} motion model (unicycle, bicycle)")
 
 
-def _sensor_position(sensor: RangeBearing, pose):
+def _sensor_position(sensor: RangeBearing, pose: Float[np.ndarray, " 3"]) -> tuple[Float[np.ndarray, " 2"], Float[np.ndarray, " 2"]]:
     """Sensor position (2,) and its derivative with respect to the heading (2,)."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
     fw, left = sensor.offset
     return pose[:2] + np.array([c * fw - s * left, s * fw + c * left]), np.array([-s * fw - c * left, c * fw - s * left])
 
 
-def observe(sensor: RangeBearing, pose, m):
+def observe(
+    sensor: RangeBearing, pose: Float[np.ndarray, " 3"], m: Float[np.ndarray, " 2"]
+) -> tuple[Float[np.ndarray, " 2"], Float[np.ndarray, "2 3"], Float[np.ndarray, "2 2"]]:
     """(z = (range, bearing), Hx (2, 3), Hm (2, 2)) of landmark m (2,) seen from pose (3,)."""
     pos, dpos = _sensor_position(sensor, pose)
     d = m - pos
@@ -92,7 +97,9 @@ def observe(sensor: RangeBearing, pose, m):
     return np.array([r, wrap_angle(math.atan2(d[1], d[0]) - pose[2])]), hx, hm
 
 
-def initialise(sensor: RangeBearing, pose, z):
+def initialise(
+    sensor: RangeBearing, pose: Float[np.ndarray, " 3"], z: Float[np.ndarray, " 2"]
+) -> tuple[Float[np.ndarray, " 2"], Float[np.ndarray, "2 3"], Float[np.ndarray, "2 2"]]:
     """(m (2,), Gx (2, 3), Gz (2, 2)): the landmark at measurement z = (range, bearing)."""
     pos, dpos = _sensor_position(sensor, pose)
     a = pose[2] + z[1]
@@ -104,7 +111,21 @@ def initialise(sensor: RangeBearing, pose, z):
     return pos + z[0] * np.array([ca, sa]), gx, gz
 
 
-def ekf_slam(controls, z, valid, label, prior_mean, prior_cov, control_cov, meas_cov, *, motion, sensor, num_landmarks, dt):
+def ekf_slam(
+    controls: Float[np.ndarray, "T 2"],
+    z: Float[np.ndarray, "T K 2"],
+    valid: Bool[np.ndarray, "T K"],
+    label: Int[np.ndarray, "T K"],
+    prior_mean: Float[np.ndarray, " 3"],
+    prior_cov: Float[np.ndarray, "3 3"],
+    control_cov: Float[np.ndarray, "2 2"],
+    meas_cov: Float[np.ndarray, "2 2"],
+    *,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+) -> tuple[Float[np.ndarray, "T 3"], Float[np.ndarray, "T 3 3"]]:
     """Filter one run: controls (T, 2), z (T, K, 2), valid (T, K), label (T, K).
 
     Returns (pose_mean (T, 3), pose_cov (T, 3, 3)) after each step.
@@ -161,7 +182,21 @@ def ekf_slam(controls, z, valid, label, prior_mean, prior_cov, control_cov, meas
     return pose_mean, pose_cov
 
 
-def filter_runs(controls, z, valid, label, prior_means, prior_cov, control_cov, meas_cov, *, motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float):
+def filter_runs(
+    controls: Float[np.ndarray, "R T 2"],
+    z: Float[np.ndarray, "R T K 2"],
+    valid: Bool[np.ndarray, "R T K"],
+    label: Int[np.ndarray, "R T K"],
+    prior_means: Float[np.ndarray, "R 3"],
+    prior_cov: Float[np.ndarray, "3 3"],
+    control_cov: Float[np.ndarray, "2 2"],
+    meas_cov: Float[np.ndarray, "2 2"],
+    *,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+) -> tuple[Float[np.ndarray, "R T 3"], Float[np.ndarray, "R T 3 3"]]:
     """`ekf_slam` on each run in turn: inputs with a leading run axis R, prior_means (R, 3).
 
     Returns (pose_mean (R, T, 3), pose_cov (R, T, 3, 3)).

@@ -25,14 +25,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from jaxtyping import Bool, Float, Int
 
 from jaxslam.baselines.numpy_ekf import initialise, motion_step, observe, wrap_angle
-from jaxslam.models.sensors import RangeBearing
+from jaxslam.models.motion import MotionModel
+from jaxslam.models.sensors import RangeBearing, SensorModel
 
 _EPS = np.finfo(np.float64).eps
 
 
-def sampling_factor(cov):
+def sampling_factor(cov: Float[np.ndarray, "n n"]) -> Float[np.ndarray, "n n"]:
     """Lower Cholesky factor (n, n) of cov + diag(100 eps |cov_ii| + eps^2), cov (n, n) PSD."""
     cov = 0.5 * (cov + cov.T)
     return np.linalg.cholesky(cov + np.diag(100.0 * _EPS * np.abs(np.diag(cov)) + _EPS * _EPS))
@@ -71,8 +73,11 @@ def _systematic(log_w, uniform):
     return np.minimum(np.searchsorted(cdf, u, side="right"), n - 1)
 
 
-def fastslam(controls, z, valid, label, prior_mean, prior_cov, control_cov, meas_cov, init_noise, step_noise, resample_uniforms, *,
-             version, motion, sensor, num_landmarks, dt, ess_threshold=0.75):  # fmt: skip
+def fastslam(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], valid: Bool[np.ndarray, "T K"], label: Int[np.ndarray, "T K"],
+             prior_mean: Float[np.ndarray, " 3"], prior_cov: Float[np.ndarray, "3 3"], control_cov: Float[np.ndarray, "m m"], meas_cov: Float[np.ndarray, "2 2"],
+             init_noise: Float[np.ndarray, "N 3"], step_noise: Float[np.ndarray, "T N _"], resample_uniforms: Float[np.ndarray, " T"], *,
+             version: int, motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float,
+             ess_threshold: float = 0.75) -> tuple[Float[np.ndarray, "T 3"], Float[np.ndarray, "T 3 3"]]:  # fmt: skip
     """Filter one run: controls (T, m), z (T, K, 2), valid (T, K), label (T, K); noise as in the module docstring.
 
     Returns (pose_mean (T, 3), pose_cov (T, 3, 3)): the weighted particle
@@ -158,13 +163,33 @@ def fastslam(controls, z, valid, label, prior_mean, prior_cov, control_cov, meas
     return pose_mean, pose_cov
 
 
-def draw_noise(rng: np.random.Generator, steps: int, num_particles: int, version: int, control_dim: int = 2):
+def draw_noise(
+    rng: np.random.Generator, steps: int, num_particles: int, version: int, control_dim: int = 2
+) -> tuple[Float[np.ndarray, "N 3"], Float[np.ndarray, "T N _"], Float[np.ndarray, " T"]]:
     """(init_noise (N, 3), step_noise (T, N, m or 3), resample_uniforms (T,)) drawn from `rng`."""
     width = control_dim if version == 1 else 3
     return rng.standard_normal((num_particles, 3)), rng.standard_normal((steps, num_particles, width)), rng.random(steps)
 
 
-def filter_runs(controls, z, valid, label, prior_means, prior_cov, control_cov, meas_cov, *, version, num_particles, motion, sensor, num_landmarks, dt, ess_threshold=0.75, seed=0):
+def filter_runs(
+    controls: Float[np.ndarray, "R T m"],
+    z: Float[np.ndarray, "R T K 2"],
+    valid: Bool[np.ndarray, "R T K"],
+    label: Int[np.ndarray, "R T K"],
+    prior_means: Float[np.ndarray, "R 3"],
+    prior_cov: Float[np.ndarray, "3 3"],
+    control_cov: Float[np.ndarray, "m m"],
+    meas_cov: Float[np.ndarray, "2 2"],
+    *,
+    version: int,
+    num_particles: int,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+    ess_threshold: float = 0.75,
+    seed: int = 0,
+) -> tuple[Float[np.ndarray, "R T 3"], Float[np.ndarray, "R T 3 3"]]:
     """`fastslam` on each run in turn (inputs with a leading run axis R, prior_means (R, 3)), noise from NumPy's generator with `seed`.
 
     Returns (pose_mean (R, T, 3), pose_cov (R, T, 3, 3)).

@@ -44,15 +44,17 @@ needs a finite max_range).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
+from jaxtyping import Bool, Float, Int
 from scipy import stats
 
 from jaxslam.baselines.numpy_ekf import motion_step, wrap_angle
 from jaxslam.baselines.numpy_fastslam import _weighted_pose, sampling_factor
 from jaxslam.baselines.numpy_rbphd import _inverse_2x2, _observe_all, birth, draw_noise
-from jaxslam.models.sensors import RangeBearing
+from jaxslam.models.motion import MotionModel
+from jaxslam.models.sensors import RangeBearing, SensorModel
 
 NEW = -1  # the observation starts a landmark
 CLUTTER = -2  # the observation is clutter
@@ -116,7 +118,17 @@ class ScanTable(NamedTuple):
     in_view: np.ndarray
 
 
-def scan_table(sensor: RangeBearing, pose, landmarks: LandmarkMap, z, r, gate, log_pd, log_new, log_clutter) -> ScanTable:
+def scan_table(
+    sensor: RangeBearing,
+    pose: Float[np.ndarray, " 3"],
+    landmarks: LandmarkMap,
+    z: Float[np.ndarray, "K_valid 2"],
+    r: Float[np.ndarray, "2 2"],
+    gate: float,
+    log_pd: float,
+    log_new: float,
+    log_clutter: float,
+) -> ScanTable:
     """The `ScanTable` of observations z (K', 2) for the map `landmarks` at pose (3,).
 
     gate: squared Mahalanobis pairing gate; log_pd, log_new, log_clutter: log
@@ -150,7 +162,7 @@ def scan_table(sensor: RangeBearing, pose, landmarks: LandmarkMap, z, r, gate, l
     return ScanTable(log_factor, pair_nis, updated_means, updated_covs, new_means, new_covs, in_view)
 
 
-def heaviest(values, m: int):
+def heaviest(values: Float[np.ndarray, " V"], m: int) -> Int[np.ndarray, " _"]:
     """Positions of the m largest of values (V,), by decreasing value, the lower position first on ties (all V when V <= m)."""
     if len(values) > m:
         threshold = np.partition(values, len(values) - m)[len(values) - m]
@@ -171,7 +183,7 @@ class Hypotheses(NamedTuple):
     nis: np.ndarray
 
 
-def hypotheses(log_weights, tables: list[ScanTable], max_hypotheses: int) -> Hypotheses:
+def hypotheses(log_weights: Float[np.ndarray, " N"], tables: list[ScanTable], max_hypotheses: int) -> Hypotheses:
     """Expand the particles (log_weights (N,), their `ScanTable`s) by the scan's observations in order, keeping the M heaviest children."""
     num_landmarks = tables[0].nis.shape[1]
     children = num_landmarks + 2
@@ -197,7 +209,9 @@ def hypotheses(log_weights, tables: list[ScanTable], max_hypotheses: int) -> Hyp
     return Hypotheses(parent, assignment, log_w, nis)
 
 
-def apply_assignment(landmarks: LandmarkMap, table: ScanTable, assignment, max_misses: int, min_seen: int):
+def apply_assignment(
+    landmarks: LandmarkMap, table: ScanTable, assignment: Int[np.ndarray, " K_valid"], max_misses: int, min_seen: int
+) -> tuple[LandmarkMap, int]:
     """The map after one hypothesis (assignment (K',) over the K' >= 1 valid observations); returns (map, dropped new landmarks).
 
     Pairings take their EKF posteriors, the NEW observations the free slots in
@@ -233,9 +247,13 @@ def _systematic_draws(log_w, uniform, n: int):
     return np.minimum(np.searchsorted(cdf, u, side="right"), len(log_w) - 1)
 
 
-def mh_fastslam(controls, z, valid, prior_mean, prior_cov, control_cov, meas_cov, init_noise, step_noise, resample_uniforms, *,
-                motion, sensor, num_landmarks, dt, max_hypotheses, gate_confidence=0.99, detection_prob=1.0, clutter_rate=0.0,
-                new_landmark_weight=None, max_misses=3, min_seen=3) -> MHFastSLAMResult:  # fmt: skip
+def mh_fastslam(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], valid: Bool[np.ndarray, "T K"],
+                prior_mean: Float[np.ndarray, " 3"], prior_cov: Float[np.ndarray, "3 3"], control_cov: Float[np.ndarray, "m m"],
+                meas_cov: Float[np.ndarray, "2 2"], init_noise: Float[np.ndarray, "N 3"], step_noise: Float[np.ndarray, "T N m"],
+                resample_uniforms: Float[np.ndarray, " T"], *,
+                motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float, max_hypotheses: int, gate_confidence: float = 0.99,
+                detection_prob: float = 1.0, clutter_rate: float = 0.0, new_landmark_weight: float | None = None, max_misses: int = 3,
+                min_seen: int = 3) -> MHFastSLAMResult:  # fmt: skip
     """Filter one run: controls (T, m), z (T, K, 2), valid (T, K); noise as in the module docstring.
 
     Options as in `jaxslam.filters.mh_fastslam.MHFastSLAMConfig` (systematic
@@ -306,7 +324,19 @@ def mh_fastslam(controls, z, valid, prior_mean, prior_cov, control_cov, meas_cov
     return MHFastSLAMResult(pose_mean, pose_cov, log_lik, ess, nis, nis_dof, poses, *final, map_index, overflow)
 
 
-def filter_runs(controls, z, valid, prior_means, prior_cov, control_cov, meas_cov, *, num_particles, seed=0, **options):
+def filter_runs(
+    controls: Float[np.ndarray, "R T m"],
+    z: Float[np.ndarray, "R T K 2"],
+    valid: Bool[np.ndarray, "R T K"],
+    prior_means: Float[np.ndarray, "R 3"],
+    prior_cov: Float[np.ndarray, "3 3"],
+    control_cov: Float[np.ndarray, "m m"],
+    meas_cov: Float[np.ndarray, "2 2"],
+    *,
+    num_particles: int,
+    seed: int = 0,
+    **options: Any,
+) -> tuple[Float[np.ndarray, "R T 3"], Float[np.ndarray, "R T 3 3"]]:
     """`mh_fastslam` on each run in turn (inputs with a leading run axis R, prior_means (R, 3)), noise from NumPy's generator with `seed`.
 
     options: the keyword options of `mh_fastslam` (motion, sensor,

@@ -29,13 +29,15 @@ offset; clutter needs a finite max_range).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
+from jaxtyping import Bool, Float
 
 from jaxslam.baselines.numpy_ekf import motion_step, wrap_angle
 from jaxslam.baselines.numpy_fastslam import _systematic, _weighted_pose, sampling_factor
-from jaxslam.models.sensors import RangeBearing
+from jaxslam.models.motion import MotionModel
+from jaxslam.models.sensors import RangeBearing, SensorModel
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -81,13 +83,15 @@ def _inverse_2x2(s):
     return adj / np.where(det > 0, det, 1.0)[:, None, None], det
 
 
-def _sensor_position(sensor: RangeBearing, pose):
+def _sensor_position(sensor: RangeBearing, pose: Float[np.ndarray, " 3"]) -> Float[np.ndarray, " 2"]:
     c, s = math.cos(pose[2]), math.sin(pose[2])
     fw, left = sensor.offset
     return pose[:2] + np.array([c * fw - s * left, s * fw + c * left])
 
 
-def _observe_all(sensor: RangeBearing, pose, means):
+def _observe_all(
+    sensor: RangeBearing, pose: Float[np.ndarray, " 3"], means: Float[np.ndarray, "J 2"]
+) -> tuple[Float[np.ndarray, "J 2"], Float[np.ndarray, "J 2 2"], Bool[np.ndarray, " J"]]:
     """Predicted measurements (J, 2), Jacobians dh/dm (J, 2, 2) and in-view flags (J,) of points means (J, 2)."""
     d = means - _sensor_position(sensor, pose)
     q = np.sum(d * d, axis=1)
@@ -102,7 +106,7 @@ def _observe_all(sensor: RangeBearing, pose, means):
     return np.stack([rng, bearing], -1), hm, visible
 
 
-def birth(sensor: RangeBearing, pose, z, meas_cov, birth_weight) -> Mixture:
+def birth(sensor: RangeBearing, pose: Float[np.ndarray, " 3"], z: Float[np.ndarray, "K 2"], meas_cov: Float[np.ndarray, "2 2"], birth_weight: float) -> Mixture:
     """Birth PHD of the measurements z (K, 2) taken at pose (3,): weight `birth_weight`,
     mean at the inverse sensor model, cov Gz R Gz^T."""
     a = pose[2] + z[:, 1]
@@ -113,7 +117,15 @@ def birth(sensor: RangeBearing, pose, z, meas_cov, birth_weight) -> Mixture:
     return Mixture(np.full(len(z), float(birth_weight)), means, 0.5 * (covs + np.swapaxes(covs, -1, -2)))
 
 
-def phd_update(sensor: RangeBearing, pose, predicted: Mixture, z, meas_cov, detection_prob, clutter_intensity):
+def phd_update(
+    sensor: RangeBearing,
+    pose: Float[np.ndarray, " 3"],
+    predicted: Mixture,
+    z: Float[np.ndarray, "K 2"],
+    meas_cov: Float[np.ndarray, "2 2"],
+    detection_prob: float,
+    clutter_intensity: float,
+) -> tuple[Mixture, float, float, float, float]:
     """GM-PHD update of the predicted mixture (J components) with the measurements z (K, 2) at pose (3,).
 
     Returns (updated mixture: the J undetected components, then J per
@@ -146,7 +158,7 @@ def phd_update(sensor: RangeBearing, pose, predicted: Mixture, z, meas_cov, dete
     return updated, float(w.sum()), float(updated.weights.sum()), float(np.sum(pd * w)), float(np.sum(np.log(denom)))
 
 
-def reduce_mixture(mixture: Mixture, capacity: int, prune_threshold, merge_threshold) -> Mixture:
+def reduce_mixture(mixture: Mixture, capacity: int, prune_threshold: float, merge_threshold: float) -> Mixture:
     """Vo and Ma's reduction: drop weights <= prune_threshold; greedy merge (the heaviest
     remaining component j, the first on ties, takes every remaining i with
     (mu_i - mu_j)^T P_i^-1 (mu_i - mu_j) <= merge_threshold); keep the `capacity`
@@ -194,9 +206,13 @@ def _pad(mixture: Mixture, capacity: int) -> Mixture:
     return Mixture(w, mu, p)
 
 
-def rbphd(controls, z, valid, prior_mean, prior_cov, control_cov, meas_cov, detection_prob, clutter_rate, birth_weight,
-          init_noise, step_noise, resample_uniforms, *, motion, sensor, dt, capacity,
-          prune_threshold=1e-5, merge_threshold=4.0, ess_threshold=0.75, weighting="cluster") -> RBPHDResult:  # fmt: skip
+def rbphd(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], valid: Bool[np.ndarray, "T K"],
+          prior_mean: Float[np.ndarray, " 3"], prior_cov: Float[np.ndarray, "3 3"], control_cov: Float[np.ndarray, "m m"],
+          meas_cov: Float[np.ndarray, "2 2"], detection_prob: float, clutter_rate: float, birth_weight: float,
+          init_noise: Float[np.ndarray, "N 3"], step_noise: Float[np.ndarray, "T N m"], resample_uniforms: Float[np.ndarray, " T"], *,
+          motion: MotionModel, sensor: SensorModel, dt: float, capacity: int,
+          prune_threshold: float = 1e-5, merge_threshold: float = 4.0, ess_threshold: float = 0.75,
+          weighting: str = "cluster") -> RBPHDResult:  # fmt: skip
     """Filter one run: controls (T, m), z (T, K, 2), valid (T, K); noise as in the module docstring.
 
     detection_prob: P_D in the field of view; clutter_rate: mean clutter points
@@ -254,12 +270,29 @@ def rbphd(controls, z, valid, prior_mean, prior_cov, control_cov, meas_cov, dete
     return RBPHDResult(pose_mean, pose_cov, log_lik, resampled, poses, log_w, *(np.stack(leaves) for leaves in zip(*padded)))
 
 
-def draw_noise(rng: np.random.Generator, steps: int, num_particles: int, control_dim: int = 2):
+def draw_noise(
+    rng: np.random.Generator, steps: int, num_particles: int, control_dim: int = 2
+) -> tuple[Float[np.ndarray, "N 3"], Float[np.ndarray, "T N m"], Float[np.ndarray, " T"]]:
     """(init_noise (N, 3), step_noise (T, N, m), resample_uniforms (T,)) drawn from `rng`."""
     return rng.standard_normal((num_particles, 3)), rng.standard_normal((steps, num_particles, control_dim)), rng.random(steps)
 
 
-def filter_runs(controls, z, valid, prior_means, prior_cov, control_cov, meas_cov, *, detection_prob, clutter_rate, birth_weight, num_particles, seed=0, **options):
+def filter_runs(
+    controls: Float[np.ndarray, "R T m"],
+    z: Float[np.ndarray, "R T K 2"],
+    valid: Bool[np.ndarray, "R T K"],
+    prior_means: Float[np.ndarray, "R 3"],
+    prior_cov: Float[np.ndarray, "3 3"],
+    control_cov: Float[np.ndarray, "m m"],
+    meas_cov: Float[np.ndarray, "2 2"],
+    *,
+    detection_prob: float,
+    clutter_rate: float,
+    birth_weight: float,
+    num_particles: int,
+    seed: int = 0,
+    **options: Any,
+) -> tuple[Float[np.ndarray, "R T 3"], Float[np.ndarray, "R T 3 3"]]:
     """`rbphd` on each run in turn (inputs with a leading run axis R, prior_means (R, 3)), noise from NumPy's generator with `seed`.
 
     options: the keyword options of `rbphd` (motion, sensor, dt, capacity, ...).

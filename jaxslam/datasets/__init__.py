@@ -3,6 +3,8 @@
 (unknown association, GPS reference). Compact copies ship in jaxslam/data:
 `MRCLAM6_SLICE` (a folder) and `VICTORIA_PARK` (an `.npz`)."""
 
+from __future__ import annotations
+
 from jaxslam.datasets.mrclam import SHIPPED as MRCLAM6_SLICE
 from jaxslam.datasets.mrclam import load_mrclam
 from jaxslam.datasets.victoria_park import SHIPPED as VICTORIA_PARK

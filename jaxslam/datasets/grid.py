@@ -9,14 +9,15 @@ controls[k], then observes at truth_pose[k]); the initial pose is at t0.
 from __future__ import annotations
 
 import numpy as np
+from jaxtyping import Bool, Float, Int
 
 
-def step_times(t0: float, dt: float, steps: int) -> np.ndarray:
+def step_times(t0: float, dt: float, steps: int) -> Float[np.ndarray, " steps"]:
     """Grid times (steps,) [s] at which the steps end: t0 + (k + 1) dt."""
     return t0 + dt * np.arange(1, steps + 1)
 
 
-def hold_means(times, values, t0: float, dt: float, steps: int) -> np.ndarray:
+def hold_means(times: Float[np.ndarray, " N"], values: Float[np.ndarray, "N m"], t0: float, dt: float, steps: int) -> Float[np.ndarray, "steps m"]:
     """Time-weighted means of zero-order-held records over each grid step.
 
     times (N,) non-decreasing [s], values (N, m): record i holds from times[i]
@@ -33,14 +34,16 @@ def hold_means(times, values, t0: float, dt: float, steps: int) -> np.ndarray:
     return np.diff(integral, axis=0) / dt
 
 
-def nearest_step(times, t0: float, dt: float, steps: int) -> np.ndarray:
+def nearest_step(times: Float[np.ndarray, " N"], t0: float, dt: float, steps: int) -> Int[np.ndarray, " N"]:
     """Step whose grid time is nearest to each time (int (N,)); -1 for times
     nearer to t0 or beyond the last step."""
     k = np.rint((np.asarray(times, float) - t0) / dt).astype(np.int64) - 1
     return np.where((k >= 0) & (k < steps), k, -1)
 
 
-def pack_slots(step, priority, steps: int, max_slots: int | None):
+def pack_slots(
+    step: Int[np.ndarray, " N"], priority: Float[np.ndarray, " N"] | Int[np.ndarray, " N"], steps: int, max_slots: int | None
+) -> tuple[Int[np.ndarray, " N"], int]:
     """Slot of each item in its step's padded scan, best priority first.
 
     step (N,) int (-1 = not placed), priority (N,) (smaller is better). Returns
@@ -60,7 +63,9 @@ def pack_slots(step, priority, steps: int, max_slots: int | None):
     return slot, k
 
 
-def scatter_slots(step, slot, z, label, steps: int, k: int):
+def scatter_slots(
+    step: Int[np.ndarray, " N"], slot: Int[np.ndarray, " N"], z: Float[np.ndarray, "N 2"], label: Int[np.ndarray, " N"], steps: int, k: int
+) -> tuple[Float[np.ndarray, "steps k 2"], Bool[np.ndarray, "steps k"], Int[np.ndarray, "steps k"]]:
     """Padded scans from placed items: step, slot (N,) (-1 = not placed),
     z (N, 2), label (N,). Returns z (steps, k, 2), valid (steps, k), label (steps, k)."""
     out_z = np.zeros((steps, k, 2))

@@ -226,14 +226,14 @@ def _measurements(meas_rel, barcode_subject, landmark_index, dt, steps, max_obs)
 
 
 def load_mrclam(
-    folder,
+    folder: str | os.PathLike,
     robot: int | Sequence[int] = 1,
     dt: float = DEFAULT_DT,
     max_obs: int | None = None,
     steps: int | None = None,
     odometry_delay: float = ODOMETRY_DELAY,
     turn_speed_loss: float = TURN_SPEED_LOSS,
-):
+) -> tuple[SimData, DataMeta, dict]:
     """Load robot(s) of an MRCLAM data-set folder as runs on one time grid.
 
     robot: a robot number N (RobotN_*.dat) or a sequence of them (one run

@@ -142,7 +142,7 @@ def _read_mat(folder: str) -> VictoriaParkRaw:
     return _check_raw(raw, folder)
 
 
-def read_victoria_park_raw(source) -> VictoriaParkRaw:
+def read_victoria_park_raw(source: str | os.PathLike) -> VictoriaParkRaw:
     """The raw values from a folder with the original `.mat` files or from
     an `.npz` written by `write_victoria_park_raw`."""
     source = os.fspath(source)
@@ -161,13 +161,15 @@ def read_victoria_park_raw(source) -> VictoriaParkRaw:
     return _check_raw(VictoriaParkRaw(**{k: content[k] for k in VictoriaParkRaw._fields}), source)
 
 
-def write_victoria_park_raw(path, raw: VictoriaParkRaw) -> None:
+def write_victoria_park_raw(path: str | os.PathLike, raw: VictoriaParkRaw) -> None:
     """Write the raw values to a compressed `.npz` (read back by `read_victoria_park_raw`)."""
     _check_raw(raw, "raw")
     write_npz(path, raw._asdict(), compressed=True)
 
 
-def load_victoria_park(source=SHIPPED, dt: float = DEFAULT_DT, steps: int | None = None, max_range: float = MAX_RANGE):
+def load_victoria_park(
+    source: str | os.PathLike = SHIPPED, dt: float = DEFAULT_DT, steps: int | None = None, max_range: float = MAX_RANGE
+) -> tuple[SimData, DataMeta, GpsTrack]:
     """Load the run onto a uniform grid.
 
     source: a folder with the `.mat` files or an `.npz` of the raw values

@@ -14,16 +14,19 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jaxtyping import PyTree
 
 RUNS_AXIS = "runs"
 
 
-def num_runs(batched_args) -> int:
+def num_runs(batched_args: PyTree) -> int:
     """The common leading size R of all leaves of `batched_args` (ValueError if they differ or are scalars)."""
     sizes = {np.shape(leaf)[0] if np.ndim(leaf) else None for leaf in jax.tree.leaves(batched_args)}
     if not sizes:
@@ -46,7 +49,7 @@ def _compiled(fn, devices: tuple):
     return jax.jit(mapped), NamedSharding(mesh, spec)
 
 
-def map_runs(fn, *batched_args, chunk: int = 50, devices=None):
+def map_runs(fn: Callable[..., PyTree], *batched_args: PyTree, chunk: int = 50, devices: Sequence[jax.Device] | None = None) -> PyTree:
     """fn applied to every run of `batched_args` (pytrees with leading axis R); outputs stacked over R.
 
     chunk: runs vmapped together on a device (cache-sized; capped at the runs

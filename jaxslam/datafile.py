@@ -45,7 +45,7 @@ class DataMeta:
     extra: dict = field(default_factory=dict)
 
 
-def save_data(path, data: SimData, meta: DataMeta) -> None:
+def save_data(path: str | os.PathLike, data: SimData, meta: DataMeta) -> None:
     """Write `data` and `meta` to an `.npz` file (atomically: a temporary file is renamed)."""
     validate_data(data)
     check_noise({name: meta.noise[name] for name in NOISE_NAMES})
@@ -74,7 +74,7 @@ def save_data(path, data: SimData, meta: DataMeta) -> None:
     write_npz(path, arrays, compressed=True)
 
 
-def load_data(path) -> tuple[SimData, DataMeta]:
+def load_data(path: str | os.PathLike) -> tuple[SimData, DataMeta]:
     """Read and validate a data file; every problem is a ValueError naming it."""
     path = os.fspath(path)
     if not os.path.exists(path):

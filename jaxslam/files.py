@@ -13,12 +13,14 @@ import json
 import math
 import os
 import secrets
+from collections.abc import Iterator
+from typing import Any, BinaryIO
 
 import numpy as np
 
 
 @contextlib.contextmanager
-def atomic_write(path):
+def atomic_write(path: str | os.PathLike) -> Iterator[BinaryIO]:
     """Open a binary file object whose content replaces `path` when the block ends.
 
     On an exception the temporary file is removed and `path` is left as it
@@ -56,7 +58,7 @@ def _sync_directory(directory: str) -> None:
             os.close(fd)
 
 
-def json_ready(obj):
+def json_ready(obj: Any) -> Any:
     """`obj` with NaN and infinite floats replaced by None and NumPy scalars and
     arrays turned into Python numbers and lists (dicts, lists and tuples walked)."""
     if isinstance(obj, dict):
@@ -72,18 +74,18 @@ def json_ready(obj):
     return obj
 
 
-def json_text(obj, indent: int | None = 2) -> str:
+def json_text(obj: Any, indent: int | None = 2) -> str:
     """`obj` as strict JSON text (no NaN or Infinity tokens: they are written as null)."""
     return json.dumps(json_ready(obj), indent=indent, allow_nan=False)
 
 
-def write_json(path, obj, indent: int | None = 2) -> None:
+def write_json(path: str | os.PathLike, obj: Any, indent: int | None = 2) -> None:
     """Write `obj` to `path` atomically as strict JSON (see `json_text`)."""
     with atomic_write(path) as f:
         f.write(json_text(obj, indent).encode())
 
 
-def write_npz(path, arrays: dict, compressed: bool = False) -> None:
+def write_npz(path: str | os.PathLike, arrays: dict, compressed: bool = False) -> None:
     """Write `arrays` (name -> array) to `path` atomically as an `.npz` archive
     (exactly at `path`: no `.npz` suffix is added)."""
     save = np.savez_compressed if compressed else np.savez

@@ -8,7 +8,10 @@ global backend is changed and no figure is left open.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
+from jaxtyping import Bool, Float
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -25,7 +28,7 @@ __all__ = [
 _LOG_RANGE = 100.0
 
 
-def covariance_ellipse(mean, cov, n_sigma=3.0, num_points=64):
+def covariance_ellipse(mean: Float[np.ndarray, " 2"], cov: Float[np.ndarray, "2 2"], n_sigma: float = 3.0, num_points: int = 64) -> Float[np.ndarray, "num_points 2"]:
     """Points of the n_sigma ellipse {x : (x-m)^T P^{-1} (x-m) = n_sigma^2}.
 
     mean (2,), cov (2, 2) symmetric positive semi-definite. Returns
@@ -70,20 +73,20 @@ def _check_shape(name, x, shape):
 
 
 def plot_trajectory_map(
-    path,
-    truth_pose,
-    est_pose,
-    landmarks_true,
-    landmark_means,
-    landmark_covs,
-    active,
-    pose_covs=None,
-    every=None,
-    n_sigma=3.0,
-    title=None,
-    figsize=(7.0, 7.0),
-    dpi=120,
-):
+    path: str | os.PathLike,
+    truth_pose: Float[np.ndarray, "T 3"],
+    est_pose: Float[np.ndarray, "T 3"],
+    landmarks_true: Float[np.ndarray, "L_true 2"],
+    landmark_means: Float[np.ndarray, "L 2"],
+    landmark_covs: Float[np.ndarray, "L 2 2"],
+    active: Bool[np.ndarray, " L"],
+    pose_covs: Float[np.ndarray, "T 3 3"] | None = None,
+    every: int | None = None,
+    n_sigma: float = 3.0,
+    title: str | None = None,
+    figsize: tuple[float, float] = (7.0, 7.0),
+    dpi: int = 120,
+) -> str | os.PathLike:
     """True and estimated trajectory and map with n_sigma (3) ellipses.
 
     truth_pose, est_pose (T, 3) [m, m, rad]; landmarks_true (L_true, 2) [m];
@@ -166,17 +169,17 @@ def _maybe_log(ax, *arrays):
 
 
 def plot_consistency(
-    path,
-    t,
-    anees,
-    bounds,
-    anis=None,
-    anis_bounds=None,
-    label="filter",
-    xlabel="time [s]",
-    figsize=(7.0, 5.0),
-    dpi=120,
-):
+    path: str | os.PathLike,
+    t: Float[np.ndarray, " T"],
+    anees: Float[np.ndarray, " T"],
+    bounds: tuple[float | Float[np.ndarray, " T"], float | Float[np.ndarray, " T"]],
+    anis: Float[np.ndarray, " T"] | None = None,
+    anis_bounds: tuple[float | Float[np.ndarray, " T"], float | Float[np.ndarray, " T"]] | None = None,
+    label: str = "filter",
+    xlabel: str = "time [s]",
+    figsize: tuple[float, float] = (7.0, 5.0),
+    dpi: int = 120,
+) -> str | os.PathLike:
     """ANEES (and optionally ANIS) over time with their chi-square bounds.
 
     t (T,) [s or steps]; anees (T,); bounds (lo, hi) as scalars or (T,)
@@ -210,8 +213,15 @@ def plot_consistency(
 
 
 def plot_anees_comparison(
-    path, t, curves, bounds, ylabel="ANEES", xlabel="time [s]", figsize=(7.0, 4.0), dpi=120
-):
+    path: str | os.PathLike,
+    t: Float[np.ndarray, " T"],
+    curves: dict[str, Float[np.ndarray, " T"]],
+    bounds: tuple[float | Float[np.ndarray, " T"], float | Float[np.ndarray, " T"]],
+    ylabel: str = "ANEES",
+    xlabel: str = "time [s]",
+    figsize: tuple[float, float] = (7.0, 4.0),
+    dpi: int = 120,
+) -> str | os.PathLike:
     """Several filters' ANEES curves on one axis with shared bounds.
 
     t (T,); curves: dict label -> (T,); bounds (lo, hi) scalars or (T,)
@@ -238,8 +248,15 @@ def plot_anees_comparison(
 
 
 def plot_rmse(
-    path, t, pos_rmse, heading_rmse_deg, label="filter", xlabel="time [s]", figsize=(7.0, 5.0), dpi=120
-):
+    path: str | os.PathLike,
+    t: Float[np.ndarray, " T"],
+    pos_rmse: Float[np.ndarray, " T"],
+    heading_rmse_deg: Float[np.ndarray, " T"],
+    label: str = "filter",
+    xlabel: str = "time [s]",
+    figsize: tuple[float, float] = (7.0, 5.0),
+    dpi: int = 120,
+) -> str | os.PathLike:
     """Position RMSE [m] and heading RMSE [deg] over time, two panels.
 
     t (T,), pos_rmse (T,) [m], heading_rmse_deg (T,) [deg]. Returns path.
@@ -259,7 +276,9 @@ def plot_rmse(
     return _save(fig, path, dpi)
 
 
-def plot_tuning(path, history, trajectory: list, truth: dict | None = None, figsize=(7.0, 6.0), dpi=120):
+def plot_tuning(
+    path: str | os.PathLike, history: Float[np.ndarray, " S"] | list[float], trajectory: list, truth: dict | None = None, figsize: tuple[float, float] = (7.0, 6.0), dpi: int = 120
+) -> str | os.PathLike:
     """Loss per optimisation step and the trainable parameters' trajectories.
 
     history (S,) losses; trajectory: S dicts name -> value (natural units);

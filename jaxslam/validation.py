@@ -5,15 +5,20 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from jaxtyping import ArrayLike, Bool, Float
+
+from jaxslam.types import Gaussian, Observations
 
 
-def where_first(mask, axes: tuple[str, ...]) -> str:
+def where_first(mask: Bool[ArrayLike, "..."], axes: tuple[str, ...]) -> str:
     """Where the first True of `mask` lies along its leading axes, named by `axes` (e.g. "run 0, step 5")."""
     first = np.argwhere(np.asarray(mask))[0]
     return ", ".join(f"{axis} {i}" for axis, i in zip(axes, first))
 
 
-def as_finite_array(name: str, x, shape: tuple | None = None, ndim: int | None = None, axes: tuple[str, ...] | None = None) -> np.ndarray:
+def as_finite_array(
+    name: str, x: Float[ArrayLike, "..."], shape: tuple | None = None, ndim: int | None = None, axes: tuple[str, ...] | None = None
+) -> Float[np.ndarray, "..."]:
     """Return `x` as a NumPy array after checking shape (None = any size) and
     finiteness; `axes` names the leading axes, to say where a NaN is (e.g. ("run", "step"))."""
     a = np.asarray(x)
@@ -30,7 +35,7 @@ def as_finite_array(name: str, x, shape: tuple | None = None, ndim: int | None =
     return a
 
 
-def check_covariance(name: str, cov, dim: int | None = None, allow_semidefinite: bool = False) -> np.ndarray:
+def check_covariance(name: str, cov: Float[ArrayLike, "*batch d d"], dim: int | None = None, allow_semidefinite: bool = False) -> Float[np.ndarray, "*batch d d"]:
     """Check that `cov` (..., d, d) is a finite, symmetric, positive-(semi)definite matrix."""
     c = as_finite_array(name, cov)
     if c.ndim < 2 or c.shape[-1] != c.shape[-2]:
@@ -50,14 +55,16 @@ def check_covariance(name: str, cov, dim: int | None = None, allow_semidefinite:
     return c
 
 
-def is_concrete(x) -> bool:
+def is_concrete(x: object) -> bool:
     """True when `x` holds values (not a tracer inside jit/vmap/grad)."""
     import jax
 
     return not isinstance(x, jax.core.Tracer)
 
 
-def check_filter_inputs(*, state_dim: int, control_dim: int, covariances: dict, prior, controls, observations) -> None:
+def check_filter_inputs(
+    *, state_dim: int, control_dim: int, covariances: dict, prior: Gaussian, controls: Float[ArrayLike, "T m"], observations: Observations
+) -> None:
     """Shape checks (always) and value checks (when the inputs are concrete) for a
     filter's `run`: controls (T, m), observations with leading axis T and K
     slots, prior mean (D,) and cov (D, D), named noise covariances."""
@@ -91,24 +98,26 @@ def check_filter_inputs(*, state_dim: int, control_dim: int, covariances: dict, 
             check_covariance(name, cov, allow_semidefinite=name == "control_cov")
 
 
-def is_number(value) -> bool:
+def is_number(value: object) -> bool:
     """True for a finite Python int or float (a bool is not a number here)."""
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def check_int(name: str, value, *, allow_zero: bool = False) -> None:
+def check_int(name: str, value: object, *, allow_zero: bool = False) -> None:
     """`value` must be a Python int (not a bool), positive, or non-negative with `allow_zero`."""
     if isinstance(value, bool) or not isinstance(value, int) or value < (0 if allow_zero else 1):
         raise ValueError(f"{name} must be a {'non-negative' if allow_zero else 'positive'} int, got {value!r}")
 
 
-def check_positive_number(name: str, value, unit: str = "") -> None:
+def check_positive_number(name: str, value: object, unit: str = "") -> None:
     """`value` must be a finite positive number (`unit` is named in the message, e.g. "s")."""
     if not (is_number(value) and value > 0):
         raise ValueError(f"{name} must be a positive number{f' [{unit}]' if unit else ''}, got {value!r}")
 
 
-def check_noise_covariances(control_cov, meas_cov, control_dim: int) -> tuple[np.ndarray, np.ndarray]:
+def check_noise_covariances(
+    control_cov: Float[ArrayLike, "m m"], meas_cov: Float[ArrayLike, "2 2"], control_dim: int
+) -> tuple[Float[np.ndarray, "m m"], Float[np.ndarray, "2 2"]]:
     """(control_cov (m, m), meas_cov (2, 2)) as NumPy arrays: control_cov positive semi-definite, meas_cov positive definite."""
     q = check_covariance("control_cov", control_cov, dim=control_dim, allow_semidefinite=True)
     return q, check_covariance("meas_cov", meas_cov, dim=2)

@@ -17,6 +17,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import ArrayLike, Bool, Int
 
 
 class AssociationCounts(NamedTuple):
@@ -34,7 +35,14 @@ class AssociationCounts(NamedTuple):
     clutter_paired: jax.Array
 
 
-def association_accuracy(true_labels, valid, labels, created, num_true: int, capacity: int) -> AssociationCounts:
+def association_accuracy(
+    true_labels: Int[ArrayLike, "T K"],
+    valid: Bool[ArrayLike, "T K"],
+    labels: Int[ArrayLike, "T K"],
+    created: Bool[ArrayLike, "T K"],
+    num_true: int,
+    capacity: int,
+) -> AssociationCounts:
     """Right labels of one run.
 
     true_labels (T, K) int (-1 clutter), valid (T, K) bool, labels (T, K) int

@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float
 from scipy.optimize import linear_sum_assignment
 
 from jaxslam.analysis.consistency import pose_error
@@ -46,7 +47,7 @@ def _squared_errors(est, truth):
     return jnp.sum(err[..., :2] ** 2, axis=-1), err[..., 2] ** 2
 
 
-def rmse_over_time(est, truth):
+def rmse_over_time(est: Float[ArrayLike, "R T 3"], truth: Float[ArrayLike, "R T 3"]) -> dict[str, Float[Array, " T"]]:
     """Pose RMSE at each step, over runs.
 
     est, truth (R, T, 3) poses (x [m], y [m], heading [rad]), runs on axis 0.
@@ -61,7 +62,7 @@ def rmse_over_time(est, truth):
     }
 
 
-def rmse_overall(est, truth):
+def rmse_overall(est: Float[ArrayLike, "R T 3"], truth: Float[ArrayLike, "R T 3"]) -> dict[str, Float[Array, ""]]:
     """Pose RMSE over all runs and steps.
 
     est, truth (R, T, 3). Returns {"pos_rmse_m": [m], "heading_rmse_deg":
@@ -137,7 +138,15 @@ def _optimal_pairs(dist, c, p):
     return dist[rows, cols]
 
 
-def gospa(X, x_mask, Y, y_mask, c, p, alpha=2):
+def gospa(
+    X: Float[np.ndarray, "n d"],
+    x_mask: Bool[np.ndarray, " n"],
+    Y: Float[np.ndarray, "m d"],
+    y_mask: Bool[np.ndarray, " m"],
+    c: float,
+    p: float,
+    alpha: float = 2,
+) -> GospaResult:
     """GOSPA metric (Rahmathullah, Garcia-Fernandez, Svensson 2017) with alpha = 2.
 
     X (n, d) truth points with x_mask (n,), Y (m, d) estimated points with
@@ -166,7 +175,14 @@ def gospa(X, x_mask, Y, y_mask, c, p, alpha=2):
     return GospaResult(float(distance), localisation, float(missed), float(false))
 
 
-def ospa(X, x_mask, Y, y_mask, c, p):
+def ospa(
+    X: Float[np.ndarray, "n d"],
+    x_mask: Bool[np.ndarray, " n"],
+    Y: Float[np.ndarray, "m d"],
+    y_mask: Bool[np.ndarray, " m"],
+    c: float,
+    p: float,
+) -> OspaResult:
     """OSPA metric (Schuhmacher, Vo, Vo 2008) between two finite point sets.
 
     X (n, d) with x_mask (n,), Y (m, d) with y_mask (m,); Euclidean distance;
@@ -209,7 +225,15 @@ def _batched(metric, result_type, X, x_mask, Y, y_mask, **kwargs):
     return result_type(*np.moveaxis(out, -1, 0))
 
 
-def gospa_batch(X, x_mask, Y, y_mask, c, p, alpha=2):
+def gospa_batch(
+    X: Float[np.ndarray, "... n d"],
+    x_mask: Bool[np.ndarray, "... n"],
+    Y: Float[np.ndarray, "... m d"],
+    y_mask: Bool[np.ndarray, "... m"],
+    c: float,
+    p: float,
+    alpha: float = 2,
+) -> GospaResult:
     """`gospa` over leading batch axes (runs, steps, ...), looping on the host.
 
     X (..., n, d), x_mask (..., n), Y (..., m, d), y_mask (..., m); the batch
@@ -218,7 +242,14 @@ def gospa_batch(X, x_mask, Y, y_mask, c, p, alpha=2):
     return _batched(gospa, GospaResult, X, x_mask, Y, y_mask, c=c, p=p, alpha=alpha)
 
 
-def ospa_batch(X, x_mask, Y, y_mask, c, p):
+def ospa_batch(
+    X: Float[np.ndarray, "... n d"],
+    x_mask: Bool[np.ndarray, "... n"],
+    Y: Float[np.ndarray, "... m d"],
+    y_mask: Bool[np.ndarray, "... m"],
+    c: float,
+    p: float,
+) -> OspaResult:
     """`ospa` over leading batch axes (runs, steps, ...), looping on the host.
 
     Shapes as in `gospa_batch`. Returns an `OspaResult` of arrays shaped like

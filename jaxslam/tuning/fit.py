@@ -8,13 +8,14 @@ Deterministic given the key.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jaxtyping import Array, Float, PRNGKeyArray
 from tqdm.auto import tqdm
 
 from jaxslam.sim.simulate import SimData
@@ -33,7 +34,7 @@ class FitResult(NamedTuple):
     trajectory: list
 
 
-def value_and_grad_forward(f):
+def value_and_grad_forward(f: Callable[..., Float[Array, ""]]) -> Callable[..., tuple[Float[Array, ""], Any]]:
     """Like jax.value_and_grad(f) for f(params, *args) -> scalar, by forward mode:
     the Jacobian-vector products for all parameter directions, vmapped."""
 
@@ -53,7 +54,7 @@ def fit(
     initial: dict,
     data: SimData,
     *,
-    key,
+    key: PRNGKeyArray,
     steps: int = 100,
     batch_runs: int | None = None,
     holdout: float = 0.0,

@@ -15,16 +15,17 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Float
 
 
 @dataclasses.dataclass(frozen=True)
 class Log:
     """x = exp(u), for positive scalars or arrays."""
 
-    def forward(self, u):
+    def forward(self, u: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
         return jnp.exp(u)
 
-    def inverse(self, x):
+    def inverse(self, x: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
         _check_positive(x)
         return jnp.log(jnp.asarray(x, float))
 
@@ -33,10 +34,10 @@ class Log:
 class Softplus:
     """x = log(1 + exp(u)), for positive values (gentler than exp for large u)."""
 
-    def forward(self, u):
+    def forward(self, u: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
         return jax.nn.softplus(u)
 
-    def inverse(self, x):
+    def inverse(self, x: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
         _check_positive(x)
         x = jnp.asarray(x, float)
         return x + jnp.log(-jnp.expm1(-x))
@@ -46,10 +47,10 @@ class Softplus:
 class Logit:
     """x = sigmoid(u), for probabilities in (0, 1)."""
 
-    def forward(self, u):
+    def forward(self, u: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
         return jax.nn.sigmoid(u)
 
-    def inverse(self, x):
+    def inverse(self, x: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
         x = np.asarray(x, float)
         if np.any((x <= 0) | (x >= 1)):
             raise ValueError(f"a probability must lie in (0, 1), got {x}")
@@ -63,13 +64,13 @@ class CholeskyLogDiag:
 
     dim: int
 
-    def forward(self, u):
+    def forward(self, u: Float[ArrayLike, " free"]) -> Float[Array, "d d"]:
         d = self.dim
         rows, cols = np.tril_indices(d, -1)
         chol = jnp.diag(jnp.exp(u[:d])).at[rows, cols].set(u[d:])
         return chol @ chol.T
 
-    def inverse(self, x):
+    def inverse(self, x: Float[ArrayLike, "d d"]) -> Float[Array, " free"]:
         x = np.asarray(x, float)
         if x.shape != (self.dim, self.dim):
             raise ValueError(f"expected a {self.dim}x{self.dim} covariance, got shape {x.shape}")
@@ -81,7 +82,7 @@ class CholeskyLogDiag:
         return jnp.concatenate([jnp.log(jnp.diag(chol)), jnp.asarray(chol[rows, cols])])
 
 
-def _check_positive(x):
+def _check_positive(x: Float[ArrayLike, "*batch"]) -> None:
     if np.any(np.asarray(x) <= 0) or not np.all(np.isfinite(np.asarray(x))):
         raise ValueError(f"value must be positive and finite, got {x}")
 
@@ -93,7 +94,7 @@ class Parameterisation:
     transforms: dict
     trainable: tuple
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         unknown = set(self.trainable) - set(self.transforms)
         if unknown:
             raise ValueError(f"trainable parameters {sorted(unknown)} are not defined; known: {sorted(self.transforms)}")
@@ -115,12 +116,12 @@ class Parameterisation:
 NOISE_NAMES = ("sigma_v", "sigma_w", "sigma_r", "sigma_b")
 
 
-def noise_parameterisation(trainable=NOISE_NAMES, transform=Log()) -> Parameterisation:
+def noise_parameterisation(trainable: tuple[str, ...] = NOISE_NAMES, transform: Log | Softplus | Logit | CholeskyLogDiag = Log()) -> Parameterisation:
     """The four noise standard deviations of jaxslam's filters, each through `transform`."""
     return Parameterisation({k: transform for k in NOISE_NAMES}, tuple(trainable))
 
 
-def noise_covariances(natural: dict):
+def noise_covariances(natural: dict) -> tuple[Float[Array, "2 2"], Float[Array, "2 2"]]:
     """(control_cov (2, 2), meas_cov (2, 2)) from sigma_v, sigma_w, sigma_r, sigma_b."""
     q = jnp.diag(jnp.stack([natural["sigma_v"], natural["sigma_w"]]) ** 2)
     r = jnp.diag(jnp.stack([natural["sigma_r"], natural["sigma_b"]]) ** 2)

@@ -42,7 +42,7 @@ from matplotlib.figure import Figure
 
 from jaxslam import files
 from jaxslam.analysis import bounds
-from jaxslam.filters import ekf
+from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.plotting import covariance_ellipse
 from jaxslam.sim import get_scenario, simulate
@@ -336,7 +336,7 @@ def part_monotonicity(n, steps, bench_steps, out_dir):
         config = ekf.EKFConfig(s.motion, s.sensor, 2, s.dt, jacobians=jac)
         params = ekf.EKFParams(jnp.asarray(s.control_cov), jnp.asarray(s.meas_cov))
         truth = {"truth_pose": s.truth_pose, "landmarks": s.landmarks} if jac == "ideal" else {}
-        mono = bounds.covariance_monotonicity(params, Gaussian(jnp.asarray(POSE_A), jnp.asarray(P0_LARGE)), jnp.asarray(data.controls[0]), obs, config, **truth)
+        mono = ekf_linearisation.covariance_monotonicity(params, Gaussian(jnp.asarray(POSE_A), jnp.asarray(P0_LARGE)), jnp.asarray(data.controls[0]), obs, config, **truth)
         res[f"theorem_run_{jac}"] = _monotonicity_summary(mono)
     b = get_scenario("bench", steps=bench_steps)
     b = dataclasses.replace(b, initial_cov=np.diag([0.01, 0.01, 1e-4]))
@@ -344,7 +344,7 @@ def part_monotonicity(n, steps, bench_steps, out_dir):
     obs = jax.tree.map(lambda a: jnp.asarray(a[0]), data.observations)
     config = ekf.EKFConfig(b.motion, b.sensor, len(b.landmarks), b.dt)
     params = ekf.EKFParams(jnp.asarray(b.control_cov), jnp.asarray(b.meas_cov))
-    mono = bounds.covariance_monotonicity(params, Gaussian(jnp.asarray(b.initial_pose), jnp.asarray(b.initial_cov)), jnp.asarray(data.controls[0]), obs, config)
+    mono = ekf_linearisation.covariance_monotonicity(params, Gaussian(jnp.asarray(b.initial_pose), jnp.asarray(b.initial_cov)), jnp.asarray(data.controls[0]), obs, config)
     res["bench_ekf"] = _monotonicity_summary(mono)
     fig = Figure(figsize=(7.0, 4.0))
     FigureCanvasAgg(fig)

@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from jaxslam import mc
-from jaxslam.analysis import bounds, map_nees, nees, pose_nees, theory
-from jaxslam.filters import ekf
+from jaxslam.analysis import map_nees, nees, pose_nees
+from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.filters.registry import FILTERS, make_filter
 from jaxslam.filters.rbphd import WEIGHTINGS
 from jaxslam.linalg import cho_solve, cholesky, inverse_2x2, inverse_lower_2x2, is_full_rank, log_det_chol
@@ -132,8 +132,8 @@ def test_analysis_programs_have_no_lapack_call(bench):
     state = ekf.init(params, Gaussian(jnp.zeros(3), jnp.asarray(s.initial_cov)), config)
     obs = Observations(jnp.asarray(data.z[0]), jnp.asarray(data.valid[0]), jnp.asarray(data.label[0], dtype=jnp.int32))
     scan_args = (params, state, jnp.asarray(data.controls[0]), obs, None, None)
-    checks["covariance_monotonicity"] = bounds.monotonicity_scan.lower(*scan_args, config=config)
-    checks["linearised_ekf"] = theory.linearisation_scan.lower(*scan_args, config=config)
+    checks["covariance_monotonicity"] = ekf_linearisation.monotonicity_scan.lower(*scan_args, config=config)
+    checks["linearised_system"] = ekf_linearisation.linearisation_scan.lower(*scan_args, config=config)
     for what, lowered in checks.items():
         assert_no_solver_calls(lowered, what)
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxslam.analysis import bounds, theory
-from jaxslam.filters import ekf
+from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.sim.scenarios import Scenario, integrate
@@ -63,6 +63,23 @@ def test_observability_matrix_stacks_propagated_jacobians():
     np.testing.assert_allclose(o[:2], h[0] @ phi[0])
 
 
+def test_observability_nullity_counts_from_the_full_map():
+    """A static 2-state system observed in its first coordinate only: nullity 1, and 0
+    once the second coordinate is observed too; steps before the full map are left out."""
+    phi = np.eye(2)[None].repeat(4, 0)
+    h = np.zeros((4, 2, 2))
+    h[:, 0, 0] = 1.0
+    h[0, 1, 1] = 1.0  # observed before the map is complete: not counted
+    active = np.array([[False], [True], [True], [True]])
+    assert theory.observability_nullity(phi, h, active) == 1
+    h[3, 1, 1] = 1.0
+    assert theory.observability_nullity(phi, h, active) == 0
+    with pytest.raises(ValueError, match="never has every landmark"):
+        theory.observability_nullity(phi, h, np.array([[False], [False], [False], [True]]))
+    with pytest.raises(ValueError, match="active must be"):
+        theory.observability_nullity(phi, h, active[:3])
+
+
 # ---------------------------------------------------------------- closed forms
 
 
@@ -109,6 +126,22 @@ def test_heading_information_zero_for_true_jacobians_positive_otherwise():
     np.testing.assert_allclose(post[2, 2], 1.0 / (1.0 / P0[2, 2] + w), rtol=1e-9)
     same = bounds.stationary_posterior(P0, np.stack([a] * 50), R)
     np.testing.assert_allclose(same, bounds.stationary_covariance(P0, POSE_A, M1, R, 50), rtol=1e-8, atol=1e-9)
+
+
+def test_step_monotonicity_of_hand_made_covariances():
+    """Vehicle of 1 entry, 2 landmark slots, the second inactive: the inactive rows are
+    left out of the change and of the log dets."""
+    cov = np.diag([1.0, 2.0, 3.0, 0.0, 0.0])
+    predicted = cov + np.diag([0.5, 0.0, 0.0, 0.0, 0.0])
+    updated = np.diag([0.8, 1.0, 3.0, 7.0, 7.0])
+    diff, change, before, after = bounds.step_monotonicity(jnp.asarray(cov), jnp.asarray(predicted), jnp.asarray(updated), jnp.array([True, False]), 1)
+    np.testing.assert_allclose(diff, np.diag([0.7, 1.0, 0.0, 0.0, 0.0]))
+    assert float(change) == 0.0
+    np.testing.assert_allclose([before, after], [np.log(6.0), np.log(3.0)])
+    mono = bounds.Monotonicity.from_steps(np.asarray(diff)[None], np.asarray(change)[None], np.asarray(before)[None], np.asarray(after)[None])
+    np.testing.assert_allclose(mono.update_min_eig, [0.0], atol=1e-15)
+    _, _, before, _ = bounds.step_monotonicity(jnp.asarray(cov), jnp.asarray(predicted), jnp.asarray(updated), jnp.array([False, False]), 1)
+    assert np.isnan(before)
 
 
 def test_overconfidence_measures():
@@ -203,7 +236,7 @@ def test_covariance_monotone_along_a_theorem_run(jacobians):
     params = ekf.EKFParams(jnp.asarray(s.control_cov), jnp.asarray(s.meas_cov))
     obs = Observations(*(jnp.asarray(a[0]) for a in (data.z, data.valid, data.label)))
     kw = {"truth_pose": s.truth_pose, "landmarks": s.landmarks} if jacobians == "ideal" else {}
-    mono = bounds.covariance_monotonicity(params, Gaussian(jnp.asarray(POSE_A), jnp.asarray(P0)), jnp.asarray(data.controls[0]), obs, config, **kw)
+    mono = ekf_linearisation.covariance_monotonicity(params, Gaussian(jnp.asarray(POSE_A), jnp.asarray(P0)), jnp.asarray(data.controls[0]), obs, config, **kw)
     assert mono.update_min_eig.min() > -1e-9
     assert mono.predict_map_change.max() == 0.0
     assert np.nanmax(mono.map_logdet_after - mono.map_logdet_before) < 1e-9
@@ -215,7 +248,7 @@ def test_map_determinant_non_increasing_over_a_bench_run():
     config = ekf.EKFConfig(s.motion, s.sensor, len(s.landmarks), s.dt, landmark_outputs=False)
     params = ekf.EKFParams(jnp.asarray(s.control_cov), jnp.asarray(s.meas_cov))
     obs = Observations(*(jnp.asarray(a[0]) for a in (data.z, data.valid, data.label)))
-    mono = bounds.covariance_monotonicity(params, Gaussian(jnp.zeros(3), jnp.asarray(s.initial_cov)), jnp.asarray(data.controls[0]), obs, config)
+    mono = ekf_linearisation.covariance_monotonicity(params, Gaussian(jnp.zeros(3), jnp.asarray(s.initial_cov)), jnp.asarray(data.controls[0]), obs, config)
     grow = mono.map_logdet_after - mono.map_logdet_before
     assert np.sum(np.isfinite(grow)) > 900  # a map exists from early on
     assert np.nanmax(grow) < 1e-9
@@ -243,4 +276,4 @@ def test_ekf_observability_unobservable_dimension(jacobians, nullity):
     config = ekf.EKFConfig(s.motion, s.sensor, 4, 1.0, jacobians=jacobians, landmark_outputs=False)
     kw = {"truth_pose": s.truth_pose, "landmarks": s.landmarks} if jacobians == "ideal" else {}
     prior = Gaussian(jnp.zeros(3), jnp.zeros((3, 3)))
-    assert theory.ekf_unobservable_dimension(params, prior, controls, obs, config, **kw) == nullity
+    assert ekf_linearisation.unobservable_dimension(params, prior, controls, obs, config, **kw) == nullity

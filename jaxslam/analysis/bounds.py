@@ -19,17 +19,15 @@ and A^-1 e = J d, so the feature error is T (pose error) + A^-1 w with
 
     T = [I_2, J d]   (2, 3)                                  (the book's A_e)
 
-All functions here are NumPy (host side) and take arrays in these units.
-`covariance_monotonicity` runs the library's EKF (jit-compiled scan; the
-eigenvalues of its covariance changes are taken on the host).
+All functions here are NumPy (host side) and take arrays in these units,
+except `step_monotonicity` (jnp, for use inside a compiled filter scan; the
+EKF's is `jaxslam.filters.ekf_linearisation.covariance_monotonicity`).
 """
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -45,8 +43,7 @@ __all__ = [
     "stationary_posterior",
     "overconfidence",
     "Monotonicity",
-    "covariance_monotonicity",
-    "monotonicity_scan",
+    "step_monotonicity",
 ]
 
 _J = np.array([[0.0, -1.0], [1.0, 0.0]])
@@ -281,6 +278,12 @@ class Monotonicity(NamedTuple):
     map_logdet_before: np.ndarray
     map_logdet_after: np.ndarray
 
+    @classmethod
+    def from_steps(cls, update_change, predict_map_change, map_logdet_before, map_logdet_after):
+        """The checks from the per-step outputs of `step_monotonicity` stacked over T:
+        update_change (T, n, n) and the rest (T,); eigenvalues on the host (NumPy)."""
+        return cls(np.linalg.eigvalsh(np.asarray(update_change))[:, 0], *(np.asarray(a) for a in (predict_map_change, map_logdet_before, map_logdet_after)))
+
 
 def _masked_logdet(cov_mm, active):
     """log det of the active landmarks' block of cov_mm (2L, 2L); NaN if none is active or it is not PD."""
@@ -290,42 +293,19 @@ def _masked_logdet(cov_mm, active):
     return jnp.where(jnp.any(active), logdet, jnp.nan)
 
 
-def covariance_monotonicity(params, prior, controls, observations, config, truth_pose=None, landmarks=None) -> Monotonicity:
-    """Run the EKF (jaxslam.filters.ekf, any Jacobian variant) step by step as predict,
-    update, augment and check Theorem 1.4 at every step.
+def step_monotonicity(cov, predicted, updated, active, vehicle_dim):
+    """Theorem 1.4 at one filter step (jnp, no LAPACK call: usable inside a compiled scan).
 
-    controls (T, m), observations with leading axis T; truth_pose (T, 3) and
-    landmarks (L, 2) for the `ideal` variant. Returns a `Monotonicity` (NumPy).
+    cov (n, n): the covariance before the step, vehicle first (vehicle_dim D) then
+    L landmarks of 2; predicted, updated (n, n): after its prediction and after its
+    update (before new landmarks are added); active (L,) bool: the landmarks mapped
+    before the step. Returns (P^- - P^+ on the state present before the step (n, n)
+    (zero elsewhere), max |change| of the map block in the prediction (), log det of
+    the active map block before the step and after its update (), () (NaN while none
+    is active)); `Monotonicity.from_steps` turns these, stacked over steps, into the checks.
     """
-    from jaxslam.filters import ekf
-
-    truth = ekf.check_truth(config, controls, truth_pose, landmarks)
-    state = ekf.init(params, prior, config)
-    diff, *rest = monotonicity_scan(params, state, jnp.asarray(controls), observations, *truth, config=config)
-    # eigenvalues on the host: a batched eigensolver inside the compiled program is a LAPACK call
-    return Monotonicity(np.linalg.eigvalsh(np.asarray(diff))[:, 0], *(np.asarray(a) for a in rest))
-
-
-@functools.partial(jax.jit, static_argnames="config")
-def monotonicity_scan(params, state, controls, observations, truth_pose, landmarks, *, config):
-    """The compiled part of `covariance_monotonicity`, from the EKF state `state`:
-    per step P^- - P^+ on the state present before the step (T, n, n), the largest
-    change of the map block in the prediction (T,), and the map log dets before and
-    after (T,), (T,). truth_pose (T, 3) and landmarks (L, 2) or None (not `ideal`)."""
-    from jaxslam.filters import ekf
-
-    d = config.motion.dim
-
-    def body(state, inputs):
-        u, obs, true_pose = inputs
-        pred = ekf.predict(params, state, u, config, truth_pose=true_pose)
-        post, *_ = ekf.update(params, pred, obs, config, truth_pose=true_pose, landmarks=landmarks)
-        keep = jnp.concatenate([jnp.ones(d, bool), jnp.repeat(state.active, 2)])
-        diff = jnp.where(keep[:, None] & keep[None, :], pred.cov - post.cov, 0.0)
-        map_change = jnp.max(jnp.abs(pred.cov[d:, d:] - state.cov[d:, d:]))
-        before = _masked_logdet(state.cov[d:, d:], state.active)
-        after = _masked_logdet(post.cov[d:, d:], state.active)
-        new = ekf.augment(params, post, obs, config, truth_pose=true_pose, landmarks=landmarks)
-        return new, (diff, map_change, before, after)
-
-    return jax.lax.scan(body, state, (controls, observations, truth_pose))[1]
+    d = vehicle_dim
+    keep = jnp.concatenate([jnp.ones(d, bool), jnp.repeat(active, 2)])
+    diff = jnp.where(keep[:, None] & keep[None, :], predicted - updated, 0.0)
+    map_change = jnp.max(jnp.abs(predicted[d:, d:] - cov[d:, d:]))
+    return diff, map_change, _masked_logdet(cov[d:, d:], active), _masked_logdet(updated[d:, d:], active)

@@ -19,12 +19,11 @@ system has 3 unobservable directions (global translation and rotation);
 Jacobians at the true states or at the first estimates (FEJ) keep all three
 (O N = 0 for N = `unobservable_directions`), Jacobians at the current
 estimates lose the rotation: O gains rank, and the filter gains spurious
-heading information.
+heading information. The EKF's own linearised system along a run is
+recorded by `jaxslam.filters.ekf_linearisation`.
 """
 
 from __future__ import annotations
-
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -39,9 +38,7 @@ __all__ = [
     "numerical_rank",
     "unobservable_directions",
     "observability_matrix",
-    "linearised_ekf",
-    "linearisation_scan",
-    "ekf_unobservable_dimension",
+    "observability_nullity",
 ]
 
 
@@ -160,55 +157,20 @@ def observability_matrix(transitions, measurement_jacobians):
     return np.concatenate(rows)
 
 
-def linearised_ekf(params, prior, controls, observations, config, truth_pose=None, landmarks=None):
-    """The linearised system the EKF (jaxslam.filters.ekf, any Jacobian variant) uses on a run.
+def observability_nullity(transitions, measurement_jacobians, active, rtol=1e-9):
+    """Dimension of the null space of the observability matrix of a SLAM filter's
+    linearised system, from the first step after which every landmark of the map is
+    active to the end of the run (3 for a linearisation that keeps the unobservable
+    subspace, 2 when the heading has become spuriously observable).
 
-    Returns (transitions (T, n, n): Phi_t = diag(F_t, I) from the state after step t-1
-    to the predicted state of step t; measurement_jacobians (T, 2K, n): the dense H_t
-    of the update of step t (zero rows for slots that do not update); active (T, L):
-    the map after step t). For `iekf` the Jacobians are those of the first iteration.
+    transitions (T, n, n), measurement_jacobians (T, m, n) as `observability_matrix`;
+    active (T, L) bool: the map after each step. A run that never maps every
+    landmark before its last step is a ValueError.
     """
-    from jaxslam.filters import ekf
-
-    truth = ekf.check_truth(config, controls, truth_pose, landmarks)
-    state = ekf.init(params, prior, config)
-    phi, h, active = linearisation_scan(params, state, jnp.asarray(controls), observations, *truth, config=config)
-    return np.asarray(phi), np.asarray(h), np.asarray(active)
-
-
-@functools.partial(jax.jit, static_argnames="config")
-def linearisation_scan(params, state, controls, observations, truth_pose, landmarks, *, config):
-    """The compiled part of `linearised_ekf`, from the EKF state `state`: (Phi (T, n, n),
-    dense H (T, 2K, n), active (T, L)). truth_pose (T, 3) and landmarks (L, 2) or None (not `ideal`)."""
-    from jaxslam.filters import ekf
-
-    d, n = config.motion.dim, config.motion.dim + 2 * config.num_landmarks
-
-    def body(state, inputs):
-        u, obs, true_pose = inputs
-        f, _ = ekf.motion_jacobians(state, u, config, truth_pose=true_pose)
-        pred = ekf.predict(params, state, u, config, truth_pose=true_pose)
-        hx, hm = ekf.measurement_jacobians(pred, obs, config, truth_pose=true_pose, landmarks=landmarks)
-        k = obs.z.shape[0]
-        idx = d + 2 * jnp.clip(obs.label, 0, config.num_landmarks - 1)
-        h = jnp.zeros((k, 2, n), hx.dtype).at[:, :, :d].set(hx)
-        h = h.at[jnp.arange(k)[:, None, None], jnp.arange(2)[None, :, None], idx[:, None, None] + jnp.arange(2)[None, None, :]].add(hm)
-        phi = jnp.eye(n, dtype=f.dtype).at[:d, :d].set(f)
-        post, *_ = ekf.update(params, pred, obs, config, truth_pose=true_pose, landmarks=landmarks)
-        new = ekf.augment(params, post, obs, config, truth_pose=true_pose, landmarks=landmarks)
-        return new, (phi, h.reshape(2 * k, n), new.active)
-
-    return jax.lax.scan(body, state, (controls, observations, truth_pose))[1]
-
-
-def ekf_unobservable_dimension(params, prior, controls, observations, config, truth_pose=None, landmarks=None, rtol=1e-9):
-    """Dimension of the null space of the EKF's observability matrix, from the first step
-    after which every landmark of the map is active to the end of the run (3 for a
-    linearisation that keeps the unobservable subspace, 2 when the heading has become
-    spuriously observable). Inputs as `linearised_ekf`; a run that never maps every
-    landmark is a ValueError.
-    """
-    phi, h, active = linearised_ekf(params, prior, controls, observations, config, truth_pose, landmarks)
+    phi, h = np.asarray(transitions, dtype=float), np.asarray(measurement_jacobians, dtype=float)
+    active = np.asarray(active, dtype=bool)
+    if active.ndim != 2 or active.shape[:1] != phi.shape[:1]:
+        raise ValueError(f"active must be (T, L) for the T = {phi.shape[:1]} steps of transitions, got shape {active.shape}")
     full = np.flatnonzero(active.all(axis=1))
     if full.size == 0 or full[0] + 1 >= phi.shape[0]:
         raise ValueError("the run never has every landmark of the map active before its last step")

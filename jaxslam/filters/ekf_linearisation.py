@@ -1,0 +1,119 @@
+"""The EKF's linearised system and covariance sequence along a run, for the analyses.
+
+Each run is filtered as `ekf.predict`, `ekf.update`, `ekf.augment` in turn (any
+Jacobian variant; "ideal" with the truth) in one compiled scan per record, the
+config static:
+
+- `linearisation_scan`: the per-step transition Phi_t, dense measurement
+  Jacobian H_t and active map, for the observability analysis of
+  `jaxslam.analysis.theory` (`linearised_system`, `unobservable_dimension`);
+- `monotonicity_scan`: the covariance changes of Theorem 1.4
+  (`jaxslam.analysis.bounds.step_monotonicity`; `covariance_monotonicity`).
+
+Eigenvalues and ranks are taken on the host: the compiled programs hold no
+LAPACK call. Shapes: T steps, D vehicle state size, L landmarks, n = D + 2L,
+K observation slots.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxslam.analysis.bounds import Monotonicity, step_monotonicity
+from jaxslam.analysis.theory import observability_nullity
+from jaxslam.filters import ekf
+
+__all__ = [
+    "linearised_system",
+    "linearisation_scan",
+    "unobservable_dimension",
+    "covariance_monotonicity",
+    "monotonicity_scan",
+]
+
+
+def _cycle(params, state, control, obs, truth_pose, landmarks, config):
+    """One EKF step as predict, update, augment: (predicted, updated, next state)."""
+    pred = ekf.predict(params, state, control, config, truth_pose=truth_pose)
+    post, *_ = ekf.update(params, pred, obs, config, truth_pose=truth_pose, landmarks=landmarks)
+    return pred, post, ekf.augment(params, post, obs, config, truth_pose=truth_pose, landmarks=landmarks)
+
+
+def _start(params, prior, controls, config, truth_pose, landmarks):
+    """(initial EKF state, (truth_pose, landmarks) as `ekf.check_truth`) for a run with controls (T, m)."""
+    return ekf.init(params, prior, config), ekf.check_truth(config, controls, truth_pose, landmarks)
+
+
+def linearised_system(params, prior, controls, observations, config, truth_pose=None, landmarks=None):
+    """The linearised system the EKF (any Jacobian variant) uses on a run.
+
+    controls (T, m), observations with leading axis T; truth_pose (T, 3) and
+    landmarks (L, 2) for the "ideal" variant. Returns NumPy (transitions (T, n, n):
+    Phi_t = diag(F_t, I) from the state after step t-1 to the predicted state of
+    step t; measurement_jacobians (T, 2K, n): the dense H_t of the update of step t
+    (zero rows for slots that do not update); active (T, L): the map after step t).
+    With iterations > 1 the Jacobians are those of the first iteration.
+    """
+    state, truth = _start(params, prior, controls, config, truth_pose, landmarks)
+    phi, h, active = linearisation_scan(params, state, jnp.asarray(controls), observations, *truth, config=config)
+    return np.asarray(phi), np.asarray(h), np.asarray(active)
+
+
+@functools.partial(jax.jit, static_argnames="config")
+def linearisation_scan(params, state, controls, observations, truth_pose, landmarks, *, config):
+    """The compiled part of `linearised_system`, from the EKF state `state`: (Phi (T, n, n),
+    dense H (T, 2K, n), active (T, L)). truth_pose (T, 3) and landmarks (L, 2) or None (not "ideal")."""
+    d, n = config.motion.dim, config.motion.dim + 2 * config.num_landmarks
+
+    def body(state, inputs):
+        u, obs, true_pose = inputs
+        f, _ = ekf.motion_jacobians(state, u, config, truth_pose=true_pose)
+        pred, _, new = _cycle(params, state, u, obs, true_pose, landmarks, config)
+        hx, hm = ekf.measurement_jacobians(pred, obs, config, truth_pose=true_pose, landmarks=landmarks)
+        k = obs.z.shape[0]
+        idx = d + 2 * jnp.clip(obs.label, 0, config.num_landmarks - 1)
+        h = jnp.zeros((k, 2, n), hx.dtype).at[:, :, :d].set(hx)
+        h = h.at[jnp.arange(k)[:, None, None], jnp.arange(2)[None, :, None], idx[:, None, None] + jnp.arange(2)[None, None, :]].add(hm)
+        phi = jnp.eye(n, dtype=f.dtype).at[:d, :d].set(f)
+        return new, (phi, h.reshape(2 * k, n), new.active)
+
+    return jax.lax.scan(body, state, (controls, observations, truth_pose))[1]
+
+
+def unobservable_dimension(params, prior, controls, observations, config, truth_pose=None, landmarks=None, rtol=1e-9):
+    """Dimension of the null space of the EKF's observability matrix on a run, from the
+    first step after which every landmark of the map is active to the end
+    (`jaxslam.analysis.theory.observability_nullity`: 3 when the linearisation keeps
+    the unobservable subspace, 2 when the heading has become spuriously observable).
+    Inputs as `linearised_system`; a run that never maps every landmark is a ValueError.
+    """
+    return observability_nullity(*linearised_system(params, prior, controls, observations, config, truth_pose, landmarks), rtol)
+
+
+def covariance_monotonicity(params, prior, controls, observations, config, truth_pose=None, landmarks=None) -> Monotonicity:
+    """Run the EKF (any Jacobian variant) step by step as predict, update, augment and
+    check Theorem 1.4 at every step (`jaxslam.analysis.bounds.step_monotonicity`).
+
+    Inputs as `linearised_system`. Returns a `Monotonicity` (NumPy).
+    """
+    state, truth = _start(params, prior, controls, config, truth_pose, landmarks)
+    return Monotonicity.from_steps(*monotonicity_scan(params, state, jnp.asarray(controls), observations, *truth, config=config))
+
+
+@functools.partial(jax.jit, static_argnames="config")
+def monotonicity_scan(params, state, controls, observations, truth_pose, landmarks, *, config):
+    """The compiled part of `covariance_monotonicity`, from the EKF state `state`: per step
+    the outputs of `step_monotonicity`, (P^- - P^+ (T, n, n), map change in the
+    prediction (T,), map log dets before and after (T,), (T,)). truth_pose (T, 3) and
+    landmarks (L, 2) or None (not "ideal")."""
+
+    def body(state, inputs):
+        u, obs, true_pose = inputs
+        pred, post, new = _cycle(params, state, u, obs, true_pose, landmarks, config)
+        return new, step_monotonicity(state.cov, pred.cov, post.cov, state.active, config.motion.dim)
+
+    return jax.lax.scan(body, state, (controls, observations, truth_pose))[1]

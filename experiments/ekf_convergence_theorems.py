@@ -87,28 +87,17 @@ def filter_runs(scenario, jacobians, runs=1, seed=0, control_std=(0.0, 0.0)):
     The robot's odometry is noisy (std control_std = (speed [m/s], turn rate
     [rad/s])) only on the steps where it moves; the filter's control covariance
     follows the same schedule, so a stationary robot gains no uncertainty.
-    Returns (final states, outputs), stacked over runs.
+    Returns the `EKFRuns` after every step.
     """
     data = simulate(scenario, runs, jax.random.PRNGKey(seed))
-    moving = jnp.asarray(np.any(scenario.controls != 0, axis=1), float)
+    moving = np.any(scenario.controls != 0, axis=1).astype(float)
     std = jnp.asarray(control_std, float)
     noise = jax.random.normal(jax.random.PRNGKey(seed + 1000), data.controls.shape) * std * moving[:, None]
     config = ekf.EKFConfig(scenario.motion, scenario.sensor, len(scenario.landmarks), scenario.dt, jacobians=jacobians)
     params = ekf.EKFParams(jnp.diag(std**2), jnp.asarray(scenario.meas_cov))
     prior = Gaussian(jnp.asarray(scenario.initial_pose), jnp.asarray(scenario.initial_cov))
-    ideal = jacobians == "ideal"
-    landmarks = jnp.asarray(scenario.landmarks) if ideal else None
-    poses = jnp.asarray(scenario.truth_pose) if ideal else None
-
-    def one(u, obs):
-        def body(state, x):
-            u_t, obs_t, scale, pose = x
-            p = params._replace(control_cov=scale * params.control_cov)
-            return ekf.step(p, state, u_t, obs_t, config=config, truth_pose=pose, landmarks=landmarks)
-
-        return jax.lax.scan(body, ekf.init(params, prior, config), (u, obs, moving, poses))
-
-    return jax.jit(jax.vmap(one))(jnp.asarray(data.controls) + noise, data.observations)
+    truth = {"truth_pose": scenario.truth_pose, "landmarks": scenario.landmarks} if jacobians == "ideal" else {}
+    return ekf_linearisation.covariance_runs(params, prior, jnp.asarray(data.controls) + noise, data.observations, config, control_scale=moving, **truth)
 
 
 def relative_error(a, b):
@@ -158,8 +147,8 @@ def part_stationary(n, seeds, out_dir):
     for col, (label, p0) in enumerate((("p_phi=0.03", P0_LARGE), ("p_phi=0.001", P0_SMALL))):
         # 1: one feature, Jacobians at the truth
         s = make_scenario(np.zeros((n, 2)), FEATURE, p0)
-        final, out = filter_runs(s, "ideal")
-        p_m = np.asarray(out.landmark_covs[0, -1, 0])
+        out = filter_runs(s, "ideal")
+        p_m = out.landmark_covs[0, -1, 0]
         limit = bounds.stationary_covariance(p0, POSE_A, FEATURE)[3:, 3:]
         finite = bounds.stationary_covariance(p0, POSE_A, FEATURE, r, n)[3:, 3:]
         res["one_feature"][label] = {
@@ -168,14 +157,15 @@ def part_stationary(n, seeds, out_dir):
             "analytic_limit": limit.tolist(),
             "rel_error_vs_limit": relative_error(p_m, limit),
             "rel_error_vs_closed_form_n": relative_error(p_m, finite),
-            "robot_cov_change": float(np.abs(np.asarray(final.cov[0, :3, :3]) - p0).max()),
+            "robot_cov_change": float(np.abs(out.pose_cov[0, -1] - p0).max()),
             "position_cov": p0[:2, :2].tolist(),
         }
         # 4: one feature, Jacobians at the estimates (1000 updates), several noise draws
         s_est = make_scenario(np.zeros((n_est, 2)), FEATURE, p0)
-        final_e, out_e = filter_runs(s_est, "ekf", runs=seeds, seed=1)
+        out_e = filter_runs(s_est, "ekf", runs=seeds, seed=1)
+        final_cov = out_e.cov[:, -1]
         factors = [bounds.overconfidence(np.asarray(out_e.landmark_covs[i, -1, 0]), limit) for i in range(seeds)]
-        heading_ratio = np.sqrt(p0[2, 2] / np.asarray(final_e.cov[:, 2, 2]))
+        heading_ratio = np.sqrt(p0[2, 2] / np.asarray(final_cov[:, 2, 2]))
         theory = bounds.stationary_posterior(p0, estimated_jacobians(out_e), r)
         w = bounds.heading_information(estimated_jacobians(out_e)[:, 0], r)
         res["estimated_jacobians"][label] = {
@@ -186,9 +176,9 @@ def part_stationary(n, seeds, out_dir):
             "feature_area_ratio_median": float(np.median([f["det_ratio"] for f in factors])),
             "heading_std_factor_median": float(np.median(heading_ratio)),
             "heading_std_deg_prior": math.degrees(math.sqrt(p0[2, 2])),
-            "heading_std_deg_after_median": float(np.median(np.degrees(np.sqrt(np.asarray(final_e.cov[:, 2, 2]))))),
+            "heading_std_deg_after_median": float(np.median(np.degrees(np.sqrt(np.asarray(final_cov[:, 2, 2]))))),
             "run0_spurious_heading_information": w,
-            "run0_information_sum_rel_error": relative_error(np.asarray(final_e.cov[0]), theory),
+            "run0_information_sum_rel_error": relative_error(final_cov[0], theory),
         }
         ax = ax6[col]
         ellipse(ax, POSE_A[:2], p0[:2, :2], "k-", "robot position")
@@ -206,7 +196,7 @@ def part_stationary(n, seeds, out_dir):
     # 2: two features, heading variance 0.03 and 0
     for col, (label, p0) in enumerate((("p_phi=0.03", P0_LARGE), ("p_phi=0", np.diag([1.0, 1.0, 0.0])))):
         s = make_scenario(np.zeros((n, 2)), np.stack([FEATURE, FEATURE_2]), p0)
-        _, out = filter_runs(s, "ideal")
+        out = filter_runs(s, "ideal")
         covs = np.asarray(out.landmark_covs[0, -1])
         limit = bounds.stationary_covariance(p0, POSE_A, np.stack([FEATURE, FEATURE_2]))
         lim_1, lim_2 = limit[3:5, 3:5], limit[5:7, 5:7]
@@ -228,7 +218,7 @@ def part_stationary(n, seeds, out_dir):
     for col, p0 in enumerate((P0_LARGE, P0_SMALL)):
         lms = np.stack([FEATURE, FEATURE_2])
         s = make_scenario(np.zeros((n_est, 2)), lms, p0)
-        _, out_e = filter_runs(s, "ekf", seed=2)
+        out_e = filter_runs(s, "ekf", seed=2)
         limit = bounds.stationary_covariance(p0, POSE_A, lms)
         ax = ax7[2 + col]
         ellipse(ax, POSE_A[:2], p0[:2, :2], "k-", "robot position")
@@ -255,7 +245,7 @@ def part_moving_one_step(n, out_dir):
     for row, (label, sv, sw) in enumerate((("no control noise", 0.0, 0.0), ("control noise", sigma_v, sigma_w))):
         controls = np.concatenate([np.zeros((n, 2)), control[None], np.zeros((ls[-1], 2))])
         s = make_scenario(controls, FEATURE, P0_LARGE)
-        _, out = filter_runs(s, "ideal", control_std=(sv, sw))
+        out = filter_runs(s, "ideal", control_std=(sv, sw))
         pose_b = s.truth_pose[n]
         g = np.asarray(Unicycle().jacobians(jnp.asarray(POSE_A), jnp.asarray(control), 1.0)[1])
         bound = bounds.moving_lower_bound(P0_LARGE, POSE_A, pose_b, FEATURE)
@@ -298,12 +288,12 @@ def part_moving_path(n, steps, seeds, out_dir):
     for row, (label, sv, sw) in enumerate((("no control noise", 0.0, 0.0), ("control noise", sigma_v, sigma_w))):
         s = make_scenario(controls, FEATURE, P0_LARGE)
         for col, jac in enumerate(("ekf", "ideal")):
-            final, out = filter_runs(s, jac, runs=seeds, seed=3, control_std=(sv, sw))
+            out = filter_runs(s, jac, runs=seeds, seed=3, control_std=(sv, sw))
             covs = np.asarray(out.landmark_covs[:, n - 1 :, 0])  # from the end of the stay at A
             min_eig = np.linalg.eigvalsh(covs - limit).min(axis=-1)  # (runs, steps + 1)
             pose_b = s.truth_pose[-1]
             bound = bounds.moving_lower_bound(P0_LARGE, POSE_A, pose_b, FEATURE)
-            joint = np.asarray(final.cov)
+            joint = out.cov[:, -1]
             res["cases"][f"{label}, {jac}"] = {
                 "feature_cov_minus_limit_min_eig_worst": float(min_eig.min()),
                 "feature_std_factor_final_median": float(np.median([bounds.overconfidence(c[-1], limit)["std_factor"] for c in covs])),

@@ -134,6 +134,8 @@ def test_analysis_programs_have_no_lapack_call(bench):
     scan_args = (params, state, jnp.asarray(data.controls[0]), obs, None, None)
     checks["covariance_monotonicity"] = ekf_linearisation.monotonicity_scan.lower(*scan_args, config=config)
     checks["linearised_system"] = ekf_linearisation.linearisation_scan.lower(*scan_args, config=config)
+    runs_args = (params, state, scan_args[2][None], jax.tree.map(lambda a: a[None], obs), jnp.ones(scan_args[2].shape[0]), None, None)
+    checks["covariance_runs"] = ekf_linearisation.covariance_scan.lower(*runs_args, config=config)
     for what, lowered in checks.items():
         assert_no_solver_calls(lowered, what)
 

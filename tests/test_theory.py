@@ -197,21 +197,15 @@ def test_moving_after_the_limit_matches_theorem_1_7():
     moving[n] = 1.0
     config = ekf.EKFConfig(s.motion, s.sensor, 1, 1.0, jacobians="ideal")
     params = ekf.EKFParams(jnp.asarray(q), jnp.asarray(s.meas_cov))
-    lms = jnp.asarray(s.landmarks)
-
-    def body(state, x):
-        u, obs, scale, pose = x
-        return ekf.step(params._replace(control_cov=scale * params.control_cov), state, u, obs, config=config, truth_pose=pose, landmarks=lms)
-
-    obs = Observations(*(jnp.asarray(a[0]) for a in (data.z, data.valid, data.label)))
-    _, out = jax.jit(lambda s0, xs: jax.lax.scan(body, s0, xs))(ekf.init(params, Gaussian(jnp.zeros(3), jnp.asarray(P0)), config), (jnp.asarray(s.controls), obs, jnp.asarray(moving), jnp.asarray(s.truth_pose)))
+    obs = Observations(*(jnp.asarray(a[:1]) for a in (data.z, data.valid, data.label)))
+    out = ekf_linearisation.covariance_runs(params, Gaussian(jnp.zeros(3), jnp.asarray(P0)), jnp.asarray(s.controls)[None], obs, config, control_scale=moving, truth_pose=s.truth_pose, landmarks=s.landmarks)
     g = np.asarray(Unicycle().jacobians(jnp.zeros(3), jnp.asarray(control), 1.0)[1])
     for k in (1, 10, l + 1):  # output n + k - 1 follows the k-th update at B
         want = bounds.moving_covariance(P0, POSE_A, s.truth_pose[n], M1, g, q, R, k)
-        np.testing.assert_allclose(out.pose_cov[n + k - 1], want[:3, :3], rtol=2e-3, atol=1e-5)
-        np.testing.assert_allclose(out.landmark_covs[n + k - 1, 0], want[3:, 3:], rtol=2e-3)
+        np.testing.assert_allclose(out.pose_cov[0, n + k - 1], want[:3, :3], rtol=2e-3, atol=1e-5)
+        np.testing.assert_allclose(out.landmark_covs[0, n + k - 1, 0], want[3:, 3:], rtol=2e-3)
     limit = bounds.stationary_covariance(P0, POSE_A, M1)[3:, 3:]
-    assert np.linalg.eigvalsh(np.asarray(out.landmark_covs[n:, 0]) - limit).min() > -1e-9
+    assert np.linalg.eigvalsh(out.landmark_covs[0, n:, 0] - limit).min() > -1e-9
 
 
 def test_estimated_jacobians_are_overconfident_and_match_the_information_sum():

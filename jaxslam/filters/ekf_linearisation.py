@@ -8,16 +8,21 @@ config static:
   Jacobian H_t and active map, for the observability analysis of
   `jaxslam.analysis.theory` (`linearised_system`, `unobservable_dimension`);
 - `monotonicity_scan`: the covariance changes of Theorem 1.4
-  (`jaxslam.analysis.bounds.step_monotonicity`; `covariance_monotonicity`).
+  (`jaxslam.analysis.bounds.step_monotonicity`; `covariance_monotonicity`);
+- `covariance_scan`: the mean and covariance after every step of a batch of
+  runs, with a per-step scale of the control covariance (a robot that stands
+  still gains no uncertainty; `covariance_runs`), to set against the closed
+  forms of `jaxslam.analysis.bounds`.
 
 Eigenvalues and ranks are taken on the host: the compiled programs hold no
 LAPACK call. Shapes: T steps, D vehicle state size, L landmarks, n = D + 2L,
-K observation slots.
+K observation slots, R runs.
 """
 
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +38,9 @@ __all__ = [
     "unobservable_dimension",
     "covariance_monotonicity",
     "monotonicity_scan",
+    "EKFRuns",
+    "covariance_runs",
+    "covariance_scan",
 ]
 
 
@@ -117,3 +125,77 @@ def monotonicity_scan(params, state, controls, observations, truth_pose, landmar
         return new, step_monotonicity(state.cov, pred.cov, post.cov, state.active, config.motion.dim)
 
     return jax.lax.scan(body, state, (controls, observations, truth_pose))[1]
+
+
+class EKFRuns(NamedTuple):
+    """The EKF's estimate after every step of R runs (NumPy): mean (R, T, n), cov
+    (R, T, n, n), active (R, T, L) bool; the vehicle's D entries first, then the
+    landmarks' (x, y) [m]."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+    active: np.ndarray
+
+    @property
+    def vehicle_dim(self) -> int:
+        return self.mean.shape[-1] - 2 * self.active.shape[-1]
+
+    @property
+    def pose_mean(self):
+        """(R, T, D)."""
+        return self.mean[..., : self.vehicle_dim]
+
+    @property
+    def pose_cov(self):
+        """(R, T, D, D)."""
+        d = self.vehicle_dim
+        return self.cov[..., :d, :d]
+
+    @property
+    def landmark_means(self):
+        """(R, T, L, 2) [m]."""
+        return self.mean[..., self.vehicle_dim :].reshape(self.active.shape + (2,))
+
+    @property
+    def landmark_covs(self):
+        """(R, T, L, 2, 2): the landmarks' marginal covariances [m^2]."""
+        d, L = self.vehicle_dim, self.active.shape[-1]
+        blocks = self.cov[..., d:, d:].reshape(self.cov.shape[:-2] + (L, 2, L, 2))
+        return np.einsum("...iaib->...iab", blocks)
+
+
+def covariance_runs(params, prior, controls, observations, config, control_scale=None, truth_pose=None, landmarks=None) -> EKFRuns:
+    """Filter R runs with the EKF from one prior, the control covariance of step t
+    scaled by control_scale[t].
+
+    controls (R, T, m), observations with leading axes (R, T); control_scale (T,)
+    non-negative (None: 1 at every step; 0 where the robot stands still and its
+    odometry is exact); truth_pose (T, 3) and landmarks (L, 2), shared by the runs,
+    for the "ideal" variant. Returns the `EKFRuns` after every step.
+    """
+    if np.ndim(controls) != 3:
+        raise ValueError(f"controls must have shape (R, T, m), got {np.shape(controls)}")
+    steps = np.shape(controls)[1]
+    scale = np.ones(steps) if control_scale is None else np.asarray(control_scale, dtype=float)
+    if scale.shape != (steps,) or not np.all(np.isfinite(scale)) or np.any(scale < 0):
+        raise ValueError(f"control_scale must be finite, non-negative and of shape ({steps},), got shape {scale.shape}")
+    state, truth = _start(params, prior, controls[0], config, truth_pose, landmarks)
+    out = covariance_scan(params, state, jnp.asarray(controls), observations, jnp.asarray(scale), *truth, config=config)
+    return EKFRuns(*(np.asarray(a) for a in out))
+
+
+@functools.partial(jax.jit, static_argnames="config")
+def covariance_scan(params, state, controls, observations, control_scale, truth_pose, landmarks, *, config):
+    """The compiled part of `covariance_runs`, from the EKF state `state` shared by the
+    runs: (mean (R, T, n), cov (R, T, n, n), active (R, T, L)) after every step.
+    truth_pose (T, 3) and landmarks (L, 2) or None (not "ideal")."""
+
+    def body(state, inputs):
+        u, obs, scale, true_pose = inputs
+        *_, new = _cycle(params._replace(control_cov=scale * params.control_cov), state, u, obs, true_pose, landmarks, config)
+        return new, (new.mean, new.cov, new.active)
+
+    def one(u, obs):
+        return jax.lax.scan(body, state, (u, obs, control_scale, truth_pose))[1]
+
+    return jax.vmap(one)(controls, observations)

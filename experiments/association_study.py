@@ -33,6 +33,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from jaxslam import files, mc
+from jaxslam.analysis import rigid_alignment
 from jaxslam.datasets.victoria_park import load_victoria_park
 from jaxslam.filters.ekf_association import AssociationConfig
 from jaxslam.filters.registry import make_filter
@@ -94,15 +95,6 @@ def simulated_study(scenario, runs, *, seed, chunk, out, tentative, progress):
     return table
 
 
-def rigid_alignment(est, ref):
-    """Best-fit rotation R (2, 2) and translation t (2,) with R est + t ~ ref (least squares, Kabsch)."""
-    mu_e, mu_r = est.mean(0), ref.mean(0)
-    u, _, vt = np.linalg.svd((est - mu_e).T @ (ref - mu_r))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ np.diag([1.0, d]) @ u.T
-    return rot, mu_r - rot @ mu_e
-
-
 def victoria_park(methods, *, capacity, steps, confirm_after, out):
     """Whole-run NN / JCBB EKF-SLAM on Victoria Park against GPS; landmarks are
     tentative until matched `confirm_after` times (0: no tentative stage)."""
@@ -119,8 +111,7 @@ def victoria_park(methods, *, capacity, steps, confirm_after, out):
         wall = time.perf_counter() - t0
         pos = result.pose_mean[0, :, :2]
         at = gps.step
-        rot, shift = rigid_alignment(gps.xy, pos[at])  # GPS into the vehicle's start frame
-        gps_local = gps.xy @ rot.T + shift
+        gps_local = rigid_alignment(gps.xy, pos[at]).aligned  # GPS into the vehicle's start frame
         err = np.linalg.norm(pos[at] - gps_local, axis=1)
         lm = result.map_means[0][result.map_active[0]]
         results[method] = {

@@ -1,5 +1,6 @@
-"""Analysis of filter runs: consistency tests (NEES, NIS) and accuracy metrics."""
+"""Analysis of filter runs: consistency tests (NEES, NIS), accuracy metrics and rigid alignment."""
 
+from jaxslam.analysis.alignment import Alignment, rigid_alignment
 from jaxslam.analysis.association import AssociationCounts, association_accuracy
 from jaxslam.analysis.consistency import (
     Chi2Test,
@@ -27,6 +28,8 @@ from jaxslam.analysis.metrics import (
 )
 
 __all__ = [
+    "Alignment",
+    "rigid_alignment",
     "AssociationCounts",
     "association_accuracy",
     "Chi2Test",

@@ -41,7 +41,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from jaxslam import files, mc
-from jaxslam.analysis import chi2_bounds
+from jaxslam.analysis import chi2_bounds, departure_time
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim import get_scenario
 
@@ -65,17 +65,6 @@ def study(name, scenario, runs, *, particles, association, seed, chunk, progress
     return result.nees_pose, variance, time.perf_counter() - t0
 
 
-def departure_time(anees, hi, dt, persist_steps):
-    """Time [s] of the first step from which anees (T,) stays above hi (T,) for persist_steps steps; None if never."""
-    above = np.nan_to_num(anees, nan=0.0) > np.nan_to_num(hi, nan=np.inf)
-    run = 0
-    for t in range(len(above) - 1, -1, -1):
-        run = run + 1 if above[t] else 0
-        above[t] = run >= min(persist_steps, len(above) - t)
-    first = np.flatnonzero(above)
-    return None if first.size == 0 else float((first[0] + 1) * dt)
-
-
 def summarise(nees, variance, dt, persist_steps, confidence=0.95):
     """ANEES curve (T,) (NaN where some run has no NEES), bounds, time average,
     fraction inside, departure time, and the position-variance curve (T,)."""
@@ -87,7 +76,7 @@ def summarise(nees, variance, dt, persist_steps, confidence=0.95):
     return {
         "anees_mean": float(np.mean(anees[tested])),
         "frac_inside": float(np.mean((anees[tested] >= lo) & (anees[tested] <= hi))),
-        "departure_s": departure_time(anees, np.full_like(anees, hi), dt, persist_steps),
+        "departure_s": departure_time(anees, hi, dt, persist_steps),
         "bounds": [lo, hi],
         "anees": [None if not np.isfinite(a) else float(a) for a in anees],
         "position_variance": [float(v) for v in variance],

@@ -9,6 +9,7 @@ from jaxslam.analysis.consistency import (
     chi2_average_test,
     chi2_bounds,
     consistency_summary,
+    departure_time,
     landmark_nees,
     map_nees,
     nees,
@@ -190,3 +191,47 @@ def test_consistent_gaussian_errors_pass_and_overconfident_fail():
 def test_consistency_summary_rejects_shapes():
     with pytest.raises(ValueError, match="nis_dof"):
         consistency_summary(np.ones((3, 4)), np.ones((3, 4)), np.ones((3, 5)))
+
+
+def test_departure_time_of_hand_made_sequences():
+    hi, dt = 4.0, 0.1
+    inside = np.full(20, 3.0)
+    assert departure_time(inside, hi, dt, 3) is None  # never leaves
+    brief = inside.copy()
+    brief[5:7] = 9.0  # 2 steps above, then back inside: not counted with 3 steps to persist
+    assert departure_time(brief, hi, dt, 3) is None
+    assert departure_time(brief, hi, dt, 2) == pytest.approx(0.6)
+    stays = brief.copy()
+    stays[12:] = 9.0  # leaves at step 12 (0-based) and stays out
+    assert departure_time(stays, hi, dt, 3) == pytest.approx(1.3)
+    assert departure_time(stays, np.full(20, hi), dt, 8) == pytest.approx(1.3)  # 8 steps remain: to the end counts
+    late = inside.copy()
+    late[-2:] = 9.0  # fewer steps left than persist_steps, above to the last one
+    assert departure_time(late, hi, dt, 5) == pytest.approx(2.0 - 0.1)
+    upper = np.full(20, hi)
+    upper[12:14] = 10.0  # a per-step bound that holds the excursion in for two steps
+    assert departure_time(stays, upper, dt, 3) == pytest.approx(1.5)
+    gap = stays.copy()
+    gap[14] = np.nan  # NaN counts as inside: steps 12 and 13 alone are too short
+    assert departure_time(gap, hi, dt, 3) == pytest.approx(1.6)
+
+
+def test_departure_time_equals_its_definition_on_random_sequences():
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        above = rng.random(30) < 0.7
+        average, p = np.where(above, 5.0, 1.0), int(rng.integers(1, 6))
+        starts = [t for t in range(30) if above[t : t + min(p, 30 - t)].all()]
+        want = None if not starts else (starts[0] + 1) * 0.5
+        assert departure_time(average, 2.0, 0.5, p) == want
+
+
+def test_departure_time_rejects_bad_inputs():
+    with pytest.raises(ValueError, match="average"):
+        departure_time(np.ones((2, 3)), 1.0, 0.1, 1)
+    with pytest.raises(ValueError, match="upper"):
+        departure_time(np.ones(3), np.ones(4), 0.1, 1)
+    with pytest.raises(ValueError, match="dt"):
+        departure_time(np.ones(3), 1.0, 0.0, 1)
+    with pytest.raises(ValueError, match="persist_steps"):
+        departure_time(np.ones(3), 1.0, 0.1, 0)

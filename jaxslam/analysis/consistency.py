@@ -12,7 +12,8 @@ observations at each step.
 The error functions (`nees`, `pose_nees`, `landmark_nees`, `map_nees`, ...)
 are pure `jnp` code, broadcast over leading axes and usable under jit, vmap
 and grad. The tests (`chi2_bounds`, `chi2_average_test`,
-`consistency_summary`) run on the host with NumPy and SciPy, after the runs.
+`consistency_summary`, `departure_time`) run on the host with NumPy and
+SciPy, after the runs.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ __all__ = [
     "Chi2Test",
     "chi2_average_test",
     "consistency_summary",
+    "departure_time",
 ]
 
 
@@ -338,3 +340,30 @@ def consistency_summary(nees_pose, nis, nis_dof, confidence=0.95, pose_dof=3, ma
         "pose_test": pose_test,
         "nis_test": nis_test,
     }
+
+
+def departure_time(average, upper, dt, persist_steps):
+    """Time [s] at which a Monte-Carlo average (the ANEES, say) leaves its upper bound
+    for good: the end (t + 1) dt of the first step t from which average (T,) stays
+    above upper (scalar or (T,)) for persist_steps steps in a row, or to the last
+    step when fewer remain. None if it never does.
+
+    A consistent filter's average lies above a 95 % two-sided bound at 2.5 % of the
+    steps by chance; persist_steps >= 1 leaves out such short excursions. NaN in
+    average or upper counts as inside the bound. dt: the step [s]. NumPy, host side.
+    """
+    average = np.asarray(average, dtype=float)
+    if average.ndim != 1:
+        raise ValueError(f"average must have shape (T,), got {average.shape}")
+    upper = np.asarray(upper, dtype=float)
+    if upper.shape not in ((), average.shape):
+        raise ValueError(f"upper must be a scalar or of shape {average.shape}, got {upper.shape}")
+    if not (np.isscalar(dt) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+    if not (isinstance(persist_steps, (int, np.integer)) and persist_steps >= 1):
+        raise ValueError(f"persist_steps must be a positive integer, got {persist_steps!r}")
+    steps = np.arange(average.shape[0])
+    above = np.concatenate([[0], np.cumsum(average > upper)])  # steps above the bound before each step
+    end = np.minimum(steps + persist_steps, average.shape[0])
+    first = np.flatnonzero(above[end] - above[steps] == end - steps)
+    return None if first.size == 0 else float((first[0] + 1) * dt)

@@ -165,7 +165,7 @@ def part_stationary(n, seeds, out_dir):
         out_e = filter_runs(s_est, "ekf", runs=seeds, seed=1)
         final_cov = out_e.cov[:, -1]
         factors = [bounds.overconfidence(np.asarray(out_e.landmark_covs[i, -1, 0]), limit) for i in range(seeds)]
-        heading_ratio = np.sqrt(p0[2, 2] / np.asarray(final_cov[:, 2, 2]))
+        heading_ratio = np.sqrt(p0[2, 2] / final_cov[:, 2, 2])
         theory = bounds.stationary_posterior(p0, estimated_jacobians(out_e), r)
         w = bounds.heading_information(estimated_jacobians(out_e)[:, 0], r)
         res["estimated_jacobians"][label] = {
@@ -176,7 +176,7 @@ def part_stationary(n, seeds, out_dir):
             "feature_area_ratio_median": float(np.median([f["det_ratio"] for f in factors])),
             "heading_std_factor_median": float(np.median(heading_ratio)),
             "heading_std_deg_prior": math.degrees(math.sqrt(p0[2, 2])),
-            "heading_std_deg_after_median": float(np.median(np.degrees(np.sqrt(np.asarray(final_cov[:, 2, 2]))))),
+            "heading_std_deg_after_median": float(np.median(np.degrees(np.sqrt(final_cov[:, 2, 2])))),
             "run0_spurious_heading_information": w,
             "run0_information_sum_rel_error": relative_error(final_cov[0], theory),
         }

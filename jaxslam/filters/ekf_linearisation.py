@@ -138,6 +138,7 @@ class EKFRuns(NamedTuple):
 
     @property
     def vehicle_dim(self) -> int:
+        """D = n - 2L."""
         return self.mean.shape[-1] - 2 * self.active.shape[-1]
 
     @property

@@ -1,5 +1,6 @@
-"""Analysis of filter runs: consistency tests (NEES, NIS) and accuracy metrics."""
+"""Analysis of filter runs: consistency tests (NEES, NIS), accuracy metrics and rigid alignment."""
 
+from jaxslam.analysis.alignment import Alignment, rigid_alignment
 from jaxslam.analysis.association import AssociationCounts, association_accuracy
 from jaxslam.analysis.consistency import (
     Chi2Test,
@@ -7,6 +8,7 @@ from jaxslam.analysis.consistency import (
     chi2_average_test,
     chi2_bounds,
     consistency_summary,
+    departure_time,
     landmark_nees,
     map_nees,
     nees,
@@ -27,6 +29,8 @@ from jaxslam.analysis.metrics import (
 )
 
 __all__ = [
+    "Alignment",
+    "rigid_alignment",
     "AssociationCounts",
     "association_accuracy",
     "Chi2Test",
@@ -34,6 +38,7 @@ __all__ = [
     "chi2_average_test",
     "chi2_bounds",
     "consistency_summary",
+    "departure_time",
     "landmark_nees",
     "map_nees",
     "nees",

@@ -57,11 +57,12 @@ def simulated_study(scenario, runs, *, seed, chunk, out, tentative, progress):
     for method in METHODS:
         capacity = len(scenario.landmarks) * (1 if method == "known" else 3)
         association = association_for(method, scenario, tentative)
-        spec = make_filter("ekf", scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, association=association)
+        filt, params = make_filter("ekf", scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, association=association)
         fingerprint = {"scenario": scenario.name, "steps": scenario.steps, "runs": runs, "seed": seed, "association": str(association), "capacity": capacity}
         t0 = time.perf_counter()
         result = mc.run_monte_carlo(
-            spec,
+            filt,
+            params,
             mc.scenario_source(scenario, jax.random.PRNGKey(seed)),
             runs,
             initial_cov=scenario.initial_cov,
@@ -105,9 +106,9 @@ def victoria_park(methods, *, capacity, steps, confirm_after, out):
     ax = fig.add_subplot(1, 1, 1)
     for i, method in enumerate(methods):
         acfg = AssociationConfig(method=method, confirm_after=confirm_after)
-        spec = make_filter("ekf", meta.motion, meta.sensor, capacity, data.dt, np.diag(np.square([meta.noise["sigma_v"], meta.noise["sigma_w"]])), np.diag(np.square([meta.noise["sigma_r"], meta.noise["sigma_b"]])), association=acfg)
+        filt, params = make_filter("ekf", meta.motion, meta.sensor, capacity, data.dt, np.diag(np.square([meta.noise["sigma_v"], meta.noise["sigma_w"]])), np.diag(np.square([meta.noise["sigma_r"], meta.noise["sigma_b"]])), association=acfg)
         t0 = time.perf_counter()
-        result = mc.run_monte_carlo(spec, mc.data_source(data), 1, initial_cov=meta.initial_cov, progress=False, num_landmarks=capacity)
+        result = mc.run_monte_carlo(filt, params, mc.data_source(data), 1, initial_cov=meta.initial_cov, progress=False, num_landmarks=capacity)
         wall = time.perf_counter() - t0
         pos = result.pose_mean[0, :, :2]
         at = gps.step

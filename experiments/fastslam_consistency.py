@@ -52,13 +52,13 @@ def study(name, scenario, runs, *, particles, association, seed, chunk, progress
     """Monte-Carlo study of one filter: (pose NEES (R, T), position variance
     (T,) averaged over runs [m^2], wall seconds); chunks kept under out/runs."""
     options = {} if name == "ekf" else {"particles": particles, "association": association}
-    spec = make_filter(name, scenario.motion, scenario.sensor, len(scenario.landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, **options)
+    filt, params = make_filter(name, scenario.motion, scenario.sensor, len(scenario.landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, **options)
     source = mc.scenario_source(scenario, jax.random.PRNGKey(seed))
     tag = f"{name}_{association}_{particles or 0}_{len(scenario.controls)}"
     fingerprint = {"filter": name, "particles": particles, "association": association, "steps": len(scenario.controls), "runs": runs, "seed": seed}
     t0 = time.perf_counter()
     result = mc.run_monte_carlo(
-        spec, source, runs, initial_cov=scenario.initial_cov, key=jax.random.PRNGKey(seed + 1), chunk=chunk, progress=progress,
+        filt, params, source, runs, initial_cov=scenario.initial_cov, key=jax.random.PRNGKey(seed + 1), chunk=chunk, progress=progress,
         out_dir=os.path.join(out, "runs", tag), fingerprint=fingerprint,
     )
     variance = np.trace(result.pose_cov[..., :2, :2], axis1=-2, axis2=-1).mean(axis=0)

@@ -735,7 +735,7 @@ OPTIONS = (
     Option("max_misses", int, 0, "nn/jcbb: delete a landmark after this many in-view scans unmatched (default 0: never)", variants=_UNKNOWN_ASSOCIATION),
     Option("confirm_after", int, 0, "nn/jcbb: a landmark is tentative until matched this many times (default 0: off)", variants=_UNKNOWN_ASSOCIATION),
     Option("innovation_gate", float, None, "known association: leave out observations of mapped landmarks whose squared Mahalanobis innovation exceeds this (2 dof; e.g. 13.82, the 99.9 %% quantile; default: use every observation)"),
-    Option("derivative", str, "reverse", "how gradients are taken: reverse (reverse mode only, fastest) or any (forward mode too)", choices=DERIVATIVES),
+    Option("derivative", str, "reverse", "how gradients are taken: reverse (reverse mode only, fastest; the default) or any (forward mode too)", choices=DERIVATIVES),
 )
 
 

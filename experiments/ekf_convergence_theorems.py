@@ -46,8 +46,8 @@ from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.plotting import covariance_ellipse
 from jaxslam.sim import get_scenario, simulate
-from jaxslam.sim.scenarios import Scenario, integrate
-from jaxslam.types import Gaussian
+from jaxslam.sim.scenarios import integrate
+from jaxslam.types import Gaussian, Scenario
 
 SIGMA_R, SIGMA_B = 0.1, math.radians(1.0)
 POSE_A = np.zeros(3)

@@ -30,8 +30,8 @@ import numpy as np
 from jaxslam.batching import map_runs
 from jaxslam.filters.base import Filter, run
 from jaxslam.filters.registry import FILTERS, family, make_filter, scenario_options
-from jaxslam.sim import SimData, observation_slots, simulate
-from jaxslam.types import Gaussian, Observations
+from jaxslam.sim import observation_slots, simulate
+from jaxslam.types import Gaussian, Observations, SimData
 
 DTYPES = {"f64": np.float64, "f32": np.float32}
 BENCH_KEYS = (

@@ -24,7 +24,7 @@ import numpy as np
 from jaxslam.files import write_npz
 from jaxslam.models.motion import MotionModel, make_motion_model
 from jaxslam.models.sensors import SensorModel, make_sensor_model
-from jaxslam.sim.simulate import SimData
+from jaxslam.types import SimData
 from jaxslam.validation import as_finite_array, check_covariance, check_positive_number, where_first
 
 NOISE_NAMES = ("sigma_v", "sigma_w", "sigma_r", "sigma_b")

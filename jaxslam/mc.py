@@ -30,9 +30,8 @@ from jaxslam.analysis.run_metrics import RunTruth, run_metrics, study_summary
 from jaxslam.files import json_text, write_json, write_npz
 from jaxslam.filters.base import Filter, run
 from jaxslam.linalg import is_full_rank
-from jaxslam.sim.scenarios import Scenario
-from jaxslam.sim.simulate import SimData, simulate
-from jaxslam.types import Gaussian, Observations, Truth
+from jaxslam.sim.simulate import simulate
+from jaxslam.types import Gaussian, Observations, Scenario, SimData, Truth
 
 RunSource = Callable[[int, int], SimData]
 """(first_run, count) -> SimData of those runs."""

@@ -1,10 +1,19 @@
-"""Shared pytrees: the containers every filter, simulator and loader speaks."""
+"""Shared pytrees: the containers every filter, simulator and loader speaks.
+
+`SimData` holds the runs of a data file (simulated or loaded) as NumPy
+arrays; `Scenario` is a simulation set-up (see jaxslam.sim).
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
+import numpy as np
+
+from jaxslam.models.motion import MotionModel
+from jaxslam.models.sensors import SensorModel
 
 
 class Observations(NamedTuple):
@@ -125,3 +134,101 @@ class LandmarkCount(NamedTuple):
     """count () int32: the number of landmarks a set filter estimates (round of the MAP map's PHD mass)."""
 
     count: jax.Array
+
+
+class SimData(NamedTuple):
+    """Simulated (or loaded) runs; the data-file arrays of jaxslam.
+
+    controls (R, T, m), z (R, T, K, 2), valid (R, T, K), label (R, T, K),
+    initial_pose (R, 3), truth_pose (R, T, 3), landmarks (R, L, 2), dt [s].
+    """
+
+    controls: np.ndarray
+    z: np.ndarray
+    valid: np.ndarray
+    label: np.ndarray
+    initial_pose: np.ndarray
+    truth_pose: np.ndarray | None
+    landmarks: np.ndarray | None
+    dt: float
+
+    @property
+    def observations(self) -> Observations:
+        return Observations(self.z, self.valid, self.label)
+
+    @property
+    def runs(self) -> int:
+        return int(self.controls.shape[0])
+
+    @property
+    def steps(self) -> int:
+        return int(self.controls.shape[1])
+
+    def select(self, runs) -> "SimData":
+        """The runs at the given indices (a slice or an index array)."""
+        pick = lambda a: None if a is None else a[runs]  # noqa: E731
+        return SimData(*(pick(a) for a in self[:-1]), self.dt)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scenario:
+    """A simulation set-up: everything needed to simulate runs (jaxslam.sim).
+
+    controls (T, m) noise-free controls; truth_pose (T, 3) the pose after
+    applying controls[t] (the same in every run; runs differ in control
+    noise, sensor noise, detections and clutter); landmarks (L, 2) [m];
+    initial_pose (3,), initial_cov (3, 3); dt [s]; noise standard deviations
+    named after the two controls and the two measurement components:
+    sigma_v, sigma_w (speed and turn rate for the unicycle; speed and
+    steering angle for the bicycle), sigma_r [m], sigma_b [rad]; max_obs K
+    slots per scan; obs_every: observe after every `obs_every`-th control
+    step; truncate_nearest: keep the K nearest detections (by design, e.g.
+    `bench`) rather than requiring K to hold every visible landmark;
+    detection_prob and clutter_rate (mean Poisson clutter points per scan);
+    gates: the (pairing, new-landmark) squared Mahalanobis gates of unknown
+    association that the scenario's reference uses (None: the library's
+    defaults).
+    """
+
+    name: str
+    motion: MotionModel
+    sensor: SensorModel
+    landmarks: np.ndarray
+    controls: np.ndarray
+    truth_pose: np.ndarray
+    initial_pose: np.ndarray
+    initial_cov: np.ndarray
+    dt: float
+    sigma_v: float
+    sigma_w: float
+    sigma_r: float
+    sigma_b: float
+    max_obs: int
+    obs_every: int = 1
+    truncate_nearest: bool = True
+    detection_prob: float = 1.0
+    clutter_rate: float = 0.0
+    gates: tuple[float, float] | None = None
+
+    @property
+    def steps(self) -> int:
+        return int(self.controls.shape[0])
+
+    @property
+    def control_cov(self) -> np.ndarray:
+        return np.diag([self.sigma_v**2, self.sigma_w**2])
+
+    @property
+    def meas_cov(self) -> np.ndarray:
+        return np.diag([self.sigma_r**2, self.sigma_b**2])
+
+    def noise(self) -> dict[str, float]:
+        return {"sigma_v": self.sigma_v, "sigma_w": self.sigma_w, "sigma_r": self.sigma_r, "sigma_b": self.sigma_b}
+
+    def truncated(self, steps: int | None) -> "Scenario":
+        """The same scenario limited to its first `steps` steps."""
+        if steps is None or steps == self.steps:
+            return self
+        if not 1 <= steps <= self.steps:
+            raise ValueError(f"scenario {self.name!r} has {self.steps} steps; cannot run {steps}")
+        return dataclasses.replace(self, controls=self.controls[:steps], truth_pose=self.truth_pose[:steps])

@@ -9,8 +9,8 @@ from jaxslam.analysis import bounds, theory
 from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.sim import get_scenario, simulate
-from jaxslam.sim.scenarios import Scenario, integrate
-from jaxslam.types import Gaussian, Observations
+from jaxslam.sim.scenarios import integrate
+from jaxslam.types import Gaussian, Observations, Scenario
 
 R = np.diag([0.1**2, math.radians(1.0) ** 2])
 P0 = np.diag([1.0, 1.0, 0.03])

@@ -56,7 +56,7 @@ from jaxslam.datafile import DataMeta
 from jaxslam.datasets.grid import hold_means, nearest_step, pack_slots, scatter_slots, step_times
 from jaxslam.models.motion import Unicycle
 from jaxslam.models.sensors import RangeBearing
-from jaxslam.sim.simulate import SimData
+from jaxslam.types import SimData
 
 SHIPPED = Path(__file__).resolve().parents[1] / "data" / "mrclam6_slice"
 """A 40 s slice of Dataset 6, Robots 1 and 2 (see jaxslam/data/README.md)."""

@@ -34,7 +34,7 @@ from jaxslam.datasets.grid import hold_means, nearest_step, pack_slots, scatter_
 from jaxslam.files import write_npz
 from jaxslam.models.motion import Ackermann
 from jaxslam.models.sensors import RangeBearing
-from jaxslam.sim.simulate import SimData
+from jaxslam.types import SimData
 
 WHEELBASE = 2.83
 """L [m]: rear axle to front axle."""

@@ -1,14 +1,11 @@
 """Named, paper-faithful simulation set-ups.
 
-A `Scenario` holds everything needed to simulate runs: models, landmarks,
-the noise-free control sequence and the true trajectory it produces (the
-truth is the same in every run; the runs differ in control noise, sensor noise,
-detections and clutter, as in Bailey's simulators), noise levels and sensor
-slots. `get_scenario(name, **options)` builds one by name.
-
-Noise parameters are standard deviations named after the two controls and the
-two measurement components: sigma_v, sigma_w (speed and turn rate for the
-unicycle; speed and steering angle for the bicycle), sigma_r [m], sigma_b [rad].
+A `Scenario` (jaxslam.types) holds everything needed to simulate runs:
+models, landmarks, the noise-free control sequence and the true trajectory
+it produces (the truth is the same in every run; the runs differ in control
+noise, sensor noise, detections and clutter, as in Bailey's simulators),
+noise levels and sensor slots. `get_scenario(name, **options)` builds one by
+name; its docstring names the noise parameters.
 """
 
 from __future__ import annotations
@@ -23,64 +20,8 @@ import numpy as np
 
 from jaxslam.linalg import wrap_angle
 from jaxslam.models.motion import Bicycle, MotionModel, Unicycle
-from jaxslam.models.sensors import RangeBearing, SensorModel
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Scenario:
-    """A simulation set-up (see module docstring).
-
-    controls (T, m) noise-free controls; truth_pose (T, 3) the pose after
-    applying controls[t]; landmarks (L, 2) [m]; max_obs K slots per scan;
-    obs_every: observe after every `obs_every`-th control step;
-    truncate_nearest: keep the K nearest detections (by design, e.g. `bench`)
-    rather than requiring K to hold every visible landmark; gates: the
-    (pairing, new-landmark) squared Mahalanobis gates of unknown association
-    that the scenario's reference uses (None: the library's defaults).
-    """
-
-    name: str
-    motion: MotionModel
-    sensor: SensorModel
-    landmarks: np.ndarray
-    controls: np.ndarray
-    truth_pose: np.ndarray
-    initial_pose: np.ndarray
-    initial_cov: np.ndarray
-    dt: float
-    sigma_v: float
-    sigma_w: float
-    sigma_r: float
-    sigma_b: float
-    max_obs: int
-    obs_every: int = 1
-    truncate_nearest: bool = True
-    detection_prob: float = 1.0
-    clutter_rate: float = 0.0
-    gates: tuple[float, float] | None = None
-
-    @property
-    def steps(self) -> int:
-        return int(self.controls.shape[0])
-
-    @property
-    def control_cov(self) -> np.ndarray:
-        return np.diag([self.sigma_v**2, self.sigma_w**2])
-
-    @property
-    def meas_cov(self) -> np.ndarray:
-        return np.diag([self.sigma_r**2, self.sigma_b**2])
-
-    def noise(self) -> dict[str, float]:
-        return {"sigma_v": self.sigma_v, "sigma_w": self.sigma_w, "sigma_r": self.sigma_r, "sigma_b": self.sigma_b}
-
-    def truncated(self, steps: int | None) -> "Scenario":
-        """The same scenario limited to its first `steps` steps."""
-        if steps is None or steps == self.steps:
-            return self
-        if not 1 <= steps <= self.steps:
-            raise ValueError(f"scenario {self.name!r} has {self.steps} steps; cannot run {steps}")
-        return dataclasses.replace(self, controls=self.controls[:steps], truth_pose=self.truth_pose[:steps])
+from jaxslam.models.sensors import RangeBearing
+from jaxslam.types import Scenario
 
 
 def integrate(motion: MotionModel, initial_pose, controls, dt: float) -> np.ndarray:

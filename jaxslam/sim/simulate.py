@@ -15,7 +15,6 @@ Poisson clutter (mean `clutter_rate`, uniform over the field of view, label
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -24,42 +23,7 @@ from scipy import stats
 
 from jaxslam.linalg import wrap_angle
 from jaxslam.models.sensors import sample_clutter
-from jaxslam.sim.scenarios import Scenario
-from jaxslam.types import Observations
-
-
-class SimData(NamedTuple):
-    """Simulated (or loaded) runs; the data-file arrays of jaxslam.
-
-    controls (R, T, m), z (R, T, K, 2), valid (R, T, K), label (R, T, K),
-    initial_pose (R, 3), truth_pose (R, T, 3), landmarks (R, L, 2), dt [s].
-    """
-
-    controls: np.ndarray
-    z: np.ndarray
-    valid: np.ndarray
-    label: np.ndarray
-    initial_pose: np.ndarray
-    truth_pose: np.ndarray | None
-    landmarks: np.ndarray | None
-    dt: float
-
-    @property
-    def observations(self) -> Observations:
-        return Observations(self.z, self.valid, self.label)
-
-    @property
-    def runs(self) -> int:
-        return int(self.controls.shape[0])
-
-    @property
-    def steps(self) -> int:
-        return int(self.controls.shape[1])
-
-    def select(self, runs) -> "SimData":
-        """The runs at the given indices (a slice or an index array)."""
-        pick = lambda a: None if a is None else a[runs]  # noqa: E731
-        return SimData(*(pick(a) for a in self[:-1]), self.dt)
+from jaxslam.types import Scenario, SimData
 
 
 def clutter_slots(rate: float, tail: float = 1e-9) -> int:

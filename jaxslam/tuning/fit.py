@@ -18,9 +18,9 @@ import optax
 from jaxtyping import Array, Float, PRNGKeyArray
 from tqdm.auto import tqdm
 
-from jaxslam.sim.simulate import SimData
 from jaxslam.tuning.objectives import make_batch
 from jaxslam.tuning.parameters import Parameterisation, to_floats
+from jaxslam.types import SimData
 
 
 class FitResult(NamedTuple):

@@ -28,10 +28,9 @@ import numpy as np
 
 from jaxslam.analysis import pose_error, pose_nees
 from jaxslam.linalg import is_full_rank
-from jaxslam.sim.simulate import SimData
 from jaxslam.tuning.parameters import noise_covariances
 from jaxslam.filters.base import Filter, run
-from jaxslam.types import Gaussian, NormalisedInnovation, Observations
+from jaxslam.types import Gaussian, NormalisedInnovation, Observations, SimData
 
 
 class Batch(NamedTuple):

@@ -46,7 +46,7 @@ from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.plotting import covariance_ellipse
 from jaxslam.sim import get_scenario, simulate
-from jaxslam.sim.scenarios import integrate
+from jaxslam.sim.builders import integrate
 from jaxslam.types import Gaussian, Scenario
 
 SIGMA_R, SIGMA_B = 0.1, math.radians(1.0)

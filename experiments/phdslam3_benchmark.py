@@ -55,8 +55,8 @@ from jaxslam import mc, plotting
 from jaxslam.analysis import rmse_over_time, rmse_overall
 from jaxslam.filters import rbphd
 from jaxslam.filters.registry import make_filter
+from jaxslam.sim.builders import integrate
 from jaxslam.sim.cluttered import phdslam3
-from jaxslam.sim.scenarios import integrate
 from jaxslam.sim.simulate import observation_slots, simulate
 
 PUBLISHED = {

@@ -81,8 +81,8 @@ from jaxslam.filters import rbphd
 from jaxslam.filters.ekf_association import AssociationConfig
 from jaxslam.filters.base import Built, Filter
 from jaxslam.filters.registry import make_filter
+from jaxslam.sim.builders import integrate
 from jaxslam.sim.cluttered import clutter_carpark
-from jaxslam.sim.scenarios import integrate
 from jaxslam.sim.simulate import observation_slots, simulate
 from jaxslam.types import AssociationDecisions, NormalisedInnovation, LandmarkCount, MapEstimate, StepOutput
 

@@ -8,9 +8,8 @@ import pytest
 
 from jaxslam.models.motion import Unicycle
 from jaxslam.sim import SCENARIOS, get_scenario, simulate, slots_needed
+from jaxslam.sim.builders import clutter_slots, integrate
 from jaxslam.sim.cluttered import clutter_carpark, load_phdslam3, phdslam3
-from jaxslam.sim.scenarios import integrate
-from jaxslam.sim.simulate import clutter_slots
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -8,8 +8,8 @@ import pytest
 from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.sim import simulate
-from jaxslam.sim.scenarios import Scenario, integrate
-from jaxslam.types import Gaussian
+from jaxslam.sim.builders import integrate
+from jaxslam.types import Gaussian, Scenario
 
 P0 = np.diag([1.0, 1.0, 0.03])
 LANDMARKS = np.array([[10.0, 10.0], [25.0, 5.0]])

@@ -9,7 +9,7 @@ from jaxslam.analysis import bounds, theory
 from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.sim import get_scenario, simulate
-from jaxslam.sim.scenarios import integrate
+from jaxslam.sim.builders import integrate
 from jaxslam.types import Gaussian, Observations, Scenario
 
 R = np.diag([0.1**2, math.radians(1.0) ** 2])

@@ -5,7 +5,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 
-from jaxslam.sim.scenarios import Scenario, get_scenario
+from jaxslam.sim.catalog import get_scenario
+from jaxslam.types import Scenario
 
 CLUTTER_DETECTION_PROB = 0.95
 CLUTTER_RATE = 2.0

@@ -19,8 +19,8 @@ import numpy as np
 
 from jaxslam.models.motion import Unicycle
 from jaxslam.models.sensors import RangeBearing
-from jaxslam.sim.scenarios import Scenario, integrate
-from jaxslam.sim.simulate import slots_needed
+from jaxslam.sim.builders import integrate, slots_needed
+from jaxslam.types import Scenario
 
 PHDSLAM3_FILE = "phdslam3.npz"
 """Package data: `landmarks` (160, 2) [m], `truth_pose` (4000, 3) [m, m, rad] and

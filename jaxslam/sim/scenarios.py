@@ -1,12 +1,10 @@
-"""Named, paper-faithful simulation set-ups.
+"""Named, paper-faithful simulation set-ups (by name: `jaxslam.sim.catalog`).
 
-A `Scenario` (jaxslam.types) holds everything needed to simulate runs:
-models, landmarks, the noise-free control sequence and the true trajectory
-it produces (the truth is the same in every run; the runs differ in control
-noise, sensor noise, detections and clutter, as in Bailey's simulators),
-noise levels and sensor slots. `get_scenario(name, **options)` builds one by
-name; its docstring names the noise parameters.
-"""
+A `Scenario` (jaxslam.types, whose docstring names the noise parameters)
+holds everything needed to simulate runs: models, landmarks, the noise-free
+control sequence and the true trajectory it produces (the truth is the same
+in every run; the runs differ in control noise, sensor noise, detections and
+clutter, as in Bailey's simulators), noise levels and sensor slots."""
 
 from __future__ import annotations
 
@@ -14,25 +12,13 @@ import dataclasses
 import math
 from importlib import resources
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxslam.linalg import wrap_angle
-from jaxslam.models.motion import Bicycle, MotionModel, Unicycle
+from jaxslam.models.motion import Bicycle, Unicycle
 from jaxslam.models.sensors import RangeBearing
+from jaxslam.sim.builders import clutter_slots, integrate
 from jaxslam.types import Scenario
-
-
-def integrate(motion: MotionModel, initial_pose, controls, dt: float) -> np.ndarray:
-    """Noise-free trajectory (T, 3): pose after each control (T, m)."""
-
-    def body(x, u):
-        x = motion(x, u, dt)
-        return x, x
-
-    _, xs = jax.lax.scan(body, jnp.asarray(initial_pose, float), jnp.asarray(controls, float))
-    return np.asarray(xs)
 
 
 def follow_waypoints(
@@ -176,8 +162,6 @@ def webmap(loops: int = 1, steps: int | None = None, detection_prob: float = 1.0
     in range-bearing over the field of view. Unknown association uses Bailey's
     gates (pair below 4.0, new landmark above 25.0).
     """
-    from jaxslam.sim.simulate import clutter_slots  # simulate imports this module
-
     dt, wheelbase = 0.025, 4.0
     controls, truth = follow_waypoints(
         _read_csv("webmap_waypoints.csv"),
@@ -222,24 +206,3 @@ def webmap_clutter(loops: int = 1, steps: int | None = None) -> Scenario:
     360 deg (about 0.8 points per 100 m^2 near the vehicle); all else as `webmap`.
     """
     return dataclasses.replace(webmap(loops, steps, detection_prob=0.9, clutter_rate=5.0), name="webmap_clutter")
-
-
-SCENARIOS = {"bench": bench, "huang_circle": huang_circle, "webmap": webmap, "webmap_clutter": webmap_clutter}
-
-
-def get_scenario(name: str, steps: int | None = None, **options) -> Scenario:
-    """Build the named scenario; `steps` limits or sets its length."""
-    if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; known scenarios: {', '.join(sorted(SCENARIOS))}")
-    builder = SCENARIOS[name]
-    if steps is not None and name in ("bench", "huang_circle"):
-        if steps < 1:
-            raise ValueError(f"steps must be positive, got {steps}")
-        return builder(steps=steps, **options)
-    return builder(**options).truncated(steps)
-
-
-# registered last: jaxslam.sim.cluttered builds on Scenario and integrate above
-from jaxslam.sim.cluttered import clutter_carpark, phdslam3  # noqa: E402
-
-SCENARIOS.update(clutter_carpark=clutter_carpark, phdslam3=phdslam3)

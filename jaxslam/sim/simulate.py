@@ -19,23 +19,11 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import stats
 
 from jaxslam.linalg import wrap_angle
 from jaxslam.models.sensors import sample_clutter
+from jaxslam.sim.builders import clutter_slots, slots_needed
 from jaxslam.types import Scenario, SimData
-
-
-def clutter_slots(rate: float, tail: float = 1e-9) -> int:
-    """Slots that hold Poisson(rate) clutter except with probability < tail."""
-    return 0 if rate <= 0 else int(stats.poisson.isf(tail, rate)) + 1
-
-
-def slots_needed(scenario: Scenario) -> int:
-    """Slots a scan needs for every visible landmark plus the clutter tail."""
-    sensor = scenario.sensor
-    vis = jax.vmap(lambda x: jax.vmap(lambda m: sensor.in_view(x, m))(jnp.asarray(scenario.landmarks)))(jnp.asarray(scenario.truth_pose))
-    return int(np.asarray(vis).sum(1).max()) + clutter_slots(scenario.clutter_rate)
 
 
 def observation_slots(scenario: Scenario, max_obs: int | None = None) -> int:

@@ -203,6 +203,31 @@ def inverse_2x2(s):
     return adj / det[..., None, None], det
 
 
+def safe_inverse_2x2(s):
+    """Inverse and determinant of symmetric (..., 2, 2) matrices, closed form, finite when singular.
+
+    Where det <= 0 (e.g. the zero cov of an empty mixture slot) the "inverse"
+    is the adjugate, so nothing is divided by zero and values and gradients
+    stay finite; callers mask those entries. Elsewhere it equals `inverse_2x2`.
+    """
+    adj, det = adjugate_2x2(s)
+    return adj / jnp.where(det > 0, det, 1.0)[..., None, None], det
+
+
+def whiten_2x2(s, x):
+    """(L^-1 x, log det s) for the lower Cholesky factor L of one symmetric 2x2 s (not batched).
+
+    s (2, 2), x (2, c) -> ((2, c), ()). Closed form on (1, 1) slices, no
+    intermediate factor: the per-slot step of the EKF update's scan.
+    """
+    l00 = jnp.sqrt(s[0:1, 0:1])
+    l10 = 0.5 * (s[1:2, 0:1] + s[0:1, 1:2]) / l00
+    l11 = jnp.sqrt(s[1:2, 1:2] - l10 * l10)
+    y0 = x[0:1] / l00
+    y1 = (x[1:2] - l10 * y0) / l11
+    return jnp.concatenate([y0, y1]), 2.0 * (jnp.log(l00) + jnp.log(l11))[0, 0]
+
+
 def inverse_lower_2x2(l):
     """Inverse (..., 2, 2) of lower-triangular (..., 2, 2) matrices, closed form."""
     l00, l10, l11 = l[..., 0, 0], l[..., 1, 0], l[..., 1, 1]

@@ -25,7 +25,7 @@ from jaxslam.analysis import map_nees, nees, pose_nees
 from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.filters.registry import FILTERS, make_filter
 from jaxslam.filters.rbphd import WEIGHTINGS
-from jaxslam.linalg import cho_solve, cholesky, inverse_2x2, inverse_lower_2x2, is_full_rank, log_det_chol
+from jaxslam.linalg import cho_solve, cholesky, inverse_2x2, inverse_lower_2x2, is_full_rank, log_det_chol, safe_inverse_2x2, whiten_2x2
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.sim.simulate import _simulate_batch
 from jaxslam.tuning import OBJECTIVES, noise_parameterisation
@@ -169,6 +169,20 @@ def test_2x2_inverses_equal_numpy():
     np.testing.assert_allclose(np.asarray(det), np.linalg.det(a), rtol=1e-12)
     chol = np.linalg.cholesky(a)
     np.testing.assert_allclose(np.asarray(inverse_lower_2x2(chol)), np.linalg.inv(chol), rtol=1e-12, atol=1e-14)
+
+
+def test_safe_2x2_inverse_and_2x2_whitening_equal_numpy():
+    a = _spd(2, 6)
+    for got, want in zip(safe_inverse_2x2(a), inverse_2x2(a)):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    inv, det = safe_inverse_2x2(jnp.zeros((2, 2)))  # an empty slot: the adjugate, finite gradients
+    assert float(det) == 0.0 and not np.asarray(inv).any()
+    assert np.isfinite(np.asarray(jax.grad(lambda s: jnp.sum(safe_inverse_2x2(s)[0]))(jnp.zeros((2, 2))))).all()
+    x = np.random.default_rng(2).normal(size=(2, 3))
+    for s in a:
+        white, log_det = whiten_2x2(jnp.asarray(s), jnp.asarray(x))
+        np.testing.assert_allclose(np.asarray(white), np.linalg.solve(np.linalg.cholesky(s), x), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(float(log_det), np.linalg.slogdet(s)[1], rtol=1e-12, atol=1e-14)
 
 
 def test_kernels_flag_what_is_not_positive_definite():

@@ -57,6 +57,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxslam.linalg import whiten_2x2
+
 
 def small_matmul(a, b):
     """a (..., i, k) @ b (..., k, j) for a small k, as a sum of k broadcast products.
@@ -79,16 +81,6 @@ def small_gram(a, b):
     over p, and exactly symmetric.
     """
     return sum(a[k][:, None] * b[k][None, :] for k in np.ndindex(*a.shape[:-1]))
-
-
-def _solve_lower_2x2(s, x):
-    """(L^-1 x, log det s) for the lower Cholesky factor L of a 2x2 s; x (2, c)."""
-    l00 = jnp.sqrt(s[0:1, 0:1])
-    l10 = 0.5 * (s[1:2, 0:1] + s[0:1, 1:2]) / l00
-    l11 = jnp.sqrt(s[1:2, 1:2] - l10 * l10)
-    y0 = x[0:1] / l00
-    y1 = (x[1:2] - l10 * y0) / l11
-    return jnp.concatenate([y0, y1]), 2.0 * (jnp.log(l00) + jnp.log(l11))[0, 0]
 
 
 def sequential_factor(hx, hm, nu, r, index, rows, inverse: bool = False):
@@ -121,12 +113,12 @@ def sequential_factor(hx, hm, nu, r, index, rows, inverse: bool = False):
         own_cols = jnp.concatenate([jnp.arange(d), jax.lax.dynamic_slice_in_dim(index, 2 * k, 2)])
         s = small_matmul_t(hw[:, own_cols], h) + r
         if not inverse:
-            u, log_det = _solve_lower_2x2(s, jnp.concatenate([hw, nu[:, None]], axis=1))
+            u, log_det = whiten_2x2(s, jnp.concatenate([hw, nu[:, None]], axis=1))
             e = u[:, -1] - u[:, -2]  # whitened residual, corrected by the mean change of slots 0..k-1
             u = jnp.concatenate([u[:, :-2], -e[:, None]], axis=1)
             return work - small_gram(u[:, touched], u), (u[:, :n], e, log_det)
         own_rows = (jnp.arange(m) == 2 * k + jnp.arange(2)[:, None]).astype(hw.dtype)  # E_k
-        u, log_det = _solve_lower_2x2(s, jnp.concatenate([hw[:, : n + 1], nu[:, None], own_rows - hw[:, n + 1 :]], axis=1))
+        u, log_det = whiten_2x2(s, jnp.concatenate([hw[:, : n + 1], nu[:, None], own_rows - hw[:, n + 1 :]], axis=1))
         e = u[:, n + 1] - u[:, n]
         x = u[:, n + 2 :]
         u = jnp.concatenate([u[:, :n], -e[:, None], -x], axis=1)

@@ -44,7 +44,7 @@ import jax.numpy as jnp
 from jax import lax
 from jax.scipy.special import logsumexp
 
-from jaxslam.linalg import adjugate_2x2, joseph_update, symmetrize
+from jaxslam.linalg import joseph_update, safe_inverse_2x2, symmetrize
 from jaxslam.models.sensors import SensorModel, detection_probability
 from jaxslam.particles.landmarks import landmark_init, log_normal_2d
 
@@ -107,16 +107,6 @@ def concatenate(*mixtures: GaussianMixture) -> GaussianMixture:
     return GaussianMixture(*(jnp.concatenate(leaves, axis=0) for leaves in zip(*mixtures)))
 
 
-def _inverse_2x2(s):
-    """Inverse and determinant of symmetric (..., 2, 2) matrices, closed form.
-
-    A singular matrix (det <= 0, e.g. the zero cov of an empty slot) gets its
-    adjugate as "inverse" so that nothing is divided by zero; callers mask it.
-    """
-    adj, det = adjugate_2x2(s)
-    return adj / jnp.where(det > 0, det, 1.0)[..., None, None], det
-
-
 def _safe_log(x):
     """log x with log 0 = -inf and finite gradients at 0."""
     positive = x > 0
@@ -141,7 +131,7 @@ def detection_probabilities(sensor: SensorModel, pose, means, detection_prob):
 
 def measurement_log_likelihood(sensor: SensorModel, pose, m, z, meas_cov):
     """() log g(z | m, X) = log N(residual(z, h(X, m)); 0, R) of one measurement z (2,)."""
-    r_inv, det = _inverse_2x2(meas_cov)
+    r_inv, det = safe_inverse_2x2(meas_cov)
     nu = sensor.residual(z, sensor.h(pose, m))
     return log_normal_2d(nu @ r_inv @ nu, jnp.log(det))
 
@@ -160,7 +150,7 @@ def update(sensor: SensorModel, pose, predicted: GaussianMixture, z, valid, meas
     zhat = jax.vmap(sensor.h, (None, 0))(pose, mu)  # (J, 2)
     hm = jax.vmap(lambda m: sensor.jacobians(pose, m)[1])(mu)  # (J, 2, 2)
     s = symmetrize(hm @ p @ jnp.swapaxes(hm, -1, -2) + meas_cov)
-    s_inv, det = _inverse_2x2(s)
+    s_inv, det = safe_inverse_2x2(s)
     gain = p @ jnp.swapaxes(hm, -1, -2) @ s_inv  # (J, 2, 2)
     p_upd = jax.vmap(joseph_update, (0, 0, 0, None))(p, gain, hm, meas_cov)
     nu = jax.vmap(lambda zh: jax.vmap(lambda zk: sensor.residual(zk, zh))(z))(zhat)  # (J, K, 2)
@@ -186,7 +176,7 @@ def log_density(mixture: GaussianMixture, x):
     w, mu, p = mixture
     present = w > 0
     p_safe = jnp.where(present[:, None, None], p, jnp.eye(2, dtype=p.dtype))
-    p_inv, det = _inverse_2x2(p_safe)
+    p_inv, det = safe_inverse_2x2(p_safe)
     d = x - mu
     log_n = log_normal_2d(jnp.einsum("ci,cij,cj->c", d, p_inv, d), _safe_log(det))
     terms = jnp.where(present, _safe_log(w) + log_n, -jnp.inf)
@@ -288,7 +278,7 @@ def reduce(mixture: GaussianMixture, capacity: int, prune_threshold, merge_thres
         m = capacity
     w, mu, p = jax.tree.map(lax.stop_gradient, mixture)
     survivors = w > prune_threshold
-    p_inv, _ = _inverse_2x2(jnp.where(survivors[:, None, None], p, jnp.eye(2, dtype=p.dtype)))
+    p_inv, _ = safe_inverse_2x2(jnp.where(survivors[:, None, None], p, jnp.eye(2, dtype=p.dtype)))
     buffer = min(2 * capacity, m)
     if buffer == m:
         clusters = _greedy_clusters(w, mu, p_inv, survivors, merge_threshold, capacity)

@@ -19,8 +19,8 @@ from jaxslam.association import (
     difference_residual,
     innovation_covariances,
     jcbb,
-    mahalanobis_sq,
     nearest_neighbour,
+    pairwise_mahalanobis_sq,
     wrap_bearing_residual,
 )
 
@@ -233,7 +233,7 @@ def test_mahalanobis_matches_numpy_loop(residual, np_residual):
     active = np.array([1, 0, 1, 1, 1, 1, 0, 1, 1], bool)
     z[~valid] = np.nan
     S[~active] = 0.0  # unused slots may hold anything
-    D2 = mahalanobis_sq(z, valid, zhat, S, active, residual)
+    D2 = pairwise_mahalanobis_sq(z, valid, zhat, S, active, residual)
     ref = reference_d2(z, valid, zhat, active, S, np_residual)
     assert np.all(np.isinf(np.asarray(D2)[~valid]))
     assert np.all(np.isinf(np.asarray(D2)[:, ~active]))
@@ -252,7 +252,7 @@ def test_mahalanobis_gradients_finite_with_padding():
     S[~active] = 0.0
 
     def total(z, zhat, S):
-        D2 = mahalanobis_sq(z, valid, zhat, S, active, wrap_bearing_residual)
+        D2 = pairwise_mahalanobis_sq(z, valid, zhat, S, active, wrap_bearing_residual)
         return jnp.sum(jnp.where(jnp.isfinite(D2), D2, 0.0))
 
     grads = jax.grad(total, argnums=(0, 1, 2))(z, zhat, S)
@@ -275,13 +275,13 @@ def test_bad_inputs_raise_clear_errors():
     z, valid, zhat, active = np.zeros((3, 2)), np.ones(3, bool), np.zeros((4, 2)), np.ones(4, bool)
     S, C, R = np.tile(np.eye(2), (4, 1, 1)), np.zeros((4, 4, 2, 2)), np.eye(2)
     with pytest.raises(ValueError, match="z must have shape"):
-        mahalanobis_sq(np.zeros((3, 3)), valid, zhat, S, active)
+        pairwise_mahalanobis_sq(np.zeros((3, 3)), valid, zhat, S, active)
     with pytest.raises(ValueError, match="valid must have shape"):
-        mahalanobis_sq(z, np.ones(2, bool), zhat, S, active)
+        pairwise_mahalanobis_sq(z, np.ones(2, bool), zhat, S, active)
     with pytest.raises(ValueError, match="active must be a bool mask"):
-        mahalanobis_sq(z, valid, zhat, S, np.ones(4))
+        pairwise_mahalanobis_sq(z, valid, zhat, S, np.ones(4))
     with pytest.raises(ValueError, match="S_diag must have shape"):
-        mahalanobis_sq(z, valid, zhat, S[:3], active)
+        pairwise_mahalanobis_sq(z, valid, zhat, S[:3], active)
     D2 = np.ones((3, 4))
     with pytest.raises(ValueError, match="gate_accept must be positive"):
         nearest_neighbour(D2, valid, -1.0, 25.0)
@@ -453,7 +453,7 @@ def test_clean_range_bearing_scene_recovers_true_labels():
     active = np.ones(len(landmarks), bool)
 
     S = innovation_covariances(C, R)
-    D2 = mahalanobis_sq(z, valid, zhat, S, active, wrap_bearing_residual)
+    D2 = pairwise_mahalanobis_sq(z, valid, zhat, S, active, wrap_bearing_residual)
     np.testing.assert_array_equal(nearest_neighbour(D2, valid, chi2_gate(0.999), 25.0), truth)
     out = jcbb(z, valid, zhat, active, C, R, residual=wrap_bearing_residual, confidence=0.999)
     np.testing.assert_array_equal(out.assoc, truth)
@@ -461,7 +461,7 @@ def test_clean_range_bearing_scene_recovers_true_labels():
     # without wrapping, the observation behind the robot would be out of every gate
     behind = np.flatnonzero(truth == 0)[0]
     assert D2[behind, 0] < 1.0
-    assert mahalanobis_sq(z, valid, zhat, S, active)[behind, 0] > 1e4
+    assert pairwise_mahalanobis_sq(z, valid, zhat, S, active)[behind, 0] > 1e4
 
 
 def test_jcbb_beats_nn_under_common_pose_error():
@@ -479,7 +479,7 @@ def test_jcbb_beats_nn_under_common_pose_error():
     z = np.concatenate([landmarks[truth[:4]] + np.array([0.6, 0.0]), np.zeros((1, 2))])
     valid = truth != REJECT
 
-    D2 = mahalanobis_sq(z, valid, landmarks, innovation_covariances(C, R), active)
+    D2 = pairwise_mahalanobis_sq(z, valid, landmarks, innovation_covariances(C, R), active)
     nn = nearest_neighbour(D2, valid, chi2_gate(0.99), BAILEY_GATE_AUGMENT)
     np.testing.assert_array_equal(nn, [1, 2, 3, REJECT, REJECT])  # each takes the wrong neighbour
 
@@ -506,12 +506,12 @@ def test_jit_and_vmap_equal_unbatched_calls():
     z, valid, zhat, active, C, R = stack_problems(problems)
     S = jax.vmap(innovation_covariances)(C, R)
 
-    D2 = jax.vmap(mahalanobis_sq)(z, valid, zhat, S, active)
+    D2 = jax.vmap(pairwise_mahalanobis_sq)(z, valid, zhat, S, active)
     nn = jax.vmap(functools.partial(nearest_neighbour, gate_accept=9.0, gate_new=25.0))(D2, valid)
     out = jax.vmap(jcbb)(z, valid, zhat, active, C, R)
     jitted = jax.jit(jcbb)
     for b, p in enumerate(problems):
-        D2_b = mahalanobis_sq(p[0], p[1], p[2], S[b], p[3])
+        D2_b = pairwise_mahalanobis_sq(p[0], p[1], p[2], S[b], p[3])
         np.testing.assert_array_equal(D2[b], D2_b)
         np.testing.assert_array_equal(nn[b], nearest_neighbour(D2_b, p[1], 9.0, 25.0))
         single, jit_single = jcbb(*p), jitted(*p)

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-from jaxslam.linalg import cholesky, whiten, wrap_angle
+from jaxslam.linalg import cholesky, mahalanobis_sq, wrap_angle
 
 NEW = -1
 REJECT = -2
@@ -97,7 +97,7 @@ def pairwise_residuals(z, valid, zhat, active, residual=difference_residual):
     return jax.vmap(per_landmark, in_axes=(0, None))(z, zhat)
 
 
-def mahalanobis_sq(z, valid, zhat, S_diag, active, residual=difference_residual):
+def pairwise_mahalanobis_sq(z, valid, zhat, S_diag, active, residual=difference_residual):
     """Squared Mahalanobis distances D2 (K, M) of observations to landmarks.
 
     z (K, 2), valid (K,), zhat (M, 2), S_diag (M, 2, 2) innovation covariances
@@ -106,16 +106,15 @@ def mahalanobis_sq(z, valid, zhat, S_diag, active, residual=difference_residual)
     """
     _, M = check_scan(z, valid, zhat, active)
     check_shape("S_diag", S_diag, (M, 2, 2))
-    return _mahalanobis_sq(z, valid, zhat, S_diag, active, residual)
+    return _pairwise_mahalanobis_sq(z, valid, zhat, S_diag, active, residual)
 
 
 @functools.partial(jax.jit, static_argnames="residual")
-def _mahalanobis_sq(z, valid, zhat, S_diag, active, residual):
+def _pairwise_mahalanobis_sq(z, valid, zhat, S_diag, active, residual):
     nu = pairwise_residuals(z, valid, zhat, active, residual)
     eye = jnp.eye(2, dtype=nu.dtype)
     S = jnp.where(active[:, None, None], S_diag, eye)
-    w = whiten(cholesky(S), nu)
-    d2 = jnp.sum(w * w, axis=-1)
+    d2 = mahalanobis_sq(cholesky(S), nu)
     return jnp.where(valid[:, None] & active[None, :], d2, jnp.inf)
 
 

@@ -52,7 +52,7 @@ from jaxslam.association.gating import (
     chi2_gate,
     difference_residual,
     innovation_covariances,
-    mahalanobis_sq,
+    pairwise_mahalanobis_sq,
     pairwise_residuals,
     unpaired_labels,
 )
@@ -147,7 +147,7 @@ def _jcbb(z, valid, zhat, active, C, R, gate_accept, gate_new, max_nodes, *, res
     active = jnp.asarray(active)
     C = jnp.where((active[:, None] & active[None, :])[..., None, None], C, 0.0)
     S_diag = innovation_covariances(C, R)
-    D2 = mahalanobis_sq(z, valid, zhat, S_diag, active, residual)
+    D2 = pairwise_mahalanobis_sq(z, valid, zhat, S_diag, active, residual)
     nu = pairwise_residuals(z, valid, zhat, active, residual)
     compatible = D2 < gate_accept
     has_candidate = compatible.any(axis=1).astype(jnp.int32)

@@ -26,7 +26,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxslam.association import BAILEY_GATE_AUGMENT, NEW, jcbb, mahalanobis_sq, nearest_neighbour, unpaired_labels
+from jaxslam.association import BAILEY_GATE_AUGMENT, NEW, jcbb, nearest_neighbour, pairwise_mahalanobis_sq, unpaired_labels
 
 GATE_ACCEPT_99 = 9.210340371976184
 """chi2.ppf(0.99, 2): the default pairing gate."""
@@ -145,7 +145,7 @@ def associate(params, mean, cov, active, obs, sensor, d: int, num_landmarks: int
     """
     r = params.meas_cov
     zhat, c_diag = innovation_blocks(mean, cov, active, sensor, d, num_landmarks, vehicle_rows)
-    d2 = mahalanobis_sq(obs.z, obs.valid, zhat, c_diag + r, active, sensor.residual)
+    d2 = pairwise_mahalanobis_sq(obs.z, obs.valid, zhat, c_diag + r, active, sensor.residual)
     if acfg.method == "nn":
         assoc = nearest_neighbour(d2, obs.valid, acfg.gate_accept, acfg.gate_new)
         truncated = jnp.zeros((), bool)

@@ -2,7 +2,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxslam.sim import get_scenario, simulate, slots_needed
+from jaxslam.sim import cluttered_bench, get_scenario, simulate, slots_needed
 from jaxslam.sim.scenarios import _read_csv, bench, huang_circle, webmap
 
 
@@ -30,6 +30,15 @@ def test_huang_circle_and_webmap_set_ups():
     last_waypoint = _read_csv("webmap_waypoints.csv")[-1]
     assert np.linalg.norm(w.truth_pose[-1, :2] - last_waypoint) < 1.0
     assert w.max_obs == slots_needed(w)
+
+
+def test_cluttered_bench_is_bench_with_missed_detections_and_clutter():
+    s = cluttered_bench(30, 12)
+    plain = get_scenario("bench", steps=30, num_landmarks=12)
+    assert s is cluttered_bench(30, 12)  # one object, one compiled simulator
+    assert (s.name, s.detection_prob, s.clutter_rate, s.max_obs, s.truncate_nearest) == ("bench", 0.95, 2.0, 8, True)
+    np.testing.assert_array_equal(s.landmarks, plain.landmarks)
+    np.testing.assert_array_equal(s.truth_pose, plain.truth_pose)
 
 
 def test_simulation_is_deterministic_chunk_independent_and_respects_the_sensor():

@@ -1,15 +1,10 @@
-"""Named, paper-faithful simulation set-ups.
+"""Named, paper-faithful simulation set-ups (by name: `jaxslam.sim.catalog`).
 
-A `Scenario` holds everything needed to simulate runs: models, landmarks,
-the noise-free control sequence and the true trajectory it produces (the
-truth is the same in every run; the runs differ in control noise, sensor noise,
-detections and clutter, as in Bailey's simulators), noise levels and sensor
-slots. `get_scenario(name, **options)` builds one by name.
-
-Noise parameters are standard deviations named after the two controls and the
-two measurement components: sigma_v, sigma_w (speed and turn rate for the
-unicycle; speed and steering angle for the bicycle), sigma_r [m], sigma_b [rad].
-"""
+A `Scenario` (jaxslam.types, whose docstring names the noise parameters)
+holds everything needed to simulate runs: models, landmarks, the noise-free
+control sequence and the true trajectory it produces (the truth is the same
+in every run; the runs differ in control noise, sensor noise, detections and
+clutter, as in Bailey's simulators), noise levels and sensor slots."""
 
 from __future__ import annotations
 
@@ -17,81 +12,13 @@ import dataclasses
 import math
 from importlib import resources
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxslam.linalg import wrap_angle
-from jaxslam.models.motion import Bicycle, MotionModel, Unicycle
-from jaxslam.models.sensors import RangeBearing, SensorModel
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Scenario:
-    """A simulation set-up (see module docstring).
-
-    controls (T, m) noise-free controls; truth_pose (T, 3) the pose after
-    applying controls[t]; landmarks (L, 2) [m]; max_obs K slots per scan;
-    obs_every: observe after every `obs_every`-th control step;
-    truncate_nearest: keep the K nearest detections (by design, e.g. `bench`)
-    rather than requiring K to hold every visible landmark; gates: the
-    (pairing, new-landmark) squared Mahalanobis gates of unknown association
-    that the scenario's reference uses (None: the library's defaults).
-    """
-
-    name: str
-    motion: MotionModel
-    sensor: SensorModel
-    landmarks: np.ndarray
-    controls: np.ndarray
-    truth_pose: np.ndarray
-    initial_pose: np.ndarray
-    initial_cov: np.ndarray
-    dt: float
-    sigma_v: float
-    sigma_w: float
-    sigma_r: float
-    sigma_b: float
-    max_obs: int
-    obs_every: int = 1
-    truncate_nearest: bool = True
-    detection_prob: float = 1.0
-    clutter_rate: float = 0.0
-    gates: tuple[float, float] | None = None
-
-    @property
-    def steps(self) -> int:
-        return int(self.controls.shape[0])
-
-    @property
-    def control_cov(self) -> np.ndarray:
-        return np.diag([self.sigma_v**2, self.sigma_w**2])
-
-    @property
-    def meas_cov(self) -> np.ndarray:
-        return np.diag([self.sigma_r**2, self.sigma_b**2])
-
-    def noise(self) -> dict[str, float]:
-        return {"sigma_v": self.sigma_v, "sigma_w": self.sigma_w, "sigma_r": self.sigma_r, "sigma_b": self.sigma_b}
-
-    def truncated(self, steps: int | None) -> "Scenario":
-        """The same scenario limited to its first `steps` steps."""
-        if steps is None or steps == self.steps:
-            return self
-        if not 1 <= steps <= self.steps:
-            raise ValueError(f"scenario {self.name!r} has {self.steps} steps; cannot run {steps}")
-        return dataclasses.replace(self, controls=self.controls[:steps], truth_pose=self.truth_pose[:steps])
-
-
-def integrate(motion: MotionModel, initial_pose, controls, dt: float) -> np.ndarray:
-    """Noise-free trajectory (T, 3): pose after each control (T, m)."""
-
-    def body(x, u):
-        x = motion(x, u, dt)
-        return x, x
-
-    _, xs = jax.lax.scan(body, jnp.asarray(initial_pose, float), jnp.asarray(controls, float))
-    return np.asarray(xs)
+from jaxslam.models.motion import Bicycle, Unicycle
+from jaxslam.models.sensors import RangeBearing
+from jaxslam.sim.builders import clutter_slots, integrate
+from jaxslam.types import Scenario
 
 
 def follow_waypoints(
@@ -235,8 +162,6 @@ def webmap(loops: int = 1, steps: int | None = None, detection_prob: float = 1.0
     in range-bearing over the field of view. Unknown association uses Bailey's
     gates (pair below 4.0, new landmark above 25.0).
     """
-    from jaxslam.sim.simulate import clutter_slots  # simulate imports this module
-
     dt, wheelbase = 0.025, 4.0
     controls, truth = follow_waypoints(
         _read_csv("webmap_waypoints.csv"),
@@ -281,24 +206,3 @@ def webmap_clutter(loops: int = 1, steps: int | None = None) -> Scenario:
     360 deg (about 0.8 points per 100 m^2 near the vehicle); all else as `webmap`.
     """
     return dataclasses.replace(webmap(loops, steps, detection_prob=0.9, clutter_rate=5.0), name="webmap_clutter")
-
-
-SCENARIOS = {"bench": bench, "huang_circle": huang_circle, "webmap": webmap, "webmap_clutter": webmap_clutter}
-
-
-def get_scenario(name: str, steps: int | None = None, **options) -> Scenario:
-    """Build the named scenario; `steps` limits or sets its length."""
-    if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; known scenarios: {', '.join(sorted(SCENARIOS))}")
-    builder = SCENARIOS[name]
-    if steps is not None and name in ("bench", "huang_circle"):
-        if steps < 1:
-            raise ValueError(f"steps must be positive, got {steps}")
-        return builder(steps=steps, **options)
-    return builder(**options).truncated(steps)
-
-
-# registered last: jaxslam.sim.cluttered builds on Scenario and integrate above
-from jaxslam.sim.cluttered import clutter_carpark, phdslam3  # noqa: E402
-
-SCENARIOS.update(clutter_carpark=clutter_carpark, phdslam3=phdslam3)

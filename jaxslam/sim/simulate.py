@@ -15,63 +15,15 @@ Poisson clutter (mean `clutter_rate`, uniform over the field of view, label
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import stats
 
 from jaxslam.linalg import wrap_angle
 from jaxslam.models.sensors import sample_clutter
-from jaxslam.sim.scenarios import Scenario
-from jaxslam.types import Observations
-
-
-class SimData(NamedTuple):
-    """Simulated (or loaded) runs; the data-file arrays of jaxslam.
-
-    controls (R, T, m), z (R, T, K, 2), valid (R, T, K), label (R, T, K),
-    initial_pose (R, 3), truth_pose (R, T, 3), landmarks (R, L, 2), dt [s].
-    """
-
-    controls: np.ndarray
-    z: np.ndarray
-    valid: np.ndarray
-    label: np.ndarray
-    initial_pose: np.ndarray
-    truth_pose: np.ndarray | None
-    landmarks: np.ndarray | None
-    dt: float
-
-    @property
-    def observations(self) -> Observations:
-        return Observations(self.z, self.valid, self.label)
-
-    @property
-    def runs(self) -> int:
-        return int(self.controls.shape[0])
-
-    @property
-    def steps(self) -> int:
-        return int(self.controls.shape[1])
-
-    def select(self, runs) -> "SimData":
-        """The runs at the given indices (a slice or an index array)."""
-        pick = lambda a: None if a is None else a[runs]  # noqa: E731
-        return SimData(*(pick(a) for a in self[:-1]), self.dt)
-
-
-def clutter_slots(rate: float, tail: float = 1e-9) -> int:
-    """Slots that hold Poisson(rate) clutter except with probability < tail."""
-    return 0 if rate <= 0 else int(stats.poisson.isf(tail, rate)) + 1
-
-
-def slots_needed(scenario: Scenario) -> int:
-    """Slots a scan needs for every visible landmark plus the clutter tail."""
-    sensor = scenario.sensor
-    vis = jax.vmap(lambda x: jax.vmap(lambda m: sensor.in_view(x, m))(jnp.asarray(scenario.landmarks)))(jnp.asarray(scenario.truth_pose))
-    return int(np.asarray(vis).sum(1).max()) + clutter_slots(scenario.clutter_rate)
+from jaxslam.sim.builders import clutter_slots, slots_needed
+from jaxslam.types import Scenario, SimData
 
 
 def observation_slots(scenario: Scenario, max_obs: int | None = None) -> int:

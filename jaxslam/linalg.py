@@ -18,17 +18,18 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from jax import lax
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 UNROLLED_MAX = 3
 """Matrices with at most this many rows use the unrolled closed forms."""
 
 
-def symmetrize(a):
+def symmetrize(a: Float[ArrayLike, "*batch n n"]) -> Float[Array, "*batch n n"]:
     """(A + A^T) / 2 over the last two axes."""
     return 0.5 * (a + jnp.swapaxes(a, -1, -2))
 
 
-def wrap_angle(a):
+def wrap_angle(a: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
     """Wrap angles [rad] to (-pi, pi]; any shape, gradient 1."""
     a = jnp.asarray(a)
     return a - 2.0 * jnp.pi * jnp.ceil((a - jnp.pi) / (2.0 * jnp.pi))
@@ -93,7 +94,7 @@ def _cholesky_columns_jvp(primals, tangents):
     return factor, factor @ phi
 
 
-def cholesky(a):
+def cholesky(a: Float[ArrayLike, "*batch n n"]) -> Float[Array, "*batch n n"]:
     """Lower Cholesky factor L (..., n, n) with L L^T = (A + A^T) / 2.
 
     NaN where the matrix is not positive definite (as LAPACK's potrf).
@@ -157,7 +158,7 @@ def _solve_lower_rows_jvp(primals, tangents):
     return x, _substitute_lower_rows(l, db - dl @ x)
 
 
-def solve_lower(l, b):
+def solve_lower(l: Float[ArrayLike, "*batch n n"], b: Float[ArrayLike, "*batch n k"]) -> Float[Array, "*batch n k"]:
     """X with L X = B for lower-triangular l (..., n, n); b (..., n, k) -> (..., n, k)."""
     l, b = jnp.asarray(l), jnp.asarray(b)
     _check_square("l", l)
@@ -165,7 +166,7 @@ def solve_lower(l, b):
     return _substitute_lower(l, b)
 
 
-def solve_lower_transposed(l, b):
+def solve_lower_transposed(l: Float[ArrayLike, "*batch n n"], b: Float[ArrayLike, "*batch n k"]) -> Float[Array, "*batch n k"]:
     """X with L^T X = B for lower-triangular l (..., n, n); b (..., n, k) -> (..., n, k).
 
     Back substitution, as forward substitution with rows and columns reversed.
@@ -177,12 +178,12 @@ def solve_lower_transposed(l, b):
     return jnp.flip(_substitute_lower(flipped, jnp.flip(b, axis=-2)), axis=-2)
 
 
-def cho_solve(l, b):
+def cho_solve(l: Float[ArrayLike, "*batch n n"], b: Float[ArrayLike, "*batch n k"]) -> Float[Array, "*batch n k"]:
     """X with (L L^T) X = B for the lower Cholesky factor l (..., n, n); b (..., n, k)."""
     return solve_lower_transposed(l, solve_lower(l, b))
 
 
-def psd_solve(a, b):
+def psd_solve(a: Float[ArrayLike, "*batch n n"], b: Float[ArrayLike, "*batch n k"]) -> Float[Array, "*batch n k"]:
     """Solve A X = B for symmetric positive-definite A (..., n, n), B (..., n, k)."""
     return cho_solve(cholesky(a), b)
 
@@ -190,20 +191,20 @@ def psd_solve(a, b):
 # -- 2x2 closed forms -----------------------------------------------------------
 
 
-def adjugate_2x2(s):
+def adjugate_2x2(s: Float[Array, "*batch 2 2"]) -> tuple[Float[Array, "*batch 2 2"], Float[Array, "*batch"]]:
     """Adjugate (..., 2, 2) and determinant (...) of symmetric (..., 2, 2) matrices (inverse = adj / det)."""
     a, b, c = s[..., 0, 0], 0.5 * (s[..., 0, 1] + s[..., 1, 0]), s[..., 1, 1]
     det = a * c - b * b
     return jnp.stack([jnp.stack([c, -b], -1), jnp.stack([-b, a], -1)], -2), det
 
 
-def inverse_2x2(s):
+def inverse_2x2(s: Float[Array, "*batch 2 2"]) -> tuple[Float[Array, "*batch 2 2"], Float[Array, "*batch"]]:
     """Inverse and determinant of symmetric positive-definite (..., 2, 2) matrices, closed form."""
     adj, det = adjugate_2x2(s)
     return adj / det[..., None, None], det
 
 
-def safe_inverse_2x2(s):
+def safe_inverse_2x2(s: Float[Array, "*batch 2 2"]) -> tuple[Float[Array, "*batch 2 2"], Float[Array, "*batch"]]:
     """Inverse and determinant of symmetric (..., 2, 2) matrices, closed form, finite when singular.
 
     Where det <= 0 (e.g. the zero cov of an empty mixture slot) the "inverse"
@@ -214,7 +215,7 @@ def safe_inverse_2x2(s):
     return adj / jnp.where(det > 0, det, 1.0)[..., None, None], det
 
 
-def whiten_2x2(s, x):
+def whiten_2x2(s: Float[Array, "2 2"], x: Float[Array, "2 c"]) -> tuple[Float[Array, "2 c"], Float[Array, ""]]:
     """(L^-1 x, log det s) for the lower Cholesky factor L of one symmetric 2x2 s (not batched).
 
     s (2, 2), x (2, c) -> ((2, c), ()). Closed form on (1, 1) slices, no
@@ -228,7 +229,7 @@ def whiten_2x2(s, x):
     return jnp.concatenate([y0, y1]), 2.0 * (jnp.log(l00) + jnp.log(l11))[0, 0]
 
 
-def inverse_lower_2x2(l):
+def inverse_lower_2x2(l: Float[Array, "*batch 2 2"]) -> Float[Array, "*batch 2 2"]:
     """Inverse (..., 2, 2) of lower-triangular (..., 2, 2) matrices, closed form."""
     l00, l10, l11 = l[..., 0, 0], l[..., 1, 0], l[..., 1, 1]
     zero = jnp.zeros_like(l00)
@@ -238,29 +239,29 @@ def inverse_lower_2x2(l):
 # -- quadratic forms, densities, determinants -------------------------------------
 
 
-def whiten(chol, r):
+def whiten(chol: Float[ArrayLike, "*batch n n"], r: Float[ArrayLike, "*batch n"]) -> Float[Array, "*batch n"]:
     """L^-1 r, the residual r (..., n) whitened by the lower factor chol (..., n, n) of its covariance."""
     return solve_lower(chol, jnp.asarray(r)[..., None])[..., 0]
 
 
-def mahalanobis_sq(chol, r):
+def mahalanobis_sq(chol: Float[ArrayLike, "*batch n n"], r: Float[ArrayLike, "*batch n"]) -> Float[Array, "*batch"]:
     """r^T S^{-1} r for S = chol chol^T; chol (..., n, n) lower, r (..., n) -> (...)."""
     w = whiten(chol, r)
     return jnp.sum(w * w, axis=-1)
 
 
-def log_det_chol(chol):
+def log_det_chol(chol: Float[Array, "*batch n n"]) -> Float[Array, "*batch"]:
     """log det S for S = chol chol^T, chol (..., n, n) lower -> (...)."""
     return 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
 
 
-def gaussian_logpdf_chol(r, chol):
+def gaussian_logpdf_chol(r: Float[Array, "*batch n"], chol: Float[Array, "*batch n n"]) -> Float[Array, "*batch"]:
     """log N(r; 0, S) for S = chol chol^T; r (..., n)."""
     n = r.shape[-1]
     return -0.5 * (mahalanobis_sq(chol, r) + log_det_chol(chol) + n * jnp.log(2.0 * jnp.pi))
 
 
-def joseph_update(p, k, h, r):
+def joseph_update(p: Float[Array, "n n"], k: Float[Array, "n m"], h: Float[Array, "m n"], r: Float[Array, "m m"]) -> Float[Array, "n n"]:
     """Joseph-form covariance update (I - K H) P (I - K H)^T + K R K^T.
 
     p (n, n), k (n, m), h (m, n), r (m, m). Formed as P + (K S K^T - K H P -
@@ -274,7 +275,7 @@ def joseph_update(p, k, h, r):
     return symmetrize(p + (k @ s @ k.T - khp - jnp.swapaxes(khp, -1, -2)))
 
 
-def is_full_rank(cov, rcond=None):
+def is_full_rank(cov: Float[ArrayLike, "*batch n n"], rcond: float | None = None) -> Bool[Array, "*batch"]:
     """(...) True where the symmetric PSD matrices cov (..., n, n) are numerically
     positive definite: det(C) > rcond * prod(diag C) (the ratio is the product of
     the conditional-variance fractions, 0 for a singular matrix).

@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from jaxtyping import ArrayLike, Float
 
 __all__ = ["Alignment", "rigid_alignment"]
 
@@ -38,7 +39,7 @@ def _points(name, a):
     return a
 
 
-def rigid_alignment(points, reference, weights=None) -> Alignment:
+def rigid_alignment(points: Float[ArrayLike, "N 2"], reference: Float[ArrayLike, "N 2"], weights: Float[ArrayLike, " N"] | None = None) -> Alignment:
     """Best-fit rigid motion taking points (N, 2) onto reference (N, 2) (row i to row i).
 
     weights (N,) non-negative or None (all 1): the weight of each pair; pairs of

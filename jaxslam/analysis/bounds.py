@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from jaxslam.linalg import cholesky, log_det_chol
 
@@ -78,7 +79,7 @@ def _cov(name, cov, dim, definite=False):
     return c
 
 
-def feature_jacobian(pose, m):
+def feature_jacobian(pose: Float[ArrayLike, " 3"], m: Float[ArrayLike, " 2"]) -> Float[np.ndarray, "2 2"]:
     """A = dh/dm (2, 2) of range and bearing at pose (3,) and feature m (2,) (Eq. 1.76)."""
     p, m = _pose("pose", pose), _points("m", m)[0]
     dx, dy = m - p[:2]
@@ -89,7 +90,7 @@ def feature_jacobian(pose, m):
     return np.array([[dx / r, dy / r], [-dy / q, dx / q]])
 
 
-def feature_transfer(pose, m):
+def feature_transfer(pose: Float[ArrayLike, " 3"], m: Float[ArrayLike, " 2"]) -> Float[np.ndarray, "2 3"]:
     """T = [I_2, J (m - p)] (2, 3): how a pose error moves a feature initialised from
     that pose (the book's A_e = [A^-1 e, E], columns reordered to (x, y, heading))."""
     p, m = _pose("pose", pose), _points("m", m)[0]
@@ -101,7 +102,13 @@ def _transfers(pose, landmarks):
     return np.concatenate([feature_transfer(pose, m) for m in landmarks])  # (2k, 3)
 
 
-def stationary_covariance(p0, pose, landmarks, meas_cov=None, n=None):
+def stationary_covariance(
+    p0: Float[ArrayLike, "3 3"],
+    pose: Float[ArrayLike, " 3"],
+    landmarks: Float[ArrayLike, "k 2"],
+    meas_cov: Float[ArrayLike, "2 2"] | None = None,
+    n: int | None = None,
+) -> Float[np.ndarray, "3+2*k 3+2*k"]:
     """Joint covariance (3 + 2k, 3 + 2k) of (pose, features) after a stationary robot at
     `pose` with covariance p0 (3, 3) has observed k new features (k, 2) together n
     times, Jacobians at the true states (Theorems 1.5, 1.6).
@@ -136,7 +143,9 @@ def _pose_transition(pose_a, pose_b):
     return f
 
 
-def moving_lower_bound(p0, pose_a, pose_b, landmarks):
+def moving_lower_bound(
+    p0: Float[ArrayLike, "3 3"], pose_a: Float[ArrayLike, " 3"], pose_b: Float[ArrayLike, " 3"], landmarks: Float[ArrayLike, "k 2"]
+) -> Float[np.ndarray, "3+2*k 3+2*k"]:
     """Lower bound (3 + 2k, 3 + 2k) on the joint covariance at B once the robot has
     observed the features (k, 2) infinitely often at A with pose covariance p0 and
     then moved to B (any path, any control noise, any observations on the way),
@@ -154,7 +163,16 @@ def moving_lower_bound(p0, pose_a, pose_b, landmarks):
     return 0.5 * (bound + bound.T)
 
 
-def moving_covariance(p0, pose_a, pose_b, landmarks, control_jacobian, control_cov, meas_cov, l):
+def moving_covariance(
+    p0: Float[ArrayLike, "3 3"],
+    pose_a: Float[ArrayLike, " 3"],
+    pose_b: Float[ArrayLike, " 3"],
+    landmarks: Float[ArrayLike, "k 2"],
+    control_jacobian: Float[ArrayLike, "3 m"],
+    control_cov: Float[ArrayLike, "m m"],
+    meas_cov: Float[ArrayLike, "2 2"],
+    l: int,
+) -> Float[np.ndarray, "3+2*k 3+2*k"]:
     """Joint covariance (3 + 2k, 3 + 2k) after the limit at A, one motion step A -> B with
     control noise, and l observations of the k features at B (Theorems 1.7, 1.8):
 
@@ -195,7 +213,7 @@ def _jacobian_stack(jacobians):
     return a
 
 
-def heading_information(jacobians, meas_cov):
+def heading_information(jacobians: Float[ArrayLike, "n 2 2"], meas_cov: Float[ArrayLike, "2 2"]) -> float:
     """Information on the robot heading [rad^-2] that n observations of one stationary
     feature appear to carry when observation j is linearised with its own
     A_j (n, 2, 2) (Theorem 1.9, Eq. 1.112):
@@ -213,7 +231,9 @@ def heading_information(jacobians, meas_cov):
     return float(n * _E @ r_inv @ _E - _E @ r_inv @ s @ np.linalg.solve(m, s.T @ r_inv @ _E))
 
 
-def stationary_posterior(p0, jacobians, meas_cov):
+def stationary_posterior(
+    p0: Float[ArrayLike, "3 3"], jacobians: Float[ArrayLike, "n k 2 2"] | Float[ArrayLike, "n 2 2"], meas_cov: Float[ArrayLike, "2 2"]
+) -> Float[np.ndarray, "3+2*k 3+2*k"]:
     """Joint covariance (3 + 2k, 3 + 2k) of a stationary robot with pose covariance p0
     (positive definite) and k new features after n observations, observation j of
     feature i linearised with A_ji = jacobians[j, i] (n, k, 2, 2) (or (n, 2, 2) for
@@ -243,7 +263,7 @@ def stationary_posterior(p0, jacobians, meas_cov):
     return 0.5 * (cov + cov.T)
 
 
-def overconfidence(cov, bound):
+def overconfidence(cov: Float[ArrayLike, "d d"], bound: Float[ArrayLike, "d d"]) -> dict[str, float]:
     """How far a covariance cov (d, d) falls below a lower bound (d, d) (PSD order).
 
     Returns {"max_ratio": the largest generalised eigenvalue of (bound, cov), i.e.
@@ -279,7 +299,13 @@ class Monotonicity(NamedTuple):
     map_logdet_after: np.ndarray
 
     @classmethod
-    def from_steps(cls, update_change, predict_map_change, map_logdet_before, map_logdet_after):
+    def from_steps(
+        cls,
+        update_change: Float[ArrayLike, "T n n"],
+        predict_map_change: Float[ArrayLike, " T"],
+        map_logdet_before: Float[ArrayLike, " T"],
+        map_logdet_after: Float[ArrayLike, " T"],
+    ) -> Monotonicity:
         """The checks from the per-step outputs of `step_monotonicity` stacked over T:
         update_change (T, n, n) and the rest (T,); eigenvalues on the host (NumPy)."""
         return cls(np.linalg.eigvalsh(np.asarray(update_change))[:, 0], *(np.asarray(a) for a in (predict_map_change, map_logdet_before, map_logdet_after)))
@@ -293,7 +319,9 @@ def _masked_logdet(cov_mm, active):
     return jnp.where(jnp.any(active), logdet, jnp.nan)
 
 
-def step_monotonicity(cov, predicted, updated, active, vehicle_dim):
+def step_monotonicity(
+    cov: Float[Array, "n n"], predicted: Float[Array, "n n"], updated: Float[Array, "n n"], active: Bool[Array, " L"], vehicle_dim: int
+) -> tuple[Float[Array, "n n"], Float[Array, ""], Float[Array, ""], Float[Array, ""]]:
     """Theorem 1.4 at one filter step (jnp, no LAPACK call: usable inside a compiled scan).
 
     cov (n, n): the covariance before the step, vehicle first (vehicle_dim D) then

@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from scipy.stats import chi2
 
 from jaxslam.linalg import cholesky, mahalanobis_sq, wrap_angle
@@ -48,7 +49,7 @@ def _check_last_dim(name, x, size):
         raise ValueError(f"{name} must have shape (..., {size}), got {x.shape}")
 
 
-def pose_error(est, truth):
+def pose_error(est: Float[ArrayLike, "*batch 3"], truth: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*batch 3"]:
     """SE(2) pose error est - truth, (..., 3) as (x [m], y [m], heading [rad]).
 
     The heading difference is wrapped to (-pi, pi]; shapes broadcast.
@@ -61,7 +62,7 @@ def pose_error(est, truth):
     return diff.at[..., 2].set(wrap_angle(diff[..., 2]))
 
 
-def nees(error, cov):
+def nees(error: Float[ArrayLike, "*batch d"], cov: Float[ArrayLike, "*batch d d"]) -> Float[Array, "*batch"]:
     """Normalised error squared e^T P^{-1} e.
 
     error (..., d), cov (..., d, d) symmetric positive definite; leading axes
@@ -85,7 +86,7 @@ def nees(error, cov):
     return mahalanobis_sq(cholesky(cov), error)
 
 
-def pose_nees(mean, cov, truth):
+def pose_nees(mean: Float[ArrayLike, "*batch 3"], cov: Float[ArrayLike, "*batch 3 3"], truth: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*batch"]:
     """NEES of SE(2) poses (d = 3).
 
     mean (..., 3), cov (..., 3, 3), truth (..., 3) as (x [m], y [m],
@@ -94,7 +95,7 @@ def pose_nees(mean, cov, truth):
     return nees(pose_error(mean, truth), cov)
 
 
-def position_nees(mean, cov, truth):
+def position_nees(mean: Float[ArrayLike, "*batch k"], cov: Float[ArrayLike, "*batch k k"], truth: Float[ArrayLike, "*batch k"]) -> Float[Array, "*batch"]:
     """NEES of the x, y part of poses or points (d = 2).
 
     mean (..., k), cov (..., k, k), truth (..., k) with k >= 2; only the first
@@ -121,7 +122,9 @@ def _check_landmarks(means, truth, active):
         raise ValueError(f"active must have shape (..., {means.shape[-2]}), got {active.shape}")
 
 
-def landmark_nees(means, covs, truth, active):
+def landmark_nees(
+    means: Float[ArrayLike, "*batch L 2"], covs: Float[ArrayLike, "*batch L 2 2"], truth: Float[ArrayLike, "*batch L 2"], active: Bool[ArrayLike, "*batch L"]
+) -> Float[Array, "*batch L"]:
     """Per-landmark position NEES (d = 2), NaN where a landmark is inactive.
 
     means (..., L, 2) [m], covs (..., L, 2, 2), truth (..., L, 2) [m],
@@ -143,7 +146,9 @@ def landmark_nees(means, covs, truth, active):
     return jnp.where(active, value, jnp.nan)
 
 
-def map_nees(means, map_cov, truth, active):
+def map_nees(
+    means: Float[ArrayLike, "*batch L 2"], map_cov: Float[ArrayLike, "*batch 2*L 2*L"], truth: Float[ArrayLike, "*batch L 2"], active: Bool[ArrayLike, "*batch L"]
+) -> tuple[Float[Array, "*batch"], Int[Array, "*batch"]]:
     """Joint NEES of all active landmarks under the full map covariance.
 
     means (..., L, 2) [m], map_cov (..., 2L, 2L) ordered (x_1, y_1, x_2, ...),
@@ -175,7 +180,9 @@ def _check_confidence(confidence):
         raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
 
 
-def chi2_bounds(num_runs, dof, confidence=0.95, normalise=False):
+def chi2_bounds(
+    num_runs: int, dof: Float[ArrayLike, "*batch"], confidence: float = 0.95, normalise: bool = False
+) -> tuple[float, float] | tuple[Float[np.ndarray, "*batch"], Float[np.ndarray, "*batch"]]:
     """Two-sided bounds for the average of num_runs chi-square(dof) values.
 
     N * ANEES ~ chi2(N dof), so lo = chi2.ppf((1-c)/2, N dof) / N and
@@ -202,7 +209,7 @@ def chi2_bounds(num_runs, dof, confidence=0.95, normalise=False):
     return lo, hi
 
 
-def average_over_runs(x, mask=None):
+def average_over_runs(x: Float[ArrayLike, "R *batch"], mask: Bool[ArrayLike, "R *batch"] | None = None) -> Float[Array, "*batch"]:
     """Average over the leading (runs) axis, ignoring NaN and masked entries.
 
     x (R, ...), mask (R, ...) bool or None (True = use). Entries with no
@@ -240,28 +247,30 @@ class Chi2Test(NamedTuple):
     runs: np.ndarray
 
     @property
-    def normalised(self):
+    def normalised(self) -> Float[np.ndarray, " T"]:
         """average / dof (about 1 for a consistent filter), NaN where not valid."""
         return self.average / np.where(self.valid, self.dof, np.nan)
 
     @property
-    def normalised_lower(self):
+    def normalised_lower(self) -> Float[np.ndarray, " T"]:
         """lower / dof, the lower bound on `normalised`."""
         return self.lower / np.where(self.valid, self.dof, np.nan)
 
     @property
-    def normalised_upper(self):
+    def normalised_upper(self) -> Float[np.ndarray, " T"]:
         """upper / dof, the upper bound on `normalised`."""
         return self.upper / np.where(self.valid, self.dof, np.nan)
 
     @property
-    def fraction_inside(self):
+    def fraction_inside(self) -> float:
         """Fraction of the valid steps where the average lies inside the bounds."""
         n = int(np.sum(self.valid))
         return float(np.sum(self.inside & self.valid) / n) if n > 0 else float("nan")
 
 
-def chi2_average_test(values, dof, confidence=0.95, mask=None):
+def chi2_average_test(
+    values: Float[ArrayLike, "R T"], dof: Float[ArrayLike, "R T"] | float, confidence: float = 0.95, mask: Bool[ArrayLike, "R T"] | None = None
+) -> Chi2Test:
     """Test the per-step average over runs of chi-square distributed values.
 
     values (R, T) (NEES or NIS), dof (R, T) or a scalar: degrees of freedom of
@@ -301,7 +310,14 @@ def _mean_over_valid(x, valid):
     return float(np.mean(x[valid])) if np.any(valid) else float("nan")
 
 
-def consistency_summary(nees_pose, nis, nis_dof, confidence=0.95, pose_dof=3, mask=None):
+def consistency_summary(
+    nees_pose: Float[ArrayLike, "R T"],
+    nis: Float[ArrayLike, "R T"],
+    nis_dof: Float[ArrayLike, "R T"],
+    confidence: float = 0.95,
+    pose_dof: int = 3,
+    mask: Bool[ArrayLike, "R T"] | None = None,
+) -> dict:
     """Pose-NEES and NIS consistency of a Monte-Carlo study.
 
     nees_pose (R, T) pose NEES; nis (R, T) NIS; nis_dof (R, T) its degrees
@@ -342,7 +358,7 @@ def consistency_summary(nees_pose, nis, nis_dof, confidence=0.95, pose_dof=3, ma
     }
 
 
-def departure_time(average, upper, dt, persist_steps):
+def departure_time(average: Float[ArrayLike, " T"], upper: Float[ArrayLike, " T"] | float, dt: float, persist_steps: int) -> float | None:
     """Time [s] at which a Monte-Carlo average (the ANEES, say) leaves its upper bound
     for good: the end (t + 1) dt of the first step t from which average (T,) stays
     above upper (scalar or (T,)) for persist_steps steps in a row, or to the last

@@ -28,6 +28,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from jaxslam.linalg import wrap_angle
 from jaxslam.models.sensors import RangeBearing
@@ -42,7 +43,7 @@ __all__ = [
 ]
 
 
-def relative_pose(pose_a, pose_b):
+def relative_pose(pose_a: Float[ArrayLike, " 3"], pose_b: Float[ArrayLike, " 3"]) -> Float[Array, " 3"]:
     """Pose b in the frame of pose a: (R(th_a)^T (p_b - p_a), wrap(th_b - th_a)) (3,) [m, m, rad]."""
     c, s = jnp.cos(pose_a[2]), jnp.sin(pose_a[2])
     d = pose_b[:2] - pose_a[:2]
@@ -64,7 +65,15 @@ def _information(name, cov, dim):
     return np.linalg.inv(c)
 
 
-def fisher_information(poses, landmarks, sightings, odometry_cov, meas_cov, anchor_cov=None, sensor=None):
+def fisher_information(
+    poses: Float[ArrayLike, "N 3"],
+    landmarks: Float[ArrayLike, "M 2"],
+    sightings: Int[ArrayLike, "S 2"],
+    odometry_cov: Float[ArrayLike, "3 3"],
+    meas_cov: Float[ArrayLike, "2 2"],
+    anchor_cov: Float[ArrayLike, "3 3"] | None = None,
+    sensor: RangeBearing | None = None,
+) -> Float[np.ndarray, "3*N+2*M 3*N+2*M"]:
     """FIM (3N + 2M, 3N + 2M) of a batch of constraints at the true state.
 
     poses (N, 3) [m, m, rad], landmarks (M, 2) [m]: the state X = (poses, landmarks);
@@ -115,7 +124,7 @@ def _block_diag(blocks):
     return out
 
 
-def numerical_rank(matrix, rtol=1e-9):
+def numerical_rank(matrix: Float[ArrayLike, "r c"], rtol: float = 1e-9) -> int:
     """Number of singular values of matrix (r, c) above rtol times the largest."""
     a = np.asarray(matrix, dtype=float)
     if a.ndim != 2:
@@ -124,7 +133,7 @@ def numerical_rank(matrix, rtol=1e-9):
     return int(np.sum(s > rtol * s[0])) if s.size and s[0] > 0 else 0
 
 
-def unobservable_directions(poses, landmarks):
+def unobservable_directions(poses: Float[ArrayLike, "N 3"], landmarks: Float[ArrayLike, "M 2"]) -> Float[np.ndarray, "3*N+2*M 3"]:
     """N (3N + 2M, 3): the global translations (x, y) and the rotation about the
     origin, as directions in the state (poses (N, 3), landmarks (M, 2)):
     pose rows [[1, 0, -y], [0, 1, x], [0, 0, 1]], landmark rows [[1, 0, -m_y], [0, 1, m_x]]."""
@@ -142,7 +151,7 @@ def unobservable_directions(poses, landmarks):
     return np.concatenate([rows(poses, True), rows(landmarks, False)])
 
 
-def observability_matrix(transitions, measurement_jacobians):
+def observability_matrix(transitions: Float[ArrayLike, "T n n"], measurement_jacobians: Float[ArrayLike, "T m n"]) -> Float[np.ndarray, "T*m n"]:
     """O (T m, n) = [H_1 Phi_1; H_2 Phi_2 Phi_1; ...] of x_t = Phi_t x_{t-1}, y_t = H_t x_t
     from x_0; transitions (T, n, n), measurement_jacobians (T, m, n) (zero rows for
     unused slots)."""
@@ -157,7 +166,9 @@ def observability_matrix(transitions, measurement_jacobians):
     return np.concatenate(rows)
 
 
-def observability_nullity(transitions, measurement_jacobians, active, rtol=1e-9):
+def observability_nullity(
+    transitions: Float[ArrayLike, "T n n"], measurement_jacobians: Float[ArrayLike, "T m n"], active: Bool[ArrayLike, "T L"], rtol: float = 1e-9
+) -> int:
     """Dimension of the null space of the observability matrix of a SLAM filter's
     linearised system, from the first step after which every landmark of the map is
     active to the end of the run (3 for a linearisation that keeps the unobservable

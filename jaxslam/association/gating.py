@@ -34,10 +34,12 @@ Assignments are int32 arrays `assoc (K,)`: a landmark index >= 0, `NEW`, or
 from __future__ import annotations
 
 import functools
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, Shaped
 from scipy import stats
 
 from jaxslam.linalg import cholesky, mahalanobis_sq, wrap_angle
@@ -52,12 +54,12 @@ BAILEY_GATE_AUGMENT = 25.0
 """Create a new landmark only when D2 > 25.0 to every landmark."""
 
 
-def difference_residual(z, zhat):
+def difference_residual(z: Float[Array, " 2"], zhat: Float[Array, " 2"]) -> Float[Array, " 2"]:
     """Innovation z - zhat of one pairing; z, zhat (2,) -> (2,)."""
     return z - zhat
 
 
-def wrap_bearing_residual(z, zhat):
+def wrap_bearing_residual(z: Float[Array, " 2"], zhat: Float[Array, " 2"]) -> Float[Array, " 2"]:
     """Range-bearing innovation; z, zhat (2,) = (range [m], bearing [rad]).
 
     Returns (range difference [m], bearing difference wrapped to (-pi, pi]).
@@ -75,7 +77,7 @@ def chi2_gate(confidence: float, dof: int = 2) -> float:
     return float(stats.chi2.ppf(confidence, int(dof)))
 
 
-def innovation_covariances(C, R):
+def innovation_covariances(C: Float[ArrayLike, "M M 2 2"], R: Float[ArrayLike, "2 2"]) -> Float[Array, "M 2 2"]:
     """Individual innovation covariances S_i = C[i, i] + R; C (M, M, 2, 2) -> (M, 2, 2)."""
     check_shape("C", C, (None, None, 2, 2))
     if np.shape(C)[0] != np.shape(C)[1]:
@@ -85,7 +87,13 @@ def innovation_covariances(C, R):
     return blocks + R
 
 
-def pairwise_residuals(z, valid, zhat, active, residual=difference_residual):
+def pairwise_residuals(
+    z: Float[ArrayLike, "K 2"],
+    valid: Bool[ArrayLike, " K"],
+    zhat: Float[ArrayLike, "M 2"],
+    active: Bool[ArrayLike, " M"],
+    residual: Callable[[Float[Array, " 2"], Float[Array, " 2"]], Float[Array, " 2"]] = difference_residual,
+) -> Float[Array, "K M 2"]:
     """Innovations of every (observation, landmark) pairing -> (K, M, 2).
 
     Entries of invalid slots or inactive landmarks are computed from zeros,
@@ -97,7 +105,14 @@ def pairwise_residuals(z, valid, zhat, active, residual=difference_residual):
     return jax.vmap(per_landmark, in_axes=(0, None))(z, zhat)
 
 
-def pairwise_mahalanobis_sq(z, valid, zhat, S_diag, active, residual=difference_residual):
+def pairwise_mahalanobis_sq(
+    z: Float[ArrayLike, "K 2"],
+    valid: Bool[ArrayLike, " K"],
+    zhat: Float[ArrayLike, "M 2"],
+    S_diag: Float[ArrayLike, "M 2 2"],
+    active: Bool[ArrayLike, " M"],
+    residual: Callable[[Float[Array, " 2"], Float[Array, " 2"]], Float[Array, " 2"]] = difference_residual,
+) -> Float[Array, "K M"]:
     """Squared Mahalanobis distances D2 (K, M) of observations to landmarks.
 
     z (K, 2), valid (K,), zhat (M, 2), S_diag (M, 2, 2) innovation covariances
@@ -118,7 +133,7 @@ def _pairwise_mahalanobis_sq(z, valid, zhat, S_diag, active, residual):
     return jnp.where(valid[:, None] & active[None, :], d2, jnp.inf)
 
 
-def unpaired_labels(D2, valid, gate_new):
+def unpaired_labels(D2: Float[Array, "K M"], valid: Bool[ArrayLike, " K"], gate_new: Float[ArrayLike, ""]) -> Int[Array, " K"]:
     """NEW or REJECT (K,) for observations left unpaired, from D2 (K, M).
 
     NEW where the slot is valid and its smallest D2 exceeds `gate_new` (inf
@@ -128,7 +143,7 @@ def unpaired_labels(D2, valid, gate_new):
     return jnp.where(new, NEW, REJECT).astype(jnp.int32)
 
 
-def check_shape(name: str, x, shape: tuple) -> None:
+def check_shape(name: str, x: Shaped[ArrayLike, "..."], shape: tuple) -> None:
     """Raise ValueError unless x has `shape` (None = any size); works on tracers."""
     got = np.shape(x)
     if len(got) != len(shape) or any(s is not None and s != g for s, g in zip(shape, got)):
@@ -136,7 +151,7 @@ def check_shape(name: str, x, shape: tuple) -> None:
         raise ValueError(f"{name} must have shape {want}, got {tuple(got)}")
 
 
-def check_gate(name: str, value) -> None:
+def check_gate(name: str, value: Float[ArrayLike, ""]) -> None:
     """Raise ValueError unless a concrete gate is a positive scalar (tracers pass)."""
     if np.ndim(value) != 0:
         raise ValueError(f"{name} must be a scalar, got shape {np.shape(value)}")
@@ -146,7 +161,7 @@ def check_gate(name: str, value) -> None:
         raise ValueError(f"{name} must be positive, got {value}")
 
 
-def check_gate_order(gate_accept, gate_new) -> None:
+def check_gate_order(gate_accept: Float[ArrayLike, ""], gate_new: Float[ArrayLike, ""]) -> None:
     """Raise ValueError if concrete gates have gate_new < gate_accept."""
     if isinstance(gate_accept, jax.core.Tracer) or isinstance(gate_new, jax.core.Tracer):
         return
@@ -157,7 +172,7 @@ def check_gate_order(gate_accept, gate_new) -> None:
         )
 
 
-def check_mask(name: str, mask, size: int) -> None:
+def check_mask(name: str, mask: Bool[ArrayLike, " size"], size: int) -> None:
     """Raise ValueError unless mask is a bool array of shape (size,)."""
     check_shape(name, mask, (size,))
     dtype = jnp.result_type(mask)
@@ -165,7 +180,7 @@ def check_mask(name: str, mask, size: int) -> None:
         raise ValueError(f"{name} must be a bool mask, got dtype {dtype}")
 
 
-def check_scan(z, valid, zhat, active) -> tuple[int, int]:
+def check_scan(z: Float[ArrayLike, "K 2"], valid: Bool[ArrayLike, " K"], zhat: Float[ArrayLike, "M 2"], active: Bool[ArrayLike, " M"]) -> tuple[int, int]:
     """Check z (K, 2), valid (K,), zhat (M, 2), active (M,); return (K, M)."""
     check_shape("z", z, (None, 2))
     check_shape("zhat", zhat, (None, 2))

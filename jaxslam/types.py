@@ -11,6 +11,7 @@ from typing import NamedTuple
 
 import jax
 import numpy as np
+from jaxtyping import ArrayLike, Int
 
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
@@ -164,7 +165,7 @@ class SimData(NamedTuple):
     def steps(self) -> int:
         return int(self.controls.shape[1])
 
-    def select(self, runs) -> "SimData":
+    def select(self, runs: slice | Int[ArrayLike, " r"]) -> "SimData":
         """The runs at the given indices (a slice or an index array)."""
         pick = lambda a: None if a is None else a[runs]  # noqa: E731
         return SimData(*(pick(a) for a in self[:-1]), self.dt)

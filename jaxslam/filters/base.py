@@ -73,14 +73,14 @@ class Filter(Protocol[Params, State, Output]):
 
 
 def run(
-    filt: Filter,
-    params,
+    filt: Filter[Params, State, Output],
+    params: Params,
     prior: Gaussian,
     controls: Float[Array, "T m"],
     observations: Observations,
     key: PRNGKeyArray | None = None,
     truth: Truth | None = None,
-):
+) -> tuple[State, Output]:
     """Filter a whole sequence with one `lax.scan` of `filt.step`.
 
     controls (T, m); observations with leading axis T; key: split into the
@@ -165,6 +165,16 @@ class Option:
         return self.variants is None or name in self.variants
 
 
+def _true_count_capacity(true_count: int, options: dict) -> int:
+    """The default map capacity L of a family: the number of true landmarks."""
+    return true_count
+
+
+def _landmarks_capacity(landmarks: int) -> int:
+    """The default bench map capacity L: the number of landmarks simulated."""
+    return landmarks
+
+
 class Built(NamedTuple):
     """A filter and the params it was made with (what `Family.make` returns)."""
 
@@ -188,7 +198,7 @@ class Family:
     names: dict[str, str]
     make: Callable[..., Built]
     options: tuple[Option, ...]
-    default_capacity: Callable[[int, dict], int] = lambda true_count, options: true_count
+    default_capacity: Callable[[int, dict], int] = _true_count_capacity
     bench: BenchSetup | None = None
 
     def option(self, name: str) -> Option | None:
@@ -211,4 +221,4 @@ class BenchSetup:
     options: Callable[[int, int], dict]
     reference: Callable
     numpy_runs: int
-    capacity: Callable[[int], int] = lambda landmarks: landmarks
+    capacity: Callable[[int], int] = _landmarks_capacity

@@ -93,6 +93,7 @@ from typing import ClassVar, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from jaxslam.baselines import numpy_ekf
 from jaxslam.filters.base import BenchSetup, Built, Family, Option
@@ -233,7 +234,9 @@ def init(params: EKFParams, prior: Gaussian, config: EKFConfig) -> EKFState:
     return EKFState(mean, cov, jnp.zeros(config.num_landmarks, bool), jnp.zeros((), jnp.int32), lin_pose, lin_landmarks, *counters)
 
 
-def check_truth(config: EKFConfig, controls, truth_pose, landmarks):
+def check_truth(
+    config: EKFConfig, controls: Float[ArrayLike, "T m"], truth_pose: Float[ArrayLike, "T 3"] | None, landmarks: Float[ArrayLike, "L 2"] | None
+) -> tuple[Float[Array, "T 3"], Float[Array, "L 2"]] | tuple[None, None]:
     """(truth_pose (T, 3), landmarks (L, 2)) for the "ideal" variant, (None, None)
     for the others (which ignore the truth); as `jaxslam.filters.base.check_truth`."""
     if config.jacobians != "ideal":
@@ -260,7 +263,9 @@ def _displacement_turns_with_heading(motion: MotionModel) -> bool:
         return bool(jnp.allclose(f[:2, 2], jnp.stack([-dp[1], dp[0]]), rtol=1e-5, atol=1e-6))
 
 
-def motion_jacobians(state: EKFState, control, config: EKFConfig, truth_pose=None):
+def motion_jacobians(
+    state: EKFState, control: Float[ArrayLike, " m"], config: EKFConfig, truth_pose: Float[Array, " 3"] | None = None
+) -> tuple[Float[Array, "D D"], Float[Array, "D m"]]:
     """(F (D, D), G (D, m)) of the prediction from `state` with `control`, at the
     variant's linearisation points (module docstring); truth_pose (3,) the true
     pose after the step ("ideal")."""
@@ -301,7 +306,7 @@ def _predicted_vehicle(params: EKFParams, mean, cov, control, f, g, config: EKFC
     return mean.at[:d].set(config.motion(x, control, config.dt)), rows.at[:, :d].set(symmetrize(p_vv))
 
 
-def predict(params: EKFParams, state: EKFState, control, config: EKFConfig, truth_pose=None) -> EKFState:
+def predict(params: EKFParams, state: EKFState, control: Float[ArrayLike, " m"], config: EKFConfig, truth_pose: Float[Array, " 3"] | None = None) -> EKFState:
     """Motion update of the vehicle block and its cross-covariances (truth_pose (3,): the true pose after it, "ideal")."""
     f, g = motion_jacobians(state, control, config, truth_pose)
     mean, rows = _predicted_vehicle(params, state.mean, state.cov, control, f, g, config)
@@ -416,7 +421,9 @@ def _update_points(config: EKFConfig, state: EKFState, mean, truth_pose, landmar
     return None
 
 
-def measurement_jacobians(state: EKFState, obs: Observations, config: EKFConfig, truth_pose=None, landmarks=None):
+def measurement_jacobians(
+    state: EKFState, obs: Observations, config: EKFConfig, truth_pose: Float[Array, " 3"] | None = None, landmarks: Float[Array, "L 2"] | None = None
+) -> tuple[Float[Array, "K 2 D"], Float[Array, "K 2 2"]]:
     """(Hx (K, 2, D), Hm (K, 2, 2)) of the update of the predicted `state` with `obs`
     at the variant's linearisation points (the first pass for the iterated EKF);
     zero for slots that do not update. truth_pose (3,), landmarks (L, 2): the truth ("ideal")."""
@@ -459,7 +466,9 @@ def _update(params: EKFParams, state: EKFState, mean, vehicle_rows, obs: Observa
     return (*out, lin.w)
 
 
-def update(params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig, truth_pose=None, landmarks=None):
+def update(
+    params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig, truth_pose: Float[Array, " 3"] | None = None, landmarks: Float[Array, "L 2"] | None = None
+) -> tuple[EKFState, Float[Array, ""], Float[Array, ""], Float[Array, ""]]:
     """Batch EKF update with the observations of active landmarks (those within
     config.innovation_gate when set; truth_pose (3,), landmarks (L, 2): the truth, "ideal").
 
@@ -512,7 +521,9 @@ def _new_landmarks(params: EKFParams, state: EKFState, cov, mean, vehicle_rows, 
     return mean, cov, active, lin_landmarks
 
 
-def augment(params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig, truth_pose=None, landmarks=None) -> EKFState:
+def augment(
+    params: EKFParams, state: EKFState, obs: Observations, config: EKFConfig, truth_pose: Float[Array, " 3"] | None = None, landmarks: Float[Array, "L 2"] | None = None
+) -> EKFState:
     """Initialise the landmarks observed for the first time (labels unique per scan);
     truth_pose (3,), landmarks (L, 2): the truth ("ideal")."""
     _check_step_truth(config, truth_pose, landmarks)
@@ -548,7 +559,17 @@ def _manage_landmarks(state: EKFState, before: EKFState, predicted_pose, obs: Ob
     return state._replace(mean=mean, cov=cov, active=state.active & ~delete, matches=matches, misses=misses)
 
 
-def step(params: EKFParams, state: EKFState, control, obs: Observations, key=None, *, config: EKFConfig, truth_pose=None, landmarks=None):
+def step(
+    params: EKFParams,
+    state: EKFState,
+    control: Float[ArrayLike, " m"],
+    obs: Observations,
+    key: PRNGKeyArray | None = None,
+    *,
+    config: EKFConfig,
+    truth_pose: Float[Array, " 3"] | None = None,
+    landmarks: Float[Array, "L 2"] | None = None,
+) -> tuple[EKFState, EKFOutput]:
     """One predict / (associate) / update / augment cycle (as `predict`, `update`,
     `augment` in turn, one covariance write).
 
@@ -585,7 +606,7 @@ def _output(state: EKFState, nis, dof, loglik, overflow, config: EKFConfig, asso
     return EKFOutput(core, NormalisedInnovation(nis, dof), landmarks, association, None if gated is None else GateCount(gated))
 
 
-def landmark_marginals(cov, d: int, num_landmarks: int):
+def landmark_marginals(cov: Float[Array, "n n"], d: int, num_landmarks: int) -> Float[Array, "L 2 2"]:
     """The (L, 2, 2) diagonal blocks of the map part of `cov` (n, n)."""
     blocks = cov[d:, d:].reshape(num_landmarks, 2, num_landmarks, 2)
     return jnp.einsum("iaib->iab", blocks)
@@ -626,7 +647,7 @@ class EKF:
     def remat(self) -> bool:
         return self.config.derivative == "any"
 
-    def check(self, params: EKFParams, prior: Gaussian, controls, observations: Observations) -> None:
+    def check(self, params: EKFParams, prior: Gaussian, controls: Float[Array, "T m"], observations: Observations) -> None:
         motion = self.config.motion
         check_filter_inputs(
             state_dim=motion.dim,
@@ -637,10 +658,12 @@ class EKF:
             observations=observations,
         )
 
-    def init(self, params: EKFParams, prior: Gaussian, key=None) -> EKFState:
+    def init(self, params: EKFParams, prior: Gaussian, key: PRNGKeyArray | None = None) -> EKFState:
         return init(params, prior, self.config)
 
-    def step(self, params: EKFParams, state: EKFState, control, observations: Observations, key=None, truth: Truth | None = None):
+    def step(
+        self, params: EKFParams, state: EKFState, control: Float[Array, " m"], observations: Observations, key: PRNGKeyArray | None = None, truth: Truth | None = None
+    ) -> tuple[EKFState, EKFOutput]:
         truth_pose, landmarks = (None, None) if truth is None else truth
         return step(params, state, control, observations, config=self.config, truth_pose=truth_pose, landmarks=landmarks)
 
@@ -666,7 +689,9 @@ IEKF_ITERATIONS = 3
 """Gauss-Newton passes of "iekf" unless `iterations` is given."""
 
 
-def association_config(association, gate_accept=None, gate_new=None, max_misses=0, confirm_after=0) -> AssociationConfig | None:
+def association_config(
+    association: str | AssociationConfig | None, gate_accept: float | None = None, gate_new: float | None = None, max_misses: int = 0, confirm_after: int = 0
+) -> AssociationConfig | None:
     """None for "known" (or None); an AssociationConfig for "nn" / "jcbb" with the given gates
     (None: AssociationConfig's defaults) and landmark management; an AssociationConfig as given."""
     if association is None or association == "known":
@@ -685,13 +710,13 @@ def make(
     sensor: SensorModel,
     num_landmarks: int,
     dt: float,
-    control_cov,
-    meas_cov,
+    control_cov: Float[ArrayLike, "m m"],
+    meas_cov: Float[ArrayLike, "2 2"],
     *,
     slots: int | None = None,
     joseph: bool = False,
     iterations: int | None = None,
-    association="known",
+    association: str | AssociationConfig = "known",
     gate_accept: float | None = None,
     gate_new: float | None = None,
     max_misses: int = 0,

@@ -25,8 +25,11 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int, PyTree
 
 from jaxslam.association import BAILEY_GATE_AUGMENT, NEW, jcbb, nearest_neighbour, pairwise_mahalanobis_sq, unpaired_labels
+from jaxslam.models.sensors import SensorModel
+from jaxslam.types import Observations
 
 GATE_ACCEPT_99 = 9.210340371976184
 """chi2.ppf(0.99, 2): the default pairing gate."""
@@ -78,7 +81,15 @@ def _observation_jacobians(mean, active, sensor, d: int, num_landmarks: int):
     return zhat, hx * w, hm * w
 
 
-def own_innovation_covariances(hx, hm, slots, cov, vehicle_rows, d: int, num_landmarks: int):
+def own_innovation_covariances(
+    hx: Float[Array, "M 2 D"],
+    hm: Float[Array, "M 2 2"],
+    slots: Int[Array, " M"],
+    cov: Float[Array, "n n"],
+    vehicle_rows: Float[Array, "D n"],
+    d: int,
+    num_landmarks: int,
+) -> Float[Array, "M 2 2"]:
     """H_i P H_i^T (M, 2, 2) of M predicted observations without the cross terms, O(M D^2).
 
     hx (M, 2, D), hm (M, 2, 2): their Jacobians; slots (M,) int: the map
@@ -92,7 +103,15 @@ def own_innovation_covariances(hx, hm, slots, cov, vehicle_rows, d: int, num_lan
     return jnp.einsum("iad,de,ice->iac", hx, p_vv, hx) + cross + cross.transpose(0, 2, 1) + jnp.einsum("iab,ibe,ice->iac", hm, p_mm, hm)
 
 
-def innovation_blocks(mean, cov, active, sensor, d: int, num_landmarks: int, vehicle_rows=None):
+def innovation_blocks(
+    mean: Float[Array, " n"],
+    cov: Float[Array, "n n"],
+    active: Bool[Array, " L"],
+    sensor: SensorModel,
+    d: int,
+    num_landmarks: int,
+    vehicle_rows: Float[Array, "D n"] | None = None,
+) -> tuple[Float[Array, "L 2"], Float[Array, "L 2 2"]]:
     """Predicted observations and their own covariances without the cross terms, O(L D^2).
 
     cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given (a
@@ -103,7 +122,16 @@ def innovation_blocks(mean, cov, active, sensor, d: int, num_landmarks: int, veh
     return zhat, own_innovation_covariances(hx, hm, jnp.arange(num_landmarks), cov, rows, d, num_landmarks)
 
 
-def map_predictions(mean, cov, active, sensor, d: int, num_landmarks: int, vehicle_rows=None, index=None):
+def map_predictions(
+    mean: Float[Array, " n"],
+    cov: Float[Array, "n n"],
+    active: Bool[Array, " L"],
+    sensor: SensorModel,
+    d: int,
+    num_landmarks: int,
+    vehicle_rows: Float[Array, "D n"] | None = None,
+    index: Int[Array, " M"] | None = None,
+) -> tuple[Float[Array, "M 2"], Float[Array, "M M 2 2"]]:
     """Predicted observations of map slots and their cross-covariance.
 
     cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given;
@@ -133,7 +161,18 @@ def _jcbb_candidates(d2, gate_accept: float, size: int):
     return index, jnp.sum(closest < gate_accept) > size
 
 
-def associate(params, mean, cov, active, obs, sensor, d: int, num_landmarks: int, acfg: AssociationConfig, vehicle_rows=None):
+def associate(
+    params: PyTree,
+    mean: Float[Array, " n"],
+    cov: Float[Array, "n n"],
+    active: Bool[Array, " L"],
+    obs: Observations,
+    sensor: SensorModel,
+    d: int,
+    num_landmarks: int,
+    acfg: AssociationConfig,
+    vehicle_rows: Float[Array, "D n"] | None = None,
+) -> tuple[Int[Array, " K"], Int[Array, ""], Bool[Array, ""]]:
     """Labels (K,) for the scan `obs` (labels ignored), and (overflow (), truncated ()).
 
     cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given (the
@@ -183,7 +222,15 @@ def _labels_from_assignment(assoc, active):
     return labels, overflow
 
 
-def landmark_bookkeeping(matches, misses, active, predicted_in_view, matched, scan, acfg: AssociationConfig):
+def landmark_bookkeeping(
+    matches: Int[Array, " L"],
+    misses: Int[Array, " L"],
+    active: Bool[Array, " L"],
+    predicted_in_view: Bool[Array, " L"],
+    matched: Bool[Array, " L"],
+    scan: Bool[Array, ""],
+    acfg: AssociationConfig,
+) -> tuple[Int[Array, " L"], Int[Array, " L"], Bool[Array, " L"]]:
     """Update the per-landmark counters; returns (matches, misses, delete (L,) bool)."""
     missed = scan & active & predicted_in_view & ~matched
     matches = jnp.where(matched, matches + 1, matches)

@@ -31,12 +31,13 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
 
 from jaxslam.filters.ekf_update import block_diagonal, diagonal_blocks, small_matmul
 from jaxslam.linalg import symmetrize
 
 
-def write_rows(p, index, rows):
+def write_rows(p: Float[Array, "n n"], index: slice | Int[Array, " r"], rows: Float[Array, "r n"]) -> Float[Array, "n n"]:
     """p with its rows and columns `index` (a slice or (r,) distinct indices, n or more = skip) set to rows (r, n) and rows^T."""
     return p.at[index].set(rows, mode="drop", unique_indices=True).at[:, index].set(rows.T, mode="drop", unique_indices=True)
 
@@ -50,7 +51,9 @@ def _new_rows(vehicle_rows, gx, meas, index):
     return rows.at[:, index].set(symmetrize(block), mode="drop", unique_indices=True)
 
 
-def write_new_rows(cov, vehicle_rows, gx, meas, index):
+def write_new_rows(
+    cov: Float[Array, "n n"], vehicle_rows: Float[Array, "D n"], gx: Float[Array, "2*K D"], meas: Float[Array, "K 2 2"], index: Int[Array, " 2*K"]
+) -> Float[Array, "n n"]:
     """cov (n, n) with the new landmarks' rows and columns written.
 
     vehicle_rows (D, n): [P_vv P_vm] (the updated vehicle rows); gx (2K, D):
@@ -62,7 +65,9 @@ def write_new_rows(cov, vehicle_rows, gx, meas, index):
 
 
 @jax.custom_vjp
-def write_new_rows_reverse(cov, vehicle_rows, gx, meas, index):
+def write_new_rows_reverse(
+    cov: Float[Array, "n n"], vehicle_rows: Float[Array, "D n"], gx: Float[Array, "2*K D"], meas: Float[Array, "K 2 2"], index: Int[Array, " 2*K"]
+) -> Float[Array, "n n"]:
     """`write_new_rows` with the written reverse-mode rule of the module
     docstring (`jax.custom_vjp`; forward mode is not defined for it)."""
     return write_new_rows(cov, vehicle_rows, gx, meas, index)

@@ -27,10 +27,13 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from jaxslam.analysis.bounds import Monotonicity, step_monotonicity
 from jaxslam.analysis.theory import observability_nullity
 from jaxslam.filters import ekf
+from jaxslam.filters.ekf import EKFConfig, EKFParams, EKFState
+from jaxslam.types import Gaussian, Observations
 
 __all__ = [
     "linearised_system",
@@ -56,7 +59,15 @@ def _start(params, prior, controls, config, truth_pose, landmarks):
     return ekf.init(params, prior, config), ekf.check_truth(config, controls, truth_pose, landmarks)
 
 
-def linearised_system(params, prior, controls, observations, config, truth_pose=None, landmarks=None):
+def linearised_system(
+    params: EKFParams,
+    prior: Gaussian,
+    controls: Float[ArrayLike, "T m"],
+    observations: Observations,
+    config: EKFConfig,
+    truth_pose: Float[ArrayLike, "T 3"] | None = None,
+    landmarks: Float[ArrayLike, "L 2"] | None = None,
+) -> tuple[Float[np.ndarray, "T n n"], Float[np.ndarray, "T 2*K n"], Bool[np.ndarray, "T L"]]:
     """The linearised system the EKF (any Jacobian variant) uses on a run.
 
     controls (T, m), observations with leading axis T; truth_pose (T, 3) and
@@ -72,7 +83,16 @@ def linearised_system(params, prior, controls, observations, config, truth_pose=
 
 
 @functools.partial(jax.jit, static_argnames="config")
-def linearisation_scan(params, state, controls, observations, truth_pose, landmarks, *, config):
+def linearisation_scan(
+    params: EKFParams,
+    state: EKFState,
+    controls: Float[Array, "T m"],
+    observations: Observations,
+    truth_pose: Float[Array, "T 3"] | None,
+    landmarks: Float[Array, "L 2"] | None,
+    *,
+    config: EKFConfig,
+) -> tuple[Float[Array, "T n n"], Float[Array, "T 2*K n"], Bool[Array, "T L"]]:
     """The compiled part of `linearised_system`, from the EKF state `state`: (Phi (T, n, n),
     dense H (T, 2K, n), active (T, L)). truth_pose (T, 3) and landmarks (L, 2) or None (not "ideal")."""
     d, n = config.motion.dim, config.motion.dim + 2 * config.num_landmarks
@@ -92,7 +112,16 @@ def linearisation_scan(params, state, controls, observations, truth_pose, landma
     return jax.lax.scan(body, state, (controls, observations, truth_pose))[1]
 
 
-def unobservable_dimension(params, prior, controls, observations, config, truth_pose=None, landmarks=None, rtol=1e-9):
+def unobservable_dimension(
+    params: EKFParams,
+    prior: Gaussian,
+    controls: Float[ArrayLike, "T m"],
+    observations: Observations,
+    config: EKFConfig,
+    truth_pose: Float[ArrayLike, "T 3"] | None = None,
+    landmarks: Float[ArrayLike, "L 2"] | None = None,
+    rtol: float = 1e-9,
+) -> int:
     """Dimension of the null space of the EKF's observability matrix on a run, from the
     first step after which every landmark of the map is active to the end
     (`jaxslam.analysis.theory.observability_nullity`: 3 when the linearisation keeps
@@ -102,7 +131,15 @@ def unobservable_dimension(params, prior, controls, observations, config, truth_
     return observability_nullity(*linearised_system(params, prior, controls, observations, config, truth_pose, landmarks), rtol)
 
 
-def covariance_monotonicity(params, prior, controls, observations, config, truth_pose=None, landmarks=None) -> Monotonicity:
+def covariance_monotonicity(
+    params: EKFParams,
+    prior: Gaussian,
+    controls: Float[ArrayLike, "T m"],
+    observations: Observations,
+    config: EKFConfig,
+    truth_pose: Float[ArrayLike, "T 3"] | None = None,
+    landmarks: Float[ArrayLike, "L 2"] | None = None,
+) -> Monotonicity:
     """Run the EKF (any Jacobian variant) step by step as predict, update, augment and
     check Theorem 1.4 at every step (`jaxslam.analysis.bounds.step_monotonicity`).
 
@@ -113,7 +150,16 @@ def covariance_monotonicity(params, prior, controls, observations, config, truth
 
 
 @functools.partial(jax.jit, static_argnames="config")
-def monotonicity_scan(params, state, controls, observations, truth_pose, landmarks, *, config):
+def monotonicity_scan(
+    params: EKFParams,
+    state: EKFState,
+    controls: Float[Array, "T m"],
+    observations: Observations,
+    truth_pose: Float[Array, "T 3"] | None,
+    landmarks: Float[Array, "L 2"] | None,
+    *,
+    config: EKFConfig,
+) -> tuple[Float[Array, "T n n"], Float[Array, " T"], Float[Array, " T"], Float[Array, " T"]]:
     """The compiled part of `covariance_monotonicity`, from the EKF state `state`: per step
     the outputs of `step_monotonicity`, (P^- - P^+ (T, n, n), map change in the
     prediction (T,), map log dets before and after (T,), (T,)). truth_pose (T, 3) and
@@ -142,30 +188,39 @@ class EKFRuns(NamedTuple):
         return self.mean.shape[-1] - 2 * self.active.shape[-1]
 
     @property
-    def pose_mean(self):
+    def pose_mean(self) -> Float[np.ndarray, "R T D"]:
         """(R, T, D)."""
         return self.mean[..., : self.vehicle_dim]
 
     @property
-    def pose_cov(self):
+    def pose_cov(self) -> Float[np.ndarray, "R T D D"]:
         """(R, T, D, D)."""
         d = self.vehicle_dim
         return self.cov[..., :d, :d]
 
     @property
-    def landmark_means(self):
+    def landmark_means(self) -> Float[np.ndarray, "R T L 2"]:
         """(R, T, L, 2) [m]."""
         return self.mean[..., self.vehicle_dim :].reshape(self.active.shape + (2,))
 
     @property
-    def landmark_covs(self):
+    def landmark_covs(self) -> Float[np.ndarray, "R T L 2 2"]:
         """(R, T, L, 2, 2): the landmarks' marginal covariances [m^2]."""
         d, L = self.vehicle_dim, self.active.shape[-1]
         blocks = self.cov[..., d:, d:].reshape(self.cov.shape[:-2] + (L, 2, L, 2))
         return np.einsum("...iaib->...iab", blocks)
 
 
-def covariance_runs(params, prior, controls, observations, config, control_scale=None, truth_pose=None, landmarks=None) -> EKFRuns:
+def covariance_runs(
+    params: EKFParams,
+    prior: Gaussian,
+    controls: Float[ArrayLike, "R T m"],
+    observations: Observations,
+    config: EKFConfig,
+    control_scale: Float[ArrayLike, " T"] | None = None,
+    truth_pose: Float[ArrayLike, "T 3"] | None = None,
+    landmarks: Float[ArrayLike, "L 2"] | None = None,
+) -> EKFRuns:
     """Filter R runs with the EKF from one prior, the control covariance of step t
     scaled by control_scale[t].
 
@@ -186,7 +241,17 @@ def covariance_runs(params, prior, controls, observations, config, control_scale
 
 
 @functools.partial(jax.jit, static_argnames="config")
-def covariance_scan(params, state, controls, observations, control_scale, truth_pose, landmarks, *, config):
+def covariance_scan(
+    params: EKFParams,
+    state: EKFState,
+    controls: Float[Array, "R T m"],
+    observations: Observations,
+    control_scale: Float[Array, " T"],
+    truth_pose: Float[Array, "T 3"] | None,
+    landmarks: Float[Array, "L 2"] | None,
+    *,
+    config: EKFConfig,
+) -> tuple[Float[Array, "R T n"], Float[Array, "R T n n"], Bool[Array, "R T L"]]:
     """The compiled part of `covariance_runs`, from the EKF state `state` shared by the
     runs: (mean (R, T, n), cov (R, T, n, n), active (R, T, L)) after every step.
     truth_pose (T, 3) and landmarks (L, 2) or None (not "ideal")."""

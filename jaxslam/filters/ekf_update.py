@@ -56,11 +56,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float, Int
 
 from jaxslam.linalg import whiten_2x2
 
 
-def small_matmul(a, b):
+def small_matmul(a: Float[Array, "*batch i k"], b: Float[Array, "*batch k j"]) -> Float[Array, "*batch i j"]:
     """a (..., i, k) @ b (..., k, j) for a small k, as a sum of k broadcast products.
 
     Elementwise, so XLA fuses it with its neighbours; as a dot, every one of
@@ -69,12 +70,12 @@ def small_matmul(a, b):
     return sum(a[..., :, i, None] * b[..., None, i, :] for i in range(a.shape[-1]))
 
 
-def small_matmul_t(a, b):
+def small_matmul_t(a: Float[Array, "*batch i k"], b: Float[Array, "*batch j k"]) -> Float[Array, "*batch i j"]:
     """a (..., i, k) @ b (..., j, k)^T for a small k, like `small_matmul` (no transposed copy of b)."""
     return sum(a[..., :, i, None] * b[..., None, :, i] for i in range(a.shape[-1]))
 
 
-def small_gram(a, b):
+def small_gram(a: Float[Array, "*lead i"], b: Float[Array, "*lead j"]) -> Float[Array, "i j"]:
     """a^T b for a (..., i), b (..., j) sharing their (few) leading entries: the sum of their outer products.
 
     As `small_gram(a, a)` in `p - small_gram(a, a)` this is one fused pass
@@ -83,7 +84,18 @@ def small_gram(a, b):
     return sum(a[k][:, None] * b[k][None, :] for k in np.ndindex(*a.shape[:-1]))
 
 
-def sequential_factor(hx, hm, nu, r, index, rows, inverse: bool = False):
+def sequential_factor(
+    hx: Float[Array, "K 2 D"],
+    hm: Float[Array, "K 2 2"],
+    nu: Float[Array, "K 2"],
+    r: Float[Array, "K 2 2"],
+    index: Int[Array, " 2*K"],
+    rows: Float[Array, "t n"],
+    inverse: bool = False,
+) -> (
+    tuple[Float[Array, "K 2 n"], Float[Array, "K 2"], Float[Array, ""], Float[Array, "t n"]]
+    | tuple[Float[Array, "K 2 n"], Float[Array, "K 2"], Float[Array, ""], Float[Array, "t n"], Float[Array, "K 2 2*K"]]
+):
     """The batch update factor, observation by observation, on the touched rows.
 
     hx (K, 2, D), hm (K, 2, 2) Jacobians, nu (K, 2) residuals, r (K, 2, 2)
@@ -141,13 +153,13 @@ def _set_vehicle_rows(p, rows):
     return p.at[:d].set(rows).at[:, :d].set(rows.T)
 
 
-def block_diagonal(blocks):
+def block_diagonal(blocks: Float[Array, "K 2 2"]) -> Float[Array, "2*K 2*K"]:
     """(2K, 2K) block-diagonal matrix of blocks (K, 2, 2)."""
     k = blocks.shape[0]
     return (jnp.eye(k, dtype=blocks.dtype)[:, None, :, None] * blocks[:, :, None, :]).reshape(2 * k, 2 * k)
 
 
-def diagonal_blocks(x):
+def diagonal_blocks(x: Float[Array, "2*K 2*K"]) -> Float[Array, "K 2 2"]:
     """The (K, 2, 2) diagonal blocks of x (2K, 2K)."""
     k = x.shape[0] // 2
     return jnp.einsum("kakb->kab", x.reshape(k, 2, k, 2))
@@ -165,7 +177,15 @@ def _forward(cov, vehicle_rows, hx, hm, nu, r, index, inverse=False):
 
 
 @jax.custom_jvp
-def touched_update(cov, vehicle_rows, hx, hm, nu, r, index):
+def touched_update(
+    cov: Float[Array, "n n"],
+    vehicle_rows: Float[Array, "D n"],
+    hx: Float[Array, "K 2 D"],
+    hm: Float[Array, "K 2 2"],
+    nu: Float[Array, "K 2"],
+    r: Float[Array, "K 2 2"],
+    index: Int[Array, " 2*K"],
+) -> tuple[Float[Array, "n n"], Float[Array, "D n"], Float[Array, " n"], Float[Array, ""], Float[Array, ""]]:
     """Batch update of the covariance cov (n, n) whose vehicle rows are vehicle_rows (D, n)
     (cov's own vehicle rows and columns are ignored, e.g. stale before the prediction).
 
@@ -257,7 +277,15 @@ def _touched_update_jvp(primals, tangents):
 
 
 @jax.custom_vjp
-def touched_update_reverse(cov, vehicle_rows, hx, hm, nu, r, index):
+def touched_update_reverse(
+    cov: Float[Array, "n n"],
+    vehicle_rows: Float[Array, "D n"],
+    hx: Float[Array, "K 2 D"],
+    hm: Float[Array, "K 2 2"],
+    nu: Float[Array, "K 2"],
+    r: Float[Array, "K 2 2"],
+    index: Int[Array, " 2*K"],
+) -> tuple[Float[Array, "n n"], Float[Array, "D n"], Float[Array, " n"], Float[Array, ""], Float[Array, ""]]:
     """`touched_update` with a reverse-mode rule only (`jax.custom_vjp`): the
     backward pass runs the written adjoint on factors kept from the forward
     pass (e, P_T, L^-1: O(K n) per call; A = L^-1 H P_T is one small product

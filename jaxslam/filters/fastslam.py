@@ -74,11 +74,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 
 from jaxslam.filters import particle_options
 from jaxslam.baselines import numpy_fastslam
@@ -92,7 +93,7 @@ from jaxslam.particles.estimate import weighted_estimate
 from jaxslam.particles.gaussian import sample_motion, sample_normal, sampling_factor
 from jaxslam.particles.landmarks import Innovation, innovation, landmark_init, landmark_posterior, new_landmark_log_likelihood
 from jaxslam.particles.resampling import adaptive, effective_sample_size, get_resampler, resample, uniform_log_weights
-from jaxslam.types import Gaussian, MapEstimate, NormalisedInnovation, Observations, ParticleDiagnostics, StepOutput
+from jaxslam.types import Gaussian, MapEstimate, NormalisedInnovation, Observations, ParticleDiagnostics, StepOutput, Truth
 
 
 @dataclasses.dataclass(frozen=True)
@@ -212,7 +213,7 @@ class ParticleUpdate(NamedTuple):
     dropped: jax.Array
 
 
-def make_params(control_cov, meas_cov, config: FastSLAMConfig) -> FastSLAMParams:
+def make_params(control_cov: Float[ArrayLike, "m m"], meas_cov: Float[ArrayLike, "2 2"], config: FastSLAMConfig) -> FastSLAMParams:
     """Checked params: control_cov (m, m) positive semi-definite, meas_cov (2, 2) positive definite."""
     q, r = check_noise_covariances(control_cov, meas_cov, config.motion.control_dim)
     return FastSLAMParams(jnp.asarray(q), jnp.asarray(r))
@@ -287,7 +288,15 @@ def _scan_observations(config: FastSLAMConfig, particle: Particles, pose, pose_c
     return mu, sigma, update, inn
 
 
-def apply_update(config: FastSLAMConfig, particle: Particles, target, is_new, obs: Observations, r, innovations: Innovation | None = None) -> Particles:
+def apply_update(
+    config: FastSLAMConfig,
+    particle: Particles,
+    target: Int[Array, " K"],
+    is_new: Bool[Array, " K"],
+    obs: Observations,
+    r: Float[Array, "2 2"],
+    innovations: Innovation | None = None,
+) -> Particles:
     """The map of one particle after one scan, at the particle's pose.
 
     target (K,) int32: landmark slot of each observation (L when none);
@@ -325,7 +334,9 @@ def apply_update(config: FastSLAMConfig, particle: Particles, target, is_new, ob
     return particle._replace(means=means, covs=covs, active=active, seen=seen.astype(jnp.int32), missed=missed.astype(jnp.int32))
 
 
-def particle_step(params: FastSLAMParams, particle: Particles, control, obs: Observations, key, config: FastSLAMConfig):
+def particle_step(
+    params: FastSLAMParams, particle: Particles, control: Float[Array, " m"], obs: Observations, key: PRNGKeyArray, config: FastSLAMConfig
+) -> tuple[Particles, ParticleUpdate]:
     """One particle (leaves without the N axis) through one control and scan.
 
     Returns (particle, ParticleUpdate).
@@ -350,7 +361,7 @@ def particle_step(params: FastSLAMParams, particle: Particles, control, obs: Obs
     return particle, update
 
 
-def init(params: FastSLAMParams, prior: Gaussian, config: FastSLAMConfig, key) -> FastSLAMState:
+def init(params: FastSLAMParams, prior: Gaussian, config: FastSLAMConfig, key: PRNGKeyArray) -> FastSLAMState:
     """N particles with empty maps and equal weights.
 
     Version 1 samples the N poses from the prior (mean (D,), cov (D, D)) with
@@ -372,7 +383,9 @@ def init(params: FastSLAMParams, prior: Gaussian, config: FastSLAMConfig, key) -
     return FastSLAMState(particles, uniform_log_weights(n, dtype), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 
-def step(params: FastSLAMParams, state: FastSLAMState, control, obs: Observations, key, *, config: FastSLAMConfig):
+def step(
+    params: FastSLAMParams, state: FastSLAMState, control: Float[Array, " m"], obs: Observations, key: PRNGKeyArray, *, config: FastSLAMConfig
+) -> tuple[FastSLAMState, FastSLAMOutput]:
     """One control (m,) and one scan (z (K, 2), valid (K,), label (K,)).
 
     `key` is split into the particles' sampling keys (motion noise in version
@@ -395,7 +408,7 @@ def step(params: FastSLAMParams, state: FastSLAMState, control, obs: Observation
     return state, FastSLAMOutput(core, NormalisedInnovation(update.nis[est.best], update.nis_dof[est.best]), diagnostics)
 
 
-def check_run_inputs(motion: MotionModel, controls, observations: Observations):
+def check_run_inputs(motion: MotionModel, controls: Float[ArrayLike, "T m"], observations: Observations) -> Float[Array, "T m"]:
     """controls as an array (T, m), or a ValueError naming the bad shape (observations.z must be (T, K, 2))."""
     controls = jnp.asarray(controls)
     if controls.ndim != 2 or controls.shape[1] != motion.control_dim:
@@ -412,7 +425,7 @@ def final_map(state: FastSLAMState) -> MapEstimate:
     return MapEstimate(p.means[i], p.covs[i], p.active[i])
 
 
-def particle_maps(state: FastSLAMState):
+def particle_maps(state: FastSLAMState) -> tuple[Float[Array, "N L 2"], Float[Array, "N L 2 2"], Bool[Array, "N L"], Float[Array, " N"]]:
     """(means (N, L, 2), covs (N, L, 2, 2), active (N, L), weights (N,)) of every particle."""
     p = state.particles
     return p.means, p.covs, p.active, jnp.exp(state.log_weights)
@@ -436,13 +449,15 @@ class FastSLAM:
     def labelled_map(self) -> bool:
         return self.config.association == "known"
 
-    def check(self, params: FastSLAMParams, prior: Gaussian, controls, observations: Observations) -> None:
+    def check(self, params: FastSLAMParams, prior: Gaussian, controls: Float[Array, "T m"], observations: Observations) -> None:
         check_run_inputs(self.config.motion, controls, observations)
 
-    def init(self, params: FastSLAMParams, prior: Gaussian, key) -> FastSLAMState:
+    def init(self, params: FastSLAMParams, prior: Gaussian, key: PRNGKeyArray) -> FastSLAMState:
         return init(params, prior, self.config, key)
 
-    def step(self, params: FastSLAMParams, state: FastSLAMState, control, observations: Observations, key, truth=None):
+    def step(
+        self, params: FastSLAMParams, state: FastSLAMState, control: Float[Array, " m"], observations: Observations, key: PRNGKeyArray, truth: Truth | None = None
+    ) -> tuple[FastSLAMState, FastSLAMOutput]:
         return step(params, state, control, observations, key, config=self.config)
 
     def final_map(self, state: FastSLAMState) -> MapEstimate:
@@ -462,7 +477,19 @@ VARIANTS = {
 DEFAULT_PARTICLES = 100
 
 
-def make(name: str, motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float, control_cov, meas_cov, *, slots: int | None = None, particles: int = DEFAULT_PARTICLES, **options) -> Built:
+def make(
+    name: str,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+    control_cov: Float[ArrayLike, "m m"],
+    meas_cov: Float[ArrayLike, "2 2"],
+    *,
+    slots: int | None = None,
+    particles: int = DEFAULT_PARTICLES,
+    **options: Any,
+) -> Built:
     """The filter "fastslam1" or "fastslam2" with N = `particles` and its params; `options` are
     the other `OPTIONS` (fields of `FastSLAMConfig`); `slots` is not needed."""
     del slots

@@ -43,6 +43,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 from jax.scipy.special import logsumexp
+from jax.typing import DTypeLike
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from jaxslam.linalg import joseph_update, safe_inverse_2x2, symmetrize
 from jaxslam.models.sensors import SensorModel, detection_probability
@@ -92,12 +94,12 @@ class Reduction(NamedTuple):
     capped_landmarks: jax.Array
 
 
-def empty_mixture(capacity: int, dtype=float) -> GaussianMixture:
+def empty_mixture(capacity: int, dtype: DTypeLike = float) -> GaussianMixture:
     """A mixture of `capacity` empty slots."""
     return GaussianMixture(jnp.zeros(capacity, dtype), jnp.zeros((capacity, 2), dtype), jnp.zeros((capacity, 2, 2), dtype))
 
 
-def mixture_mass(mixture: GaussianMixture):
+def mixture_mass(mixture: GaussianMixture) -> Float[Array, "*batch"]:
     """() the expected number of landmarks, sum of the weights."""
     return jnp.sum(mixture.weights, axis=-1)
 
@@ -113,7 +115,14 @@ def _safe_log(x):
     return jnp.where(positive, jnp.log(jnp.where(positive, x, 1.0)), -jnp.inf)
 
 
-def birth_mixture(sensor: SensorModel, pose, z, valid, meas_cov, birth_weight) -> GaussianMixture:
+def birth_mixture(
+    sensor: SensorModel,
+    pose: Float[Array, " D"],
+    z: Float[Array, "K 2"],
+    valid: Bool[Array, " K"],
+    meas_cov: Float[Array, "2 2"],
+    birth_weight: Float[ArrayLike, ""],
+) -> GaussianMixture:
     """Birth PHD of a scan taken at `pose` (D,): z (K, 2), valid (K,) -> K components.
 
     Component k: weight `birth_weight` (0 for an empty slot), mean
@@ -124,19 +133,30 @@ def birth_mixture(sensor: SensorModel, pose, z, valid, meas_cov, birth_weight) -
     return GaussianMixture(weights, means * valid[:, None], covs * valid[:, None, None])
 
 
-def detection_probabilities(sensor: SensorModel, pose, means, detection_prob):
+def detection_probabilities(sensor: SensorModel, pose: Float[Array, " D"], means: Float[Array, "C 2"], detection_prob: Float[ArrayLike, ""]) -> Float[Array, " C"]:
     """(C,) P_D at each component mean from `pose`: `detection_prob` in view, 0 outside."""
     return jax.vmap(lambda m: detection_probability(sensor, pose, m, detection_prob))(means)
 
 
-def measurement_log_likelihood(sensor: SensorModel, pose, m, z, meas_cov):
+def measurement_log_likelihood(
+    sensor: SensorModel, pose: Float[Array, " D"], m: Float[Array, " 2"], z: Float[Array, " 2"], meas_cov: Float[Array, "2 2"]
+) -> Float[Array, ""]:
     """() log g(z | m, X) = log N(residual(z, h(X, m)); 0, R) of one measurement z (2,)."""
     r_inv, det = safe_inverse_2x2(meas_cov)
     nu = sensor.residual(z, sensor.h(pose, m))
     return log_normal_2d(nu @ r_inv @ nu, jnp.log(det))
 
 
-def update(sensor: SensorModel, pose, predicted: GaussianMixture, z, valid, meas_cov, detection_prob, clutter_intensity) -> PHDUpdate:
+def update(
+    sensor: SensorModel,
+    pose: Float[Array, " D"],
+    predicted: GaussianMixture,
+    z: Float[Array, "K 2"],
+    valid: Bool[Array, " K"],
+    meas_cov: Float[Array, "2 2"],
+    detection_prob: Float[ArrayLike, ""],
+    clutter_intensity: Float[ArrayLike, ""],
+) -> PHDUpdate:
     """GM-PHD update of the predicted mixture (J components) with one scan at a known pose.
 
     pose (D,); z (K, 2), valid (K,); meas_cov R (2, 2); detection_prob P_D
@@ -171,7 +191,7 @@ def update(sensor: SensorModel, pose, predicted: GaussianMixture, z, valid, meas
     return PHDUpdate(mixture, jnp.sum(w), jnp.sum(mixture.weights), jnp.sum(pd * w), jnp.where(valid, denom, 1.0))
 
 
-def log_density(mixture: GaussianMixture, x):
+def log_density(mixture: GaussianMixture, x: Float[Array, " 2"]) -> Float[Array, ""]:
     """log v(x) of the PHD at a point x (2,); -inf for an empty mixture."""
     w, mu, p = mixture
     present = w > 0
@@ -257,7 +277,7 @@ def _slots(clusters: _Clusters, capacity: int):
     return jnp.where(clusters.pick >= 0, slot_of_pick[jnp.maximum(clusters.pick, 0)], -1)
 
 
-def reduce(mixture: GaussianMixture, capacity: int, prune_threshold, merge_threshold) -> Reduction:
+def reduce(mixture: GaussianMixture, capacity: int, prune_threshold: float, merge_threshold: float) -> Reduction:
     """Prune, greedy-merge and cap a mixture of M components to `capacity` slots.
 
     Vo and Ma's reduction: the components of weight > `prune_threshold` are
@@ -315,7 +335,7 @@ def reduce(mixture: GaussianMixture, capacity: int, prune_threshold, merge_thres
     return Reduction(GaussianMixture(weight, mean, cov), capped_mass, heavy)
 
 
-def extract(mixture: GaussianMixture):
+def extract(mixture: GaussianMixture) -> Bool[Array, " C"]:
     """(C,) bool: the round(mass) heaviest non-empty components (on ties the first).
 
     The landmark estimate of a PHD: as many landmarks as its rounded mass,

@@ -60,11 +60,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from jaxslam.association.gating import BAILEY_GATE_AUGMENT, NEW, chi2_gate
 from jaxslam.filters import fastslam
@@ -80,7 +81,7 @@ from jaxslam.particles.estimate import weighted_estimate
 from jaxslam.particles.gaussian import sample_motions
 from jaxslam.particles.landmarks import innovation, new_landmark_log_likelihood
 from jaxslam.particles.resampling import effective_sample_size, get_resampler, resample, uniform_log_weights
-from jaxslam.types import Gaussian, NormalisedInnovation, MapEstimate, Observations, ParticleDiagnostics, StepOutput
+from jaxslam.types import Gaussian, NormalisedInnovation, MapEstimate, Observations, ParticleDiagnostics, StepOutput, Truth
 
 __all__ = [
     "CLUTTER",
@@ -179,7 +180,7 @@ def _fastslam_config(config: MHFastSLAMConfig) -> fastslam.FastSLAMConfig:
     )
 
 
-def make_params(control_cov, meas_cov, config: MHFastSLAMConfig) -> FastSLAMParams:
+def make_params(control_cov: Float[ArrayLike, "m m"], meas_cov: Float[ArrayLike, "2 2"], config: MHFastSLAMConfig) -> FastSLAMParams:
     """Checked params: control_cov (m, m) positive semi-definite, meas_cov (2, 2) positive definite."""
     return fastslam.make_params(control_cov, meas_cov, _fastslam_config(config))
 
@@ -227,7 +228,7 @@ def _pairing_table(params: FastSLAMParams, particles: Particles, obs: Observatio
     return jax.vmap(one)(particles.pose, particles.means, particles.covs, particles.active)
 
 
-def hypotheses(params: FastSLAMParams, particles: Particles, log_weights, obs: Observations, *, config: MHFastSLAMConfig) -> Hypotheses:
+def hypotheses(params: FastSLAMParams, particles: Particles, log_weights: Float[ArrayLike, " N"], obs: Observations, *, config: MHFastSLAMConfig) -> Hypotheses:
     """The M kept hypotheses of one scan (z (K, 2), valid (K,)) for particles at their sampled poses.
 
     log_weights (N,): the particles' log-weights. Observations are expanded
@@ -284,12 +285,14 @@ def _apply_assignment(params: FastSLAMParams, particle: Particles, assignment, o
     return fastslam.apply_update(_fastslam_config(config), particle, target, is_new, cleaned, params.meas_cov), dropped
 
 
-def init(params: FastSLAMParams, prior: Gaussian, config: MHFastSLAMConfig, key) -> FastSLAMState:
+def init(params: FastSLAMParams, prior: Gaussian, config: MHFastSLAMConfig, key: PRNGKeyArray) -> FastSLAMState:
     """N particles with poses sampled from the prior (mean (D,), cov (D, D)), empty maps, equal weights."""
     return fastslam.init(params, prior, _fastslam_config(config), key)
 
 
-def step(params: FastSLAMParams, state: FastSLAMState, control, obs: Observations, key, *, config: MHFastSLAMConfig):
+def step(
+    params: FastSLAMParams, state: FastSLAMState, control: Float[Array, " m"], obs: Observations, key: PRNGKeyArray, *, config: MHFastSLAMConfig
+) -> tuple[FastSLAMState, FastSLAMOutput]:
     """One control (m,) and one scan (z (K, 2), valid (K,); labels are ignored).
 
     `key` is split into the particles' motion-noise keys and the resampling
@@ -338,13 +341,15 @@ class MHFastSLAM:
     labelled_map: ClassVar[bool] = False
     remat: ClassVar[bool] = False
 
-    def check(self, params: FastSLAMParams, prior: Gaussian, controls, observations: Observations) -> None:
+    def check(self, params: FastSLAMParams, prior: Gaussian, controls: Float[Array, "T m"], observations: Observations) -> None:
         fastslam.check_run_inputs(self.config.motion, controls, observations)
 
-    def init(self, params: FastSLAMParams, prior: Gaussian, key) -> FastSLAMState:
+    def init(self, params: FastSLAMParams, prior: Gaussian, key: PRNGKeyArray) -> FastSLAMState:
         return init(params, prior, self.config, key)
 
-    def step(self, params: FastSLAMParams, state: FastSLAMState, control, observations: Observations, key, truth=None):
+    def step(
+        self, params: FastSLAMParams, state: FastSLAMState, control: Float[Array, " m"], observations: Observations, key: PRNGKeyArray, truth: Truth | None = None
+    ) -> tuple[FastSLAMState, FastSLAMOutput]:
         return step(params, state, control, observations, key, config=self.config)
 
     def final_map(self, state: FastSLAMState) -> MapEstimate:
@@ -359,7 +364,19 @@ def build(config: MHFastSLAMConfig, name: str = "mhfastslam") -> MHFastSLAM:
 VARIANTS = {"mhfastslam": "multiple-hypothesis FastSLAM, branching over the associations of every observation (Adams et al. 2014)"}
 
 
-def make(name: str, motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float, control_cov, meas_cov, *, slots: int | None = None, particles: int = fastslam.DEFAULT_PARTICLES, **options) -> Built:
+def make(
+    name: str,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+    control_cov: Float[ArrayLike, "m m"],
+    meas_cov: Float[ArrayLike, "2 2"],
+    *,
+    slots: int | None = None,
+    particles: int = fastslam.DEFAULT_PARTICLES,
+    **options: Any,
+) -> Built:
     """The filter "mhfastslam" with N = `particles` and its params; `options` are the other
     `OPTIONS` (fields of `MHFastSLAMConfig`); `slots` is not needed."""
     del slots

@@ -57,13 +57,14 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jax.scipy.special import logsumexp
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 
 from jaxslam.filters import gmphd
 from jaxslam.baselines import numpy_rbphd
@@ -76,7 +77,7 @@ from jaxslam.sim import cluttered_bench
 from jaxslam.particles.estimate import weighted_estimate
 from jaxslam.particles.gaussian import sample_motions, sample_normal
 from jaxslam.particles.resampling import adaptive, effective_sample_size, get_resampler, resample, uniform_log_weights
-from jaxslam.types import Gaussian, LandmarkCount, MapEstimate, Observations, ParticleDiagnostics, StepOutput
+from jaxslam.types import Gaussian, LandmarkCount, MapEstimate, Observations, ParticleDiagnostics, StepOutput, Truth
 from jaxslam.validation import check_filter_inputs, check_int, check_noise_covariances, check_positive_number, is_concrete
 
 WEIGHTINGS = ("empty_map", "single_feature", "cluster")
@@ -216,7 +217,14 @@ def _check_rates(detection_prob, clutter_rate, birth_weight):
         raise ValueError(f"birth_weight must be a finite number > 0, got {wb}")
 
 
-def make_params(control_cov, meas_cov, detection_prob, clutter_rate, birth_weight, config: RBPHDConfig) -> RBPHDParams:
+def make_params(
+    control_cov: Float[ArrayLike, "m m"],
+    meas_cov: Float[ArrayLike, "2 2"],
+    detection_prob: Float[ArrayLike, ""],
+    clutter_rate: Float[ArrayLike, ""],
+    birth_weight: Float[ArrayLike, ""],
+    config: RBPHDConfig,
+) -> RBPHDParams:
     """Checked params: control_cov (m, m) PSD, meas_cov (2, 2) PD, detection_prob in
     (0, 1], clutter_rate > 0 [points per scan], birth_weight > 0."""
     q, r = check_noise_covariances(control_cov, meas_cov, config.motion.control_dim)
@@ -227,21 +235,33 @@ def make_params(control_cov, meas_cov, detection_prob, clutter_rate, birth_weigh
     return RBPHDParams(*(jnp.asarray(v, float) for v in (q, r, detection_prob, clutter_rate, birth_weight)))
 
 
-def empty_map_log_likelihood(num_measurements, predicted_mass, updated_mass, log_clutter, clutter_rate):
+def empty_map_log_likelihood(
+    num_measurements: Int[ArrayLike, ""],
+    predicted_mass: Float[ArrayLike, ""],
+    updated_mass: Float[ArrayLike, ""],
+    log_clutter: Float[ArrayLike, ""],
+    clutter_rate: Float[ArrayLike, ""],
+) -> Float[Array, ""]:
     """log g(Z | Z^k-1, X^k) with the empty map (Eq. 28):
     |Z| log c - lambda + m_k|k - m_k|k-1 (uniform clutter, c constant)."""
     return num_measurements * log_clutter - clutter_rate + updated_mass - predicted_mass
 
 
-def cluster_log_likelihood(updated: gmphd.PHDUpdate, clutter_rate):
+def cluster_log_likelihood(updated: gmphd.PHDUpdate, clutter_rate: Float[ArrayLike, ""]) -> Float[Array, ""]:
     """log g(Z | Z^k-1, X^k) with the predicted map taken as Poisson:
     -lambda - sum_j P_D,j w_j + sum_z log(c(z) + sum_j P_D,j w_j q_j(z))."""
     return -clutter_rate - updated.detected_mass + jnp.sum(jnp.log(updated.denominators))
 
 
 def single_feature_log_likelihood(
-    params: RBPHDParams, pose, obs: Observations, predicted: GaussianMixture, updated: gmphd.PHDUpdate, log_clutter, config: RBPHDConfig
-):
+    params: RBPHDParams,
+    pose: Float[Array, " D"],
+    obs: Observations,
+    predicted: GaussianMixture,
+    updated: gmphd.PHDUpdate,
+    log_clutter: Float[ArrayLike, ""],
+    config: RBPHDConfig,
+) -> Float[Array, ""]:
     """log g(Z | Z^k-1, X^k) with the one-feature map {m*}, m* the mean of the
     heaviest updated component (the empty map when the PHD is empty).
 
@@ -267,7 +287,16 @@ def single_feature_log_likelihood(
     return jnp.where(present, single, empty)
 
 
-def correct(params: RBPHDParams, pose, scan_pose, phd: GaussianMixture, last_z, last_valid, obs: Observations, config: RBPHDConfig):
+def correct(
+    params: RBPHDParams,
+    pose: Float[Array, " D"],
+    scan_pose: Float[Array, " D"],
+    phd: GaussianMixture,
+    last_z: Float[Array, "K_last 2"],
+    last_valid: Bool[Array, " K_last"],
+    obs: Observations,
+    config: RBPHDConfig,
+) -> tuple[GaussianMixture, Correction]:
     """One particle's map through one scan: birth from the last scan at
     `scan_pose`, GM-PHD update at `pose`, weight, reduction.
 
@@ -290,7 +319,7 @@ def correct(params: RBPHDParams, pose, scan_pose, phd: GaussianMixture, last_z, 
     return reduced.mixture, Correction(log_w, updated.predicted_mass, updated.updated_mass, reduced.capped_landmarks)
 
 
-def init(params: RBPHDParams, prior: Gaussian, config: RBPHDConfig, key) -> RBPHDState:
+def init(params: RBPHDParams, prior: Gaussian, config: RBPHDConfig, key: PRNGKeyArray) -> RBPHDState:
     """N poses sampled from the prior (mean (D,), cov (D, D)) with `key`, empty
     maps, equal weights, no previous scan."""
     del params
@@ -305,7 +334,9 @@ def init(params: RBPHDParams, prior: Gaussian, config: RBPHDConfig, key) -> RBPH
     return RBPHDState(particles, uniform_log_weights(n, dtype), zero, jnp.zeros((slots, 2), dtype), jnp.zeros(slots, bool), zero)
 
 
-def step(params: RBPHDParams, state: RBPHDState, control, obs: Observations, key, *, config: RBPHDConfig):
+def step(
+    params: RBPHDParams, state: RBPHDState, control: Float[Array, " m"], obs: Observations, key: PRNGKeyArray, *, config: RBPHDConfig
+) -> tuple[RBPHDState, RBPHDOutput]:
     """One control (m,) and one scan (z (K, 2), valid (K,); label ignored).
 
     `key` is split into the particles' motion-noise keys and the resampling
@@ -359,7 +390,7 @@ def map_estimate(state: RBPHDState) -> MapEstimate:
     return _mixture_map(jax.tree.map(lambda leaf: leaf[state.map_index], state.particles.phd))
 
 
-def eap_estimate(state: RBPHDState, config: RBPHDConfig):
+def eap_estimate(state: RBPHDState, config: RBPHDConfig) -> MapEstimate:
     """The EAP map: the average PHD sum_i W_i v_i over the particles, reduced
     (prune, merge, cap at C) with the config's thresholds: (means (C, 2),
     covs (C, 2, 2), active (C,), weights (C,)) as in `map_estimate`."""
@@ -384,7 +415,7 @@ class RBPHD:
     labelled_map: ClassVar[bool] = False
     remat: ClassVar[bool] = False
 
-    def check(self, params: RBPHDParams, prior: Gaussian, controls, observations: Observations) -> None:
+    def check(self, params: RBPHDParams, prior: Gaussian, controls: Float[Array, "T m"], observations: Observations) -> None:
         check_filter_inputs(
             state_dim=self.config.motion.dim,
             control_dim=self.config.motion.control_dim,
@@ -399,10 +430,12 @@ class RBPHD:
         if all(is_concrete(v) for v in rates):
             _check_rates(*rates)
 
-    def init(self, params: RBPHDParams, prior: Gaussian, key) -> RBPHDState:
+    def init(self, params: RBPHDParams, prior: Gaussian, key: PRNGKeyArray) -> RBPHDState:
         return init(params, prior, self.config, key)
 
-    def step(self, params: RBPHDParams, state: RBPHDState, control, observations: Observations, key, truth=None):
+    def step(
+        self, params: RBPHDParams, state: RBPHDState, control: Float[Array, " m"], observations: Observations, key: PRNGKeyArray, truth: Truth | None = None
+    ) -> tuple[RBPHDState, RBPHDOutput]:
         return step(params, state, control, observations, key, config=self.config)
 
     def final_map(self, state: RBPHDState) -> MapEstimate:
@@ -426,8 +459,8 @@ def make(
     sensor: SensorModel,
     num_landmarks: int,
     dt: float,
-    control_cov,
-    meas_cov,
+    control_cov: Float[ArrayLike, "m m"],
+    meas_cov: Float[ArrayLike, "2 2"],
     *,
     slots: int | None = None,
     particles: int = DEFAULT_PARTICLES,
@@ -435,7 +468,7 @@ def make(
     detection_prob: float = 0.95,
     clutter_rate: float = 1.0,
     birth_weight: float = 0.01,
-    **options,
+    **options: Any,
 ) -> Built:
     """The filter "rbphd" and its params: N = `particles`, mixture capacity C =
     `mixture_capacity` (default 2 num_landmarks), K = `slots`, the `RBPHDParams`

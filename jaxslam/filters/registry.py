@@ -11,6 +11,10 @@ declared option by name (an option shared by several families, such as
 
 from __future__ import annotations
 
+from typing import Any
+
+from jaxtyping import ArrayLike, Float
+
 from jaxslam.filters import ekf, fastslam, mh_fastslam, rbphd
 from jaxslam.filters.base import Built, Family, Option
 from jaxslam.models.motion import MotionModel
@@ -54,7 +58,16 @@ def option_for(name: str, option: str) -> Option:
 
 
 def make_filter(
-    name: str, motion: MotionModel, sensor: SensorModel, num_landmarks: int, dt: float, control_cov, meas_cov, *, slots: int | None = None, **options
+    name: str,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+    control_cov: Float[ArrayLike, "m m"],
+    meas_cov: Float[ArrayLike, "2 2"],
+    *,
+    slots: int | None = None,
+    **options: Any,
 ) -> Built:
     """The named filter and its params for the given models, map capacity L, step dt [s],
     noise covariances and K = `slots` observation slots per scan.

@@ -6,13 +6,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import ArrayLike, Float
 from scipy import stats
 
 from jaxslam.models.motion import MotionModel
 from jaxslam.types import Scenario
 
 
-def integrate(motion: MotionModel, initial_pose, controls, dt: float) -> np.ndarray:
+def integrate(motion: MotionModel, initial_pose: Float[ArrayLike, " D"], controls: Float[ArrayLike, "T m"], dt: float) -> np.ndarray:
     """Noise-free trajectory (T, 3): pose after each control (T, m)."""
 
     def body(x, u):

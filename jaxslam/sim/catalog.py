@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from jaxslam.sim.cluttered import clutter_carpark, phdslam3
 from jaxslam.sim.scenarios import bench, huang_circle, webmap, webmap_clutter
 from jaxslam.types import Scenario
@@ -17,7 +19,7 @@ SCENARIOS = {
 """Scenario name -> builder (its options are the builder's arguments)."""
 
 
-def get_scenario(name: str, steps: int | None = None, **options) -> Scenario:
+def get_scenario(name: str, steps: int | None = None, **options: Any) -> Scenario:
     """Build the named scenario; `steps` limits or sets its length."""
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known scenarios: {', '.join(sorted(SCENARIOS))}")

@@ -13,6 +13,7 @@ import math
 from importlib import resources
 
 import numpy as np
+from jaxtyping import ArrayLike, Float
 
 from jaxslam.linalg import wrap_angle
 from jaxslam.models.motion import Bicycle, Unicycle
@@ -22,8 +23,18 @@ from jaxslam.types import Scenario
 
 
 def follow_waypoints(
-    waypoints, *, speed, dt, wheelbase, max_steer, max_steer_rate, at_waypoint=1.0, loops=1, initial_pose=(0.0, 0.0, 0.0), max_steps=200_000
-):
+    waypoints: Float[ArrayLike, "W 2"],
+    *,
+    speed: float,
+    dt: float,
+    wheelbase: float,
+    max_steer: float,
+    max_steer_rate: float,
+    at_waypoint: float = 1.0,
+    loops: int = 1,
+    initial_pose: Float[ArrayLike, " 3"] | tuple[float, float, float] = (0.0, 0.0, 0.0),
+    max_steps: int = 200_000,
+) -> tuple[Float[np.ndarray, "T 2"], Float[np.ndarray, "T 3"]]:
     """Bailey's waypoint follower for the bicycle model.
 
     At each control step the steering angle G turns toward the bearing of the

@@ -19,6 +19,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import PRNGKeyArray
 
 from jaxslam.linalg import wrap_angle
 from jaxslam.models.sensors import sample_clutter
@@ -72,7 +73,7 @@ def _simulate_batch(keys, scenario: Scenario, k_slots: int, c_slots: int):
     return jax.vmap(lambda k: _simulate_run(k, scenario, k_slots, c_slots))(keys)
 
 
-def simulate(scenario: Scenario, runs: int, key, first_run: int = 0, max_obs: int | None = None) -> SimData:
+def simulate(scenario: Scenario, runs: int, key: PRNGKeyArray, first_run: int = 0, max_obs: int | None = None) -> SimData:
     """Simulate runs first_run .. first_run + runs - 1 of `scenario`.
 
     max_obs overrides the scenario's K. Unless the scenario keeps the nearest

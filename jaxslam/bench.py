@@ -17,15 +17,18 @@ matrices) filters the first `numpy_runs` runs of the same data;
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import ctypes
 import functools
 import json
 import resource
 import time
+from collections.abc import Iterator
 
 import jax
 import numpy as np
+from jaxtyping import Array, ArrayLike, Float, PyTree, UInt32
 
 from jaxslam.batching import map_runs
 from jaxslam.filters.base import Filter, run
@@ -68,7 +71,15 @@ def _pose_track_fn(filt: Filter):
     return functools.partial(_pose_track, filt)
 
 
-def filter_runs(filt: Filter, params, priors: Gaussian, controls, observations: Observations, keys=None, chunk: int = DEFAULT_CHUNK):
+def filter_runs(
+    filt: Filter,
+    params: PyTree,
+    priors: Gaussian,
+    controls: Float[ArrayLike, "R T m"],
+    observations: Observations,
+    keys: UInt32[ArrayLike, "R 2"] | None = None,
+    chunk: int = DEFAULT_CHUNK,
+) -> tuple[Float[Array, "R T D"], Float[Array, "R T D D"]]:
     """The filter on R runs with `map_runs`: priors with means (R, D) and covs
     (D, D) (shared) or (R, D, D), controls (R, T, m), observations with
     leading axes (R, T), keys (R, 2) uint32 raw keys (None: zeros, for a filter
@@ -109,7 +120,7 @@ def openblas_thread_controls() -> list:
 
 
 @contextlib.contextmanager
-def single_threaded_blas():
+def single_threaded_blas() -> Iterator[None]:
     """Limit the loaded OpenBLAS libraries to one thread for the duration (then restore their setting).
 
     NumPy filtering one small run at a time gains nothing from BLAS threads:
@@ -224,7 +235,7 @@ def _time_filter(filt: Filter, params, scenario, data: SimData, real, chunk: int
     return compile_s, time.perf_counter() - t0
 
 
-def add_bench_arguments(parser) -> None:
+def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `jaxslam bench FILTER`: --runs, --steps, --landmarks, --particles, --dtype, --chunk, --numpy-runs, --json."""
     parser.add_argument("filter", choices=BENCHED, help="the filter to time (mhfastslam and rbphd on the cluttered bench)")
     parser.add_argument("--runs", type=int, required=True, help="Monte-Carlo runs R (required)")
@@ -237,7 +248,7 @@ def add_bench_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table (default: the table)")
 
 
-def run_bench_command(args) -> dict:
+def run_bench_command(args: argparse.Namespace) -> dict:
     """Run `jaxslam bench` from parsed arguments; prints a table (or JSON with --json) and returns the result."""
     jax.config.update("jax_enable_x64", True)  # the reference and the f64 filter need it; --dtype sets the filter's precision
     result = bench(args.filter, args.runs, args.steps, args.landmarks, args.dtype, args.particles, args.numpy_runs, args.chunk)

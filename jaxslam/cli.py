@@ -51,7 +51,7 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
         p.add_argument("--" + name.replace("_", "-"), type=float, default=None, help=f"override the {doc} (default: the data's or scenario's)")
 
 
-def filter_options(args, sensing: dict | None = None) -> dict:
+def filter_options(args: argparse.Namespace, sensing: dict | None = None) -> dict:
     """The options of --filter from the command line: those given, then (for a scenario)
     the defaults its sensing {"detection_prob", "clutter_rate", "gates"} gives.
     An option the filter does not declare is a ValueError naming the filters it applies to."""
@@ -93,7 +93,7 @@ def _covs(noise: dict):
     return np.diag([noise["sigma_v"] ** 2, noise["sigma_w"] ** 2]), np.diag([noise["sigma_r"] ** 2, noise["sigma_b"] ** 2])
 
 
-def map_capacity(args, true_count: int | None, options: dict) -> int:
+def map_capacity(args: argparse.Namespace, true_count: int | None, options: dict) -> int:
     """--capacity, or the filter family's capacity for `true_count` true landmarks."""
     from jaxslam.filters.registry import family
 
@@ -200,7 +200,7 @@ def _scenario_study(args):
     )
 
 
-def cmd_demo(args):
+def cmd_demo(args: argparse.Namespace) -> None:
     print(f"jaxslam demo: {args.runs}-run EKF-SLAM consistency study on 'bench' -> {args.out}")
     args.filter, args.scenario = "ekf", "bench"
     for name in NOISE_OPTIONS:
@@ -208,11 +208,11 @@ def cmd_demo(args):
     _scenario_study(args)
 
 
-def cmd_consistency(args):
+def cmd_consistency(args: argparse.Namespace) -> None:
     _scenario_study(args)
 
 
-def cmd_simulate(args):
+def cmd_simulate(args: argparse.Namespace) -> None:
     from jaxslam.datafile import DataMeta, save_data
     from jaxslam.sim import get_scenario, simulate
 
@@ -224,7 +224,7 @@ def cmd_simulate(args):
     print(f"wrote {args.out}: {data.runs} runs x {data.steps} steps of '{scenario.name}', {data.z.shape[2]} slots, {int(data.valid.sum())} observations")
 
 
-def cmd_run(args):
+def cmd_run(args: argparse.Namespace) -> None:
     from jaxslam import mc
     from jaxslam.datafile import load_data
 
@@ -251,7 +251,7 @@ def cmd_run(args):
     )
 
 
-def cmd_tune(args):
+def cmd_tune(args: argparse.Namespace) -> None:
     import functools
 
     from jaxslam import plotting
@@ -311,7 +311,7 @@ def cmd_tune(args):
     print(f"wrote {tuned} and {figure}")
 
 
-def cmd_bench(args):
+def cmd_bench(args: argparse.Namespace) -> None:
     from jaxslam.bench import run_bench_command
 
     run_bench_command(args)
@@ -464,7 +464,7 @@ def _message(err: Exception) -> str:
     return str(err)
 
 
-def main(argv=None) -> int:
+def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.dtype = _precision(args)

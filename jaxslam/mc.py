@@ -18,11 +18,12 @@ import re
 import time
 import warnings
 import zipfile
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import ArrayLike, Float, PRNGKeyArray, PyTree
 from tqdm.auto import tqdm
 
 from jaxslam.analysis import consistency_summary, gospa_batch, map_nees, pose_nees, rmse_overall, rmse_over_time
@@ -87,7 +88,7 @@ class StudyResult(NamedTuple):
     observations_gated: np.ndarray | None = None
 
 
-def scenario_source(scenario: Scenario, key, max_obs: int | None = None) -> RunSource:
+def scenario_source(scenario: Scenario, key: PRNGKeyArray, max_obs: int | None = None) -> RunSource:
     """Runs simulated on demand from `scenario` with the study's key."""
     return lambda first, count: simulate(scenario, count, key, first_run=first, max_obs=max_obs)
 
@@ -160,12 +161,12 @@ def _filter_runs(filt: Filter, sequential: bool, params, prior_cov, x0, controls
 
 def run_monte_carlo(
     filt: Filter,
-    params,
+    params: PyTree,
     source: RunSource,
     runs: int,
     *,
-    initial_cov,
-    key=None,
+    initial_cov: Float[ArrayLike, "D D"],
+    key: PRNGKeyArray | None = None,
     chunk: int = 50,
     out_dir: str | None = None,
     fingerprint: dict | None = None,
@@ -410,7 +411,7 @@ def write_figures(result: StudyResult, out_dir: str, *, dt: float, label: str, c
     return paths
 
 
-def timed(fn, *args, **kwargs):
+def timed(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, float]:
     """(result, wall seconds) of fn(*args, **kwargs)."""
     t0 = time.perf_counter()
     out = fn(*args, **kwargs)

@@ -20,11 +20,12 @@ outputs to a scalar:
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Float, Int, PRNGKeyArray, PyTree
 
 from jaxslam.analysis import pose_error, pose_nees
 from jaxslam.linalg import is_full_rank
@@ -43,7 +44,7 @@ class Batch(NamedTuple):
     keys: jax.Array
 
 
-def make_batch(data: SimData, runs, key) -> Batch:
+def make_batch(data: SimData, runs: Int[ArrayLike, " B"], key: PRNGKeyArray) -> Batch:
     """The runs `runs` (indices) of `data`, with one PRNG key each (for particle filters)."""
     idx = np.asarray(runs)
     sel = data.select(idx)
@@ -53,7 +54,7 @@ def make_batch(data: SimData, runs, key) -> Batch:
     return Batch(jnp.asarray(sel.controls), obs, jnp.asarray(sel.initial_pose), truth, keys)
 
 
-def filter_outputs(filt: Filter, params, natural: dict, batch: Batch, initial_cov):
+def filter_outputs(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> PyTree:
     """Per-step outputs of the filter on every run of the batch (leading axis B), with its
     params' noise covariances replaced by those of the natural values."""
     q, r = noise_covariances(natural)
@@ -66,12 +67,12 @@ def filter_outputs(filt: Filter, params, natural: dict, batch: Batch, initial_co
     return jax.vmap(one)(batch.initial_pose, batch.controls, batch.observations, batch.keys)
 
 
-def nll(filt, params, natural, batch, initial_cov):
+def nll(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
     out = filter_outputs(filt, params, natural, batch, initial_cov)
     return -jnp.mean(jnp.sum(out.core.log_likelihood, axis=-1))
 
 
-def nis(filt, params, natural, batch, initial_cov):
+def nis(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
     out = filter_outputs(filt, params, natural, batch, initial_cov)
     innovation = next((extra for extra in out[1:] if type(extra) is NormalisedInnovation), None)
     if innovation is None:
@@ -84,7 +85,7 @@ def _require_truth(batch: Batch, name: str):
         raise ValueError(f"the {name} objective needs ground truth (truth_pose) in the data")
 
 
-def nees(filt, params, natural, batch, initial_cov):
+def nees(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
     _require_truth(batch, "nees")
     out = filter_outputs(filt, params, natural, batch, initial_cov).core
     cov = out.pose_cov[..., :3, :3]
@@ -95,7 +96,7 @@ def nees(filt, params, natural, batch, initial_cov):
     return jnp.log(anees / 3.0) ** 2
 
 
-def rmse(filt, params, natural, batch, initial_cov):
+def rmse(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
     _require_truth(batch, "rmse")
     out = filter_outputs(filt, params, natural, batch, initial_cov).core
     err = pose_error(out.pose_mean[..., :3], batch.truth_pose)
@@ -105,7 +106,7 @@ def rmse(filt, params, natural, batch, initial_cov):
 OBJECTIVES = {"nll": nll, "nis": nis, "nees": nees, "rmse": rmse}
 
 
-def get_objective(name: str):
+def get_objective(name: str) -> Callable[[Filter, PyTree, dict, Batch, Float[ArrayLike, "D D"]], Float[Array, ""]]:
     if name not in OBJECTIVES:
         raise ValueError(f"unknown objective {name!r}; known: {', '.join(OBJECTIVES)}")
     return OBJECTIVES[name]

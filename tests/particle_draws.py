@@ -8,7 +8,7 @@ import numpy as np
 def run_draws(key, steps: int, particles: int, width: int = 2):
     """(init_noise (N, 3), step_noise (T, N, width), resample_uniforms (T,)) as the particle filters' `run` draws them.
 
-    The key splitting of `jaxslam.particles.filter_sequence` and the filters'
+    The key splitting of `jaxslam.filters.base.run` and the filters'
     steps: an init key (the N prior samples) and T step keys, each split into
     N sampling keys (one standard normal of `width` per particle: the control
     noise, width 2, of `rbphd`, `mh_fastslam` and FastSLAM 1.0; FastSLAM 2.0

@@ -8,10 +8,11 @@ from test_ekf import kalman_reference, linear_problem, nonlinear_problem
 
 from jaxslam import cli, mc
 from jaxslam.filters import ekf
+from jaxslam.filters.base import run
 from jaxslam.filters.registry import make_filter
 from jaxslam.models import RandomWalk, RangeBearing, RelativePosition, Unicycle
 from jaxslam.sim import get_scenario, simulate
-from jaxslam.types import Gaussian, Observations
+from jaxslam.types import Gaussian, Observations, Truth
 
 J = np.array([[0.0, -1.0], [1.0, 0.0]])
 
@@ -34,10 +35,10 @@ def test_variants_equal_the_kalman_filter_on_a_linear_model(variant):
     config = ekf.EKFConfig(RandomWalk(), RelativePosition(frame="world"), num_landmarks=4, dt=1.0, **variant)
     params = ekf.EKFParams(jnp.array(q), jnp.array(r))
     # truth does not matter for a linear model: any poses and landmarks
-    truth = {"truth_pose": jnp.ones((30, 3)), "landmarks": jnp.ones((4, 2))} if variant.get("jacobians") == "ideal" else {}
-    final, out = ekf.run(params, Gaussian(jnp.zeros(3), jnp.array(p0)), jnp.array(controls), obs, config=config, **truth)
+    truth = Truth(jnp.ones((30, 3)), jnp.ones((4, 2))) if variant.get("jacobians") == "ideal" else None
+    final, out = run(ekf.build(config), params, Gaussian(jnp.zeros(3), jnp.array(p0)), jnp.array(controls), obs, truth=truth)
     want_means, want_cov = kalman_reference(controls, obs, q, r, 4, p0)
-    np.testing.assert_allclose(out.pose_mean, want_means[:, :3], atol=1e-9)
+    np.testing.assert_allclose(out.core.pose_mean, want_means[:, :3], atol=1e-9)
     np.testing.assert_allclose(final.mean, want_means[-1], atol=1e-9)
     np.testing.assert_allclose(final.cov, want_cov, atol=1e-9)
 
@@ -45,9 +46,9 @@ def test_variants_equal_the_kalman_filter_on_a_linear_model(variant):
 def test_one_iteration_is_the_standard_update():
     config, params, controls, obs = nonlinear_problem()
     prior = Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4)
-    _, a = ekf.run(params, prior, controls, obs, config=config)
-    _, b = ekf.run(params, prior, controls, obs, config=dataclasses.replace(config, iterations=1, jacobians="ekf"))
-    np.testing.assert_array_equal(a.pose_mean, b.pose_mean)
+    _, a = run(ekf.build(config), params, prior, controls, obs)
+    _, b = run(ekf.build(dataclasses.replace(config, iterations=1, jacobians="ekf")), params, prior, controls, obs)
+    np.testing.assert_array_equal(a.core.pose_mean, b.core.pose_mean)
 
 
 def test_iterated_update_reaches_the_map_estimate_of_one_update():
@@ -111,24 +112,25 @@ def test_ideal_uses_the_truth_and_needs_it():
     config = dataclasses.replace(config, jacobians="ideal")
     poses, lms = _nonlinear_truth()
     prior = Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4)
-    final, out = ekf.run(params, prior, controls, obs, config=config, truth_pose=poses, landmarks=lms)
-    assert np.all(np.isfinite(out.pose_mean)) and np.linalg.eigvalsh(np.asarray(final.cov)).min() > -1e-12
+    filt = ekf.build(config, "ideal")
+    final, out = run(filt, params, prior, controls, obs, truth=Truth(poses, lms))
+    assert np.all(np.isfinite(out.core.pose_mean)) and np.linalg.eigvalsh(np.asarray(final.cov)).min() > -1e-12
     state = ekf.init(params, prior, config)
     f, _ = ekf.motion_jacobians(state, controls[0], config, truth_pose=poses[0])
     want = np.eye(3)
     want[:2, 2] = J @ np.asarray(poses[0, :2])
     np.testing.assert_allclose(f, want, atol=1e-12)
     # the ideal filter is closer to the truth than estimated Jacobians would suggest: finite and bounded
-    err = np.linalg.norm(np.asarray(out.pose_mean[:, :2] - poses[:, :2]), axis=1)
+    err = np.linalg.norm(np.asarray(out.core.pose_mean[:, :2] - poses[:, :2]), axis=1)
     assert err.max() < 1.0
-    with pytest.raises(ValueError, match="needs the true poses"):
-        ekf.run(params, prior, controls, obs, config=config)
-    with pytest.raises(ValueError, match="needs the true poses"):
-        ekf.run(params, prior, controls, obs, config=config, truth_pose=poses)
-    with pytest.raises(ValueError, match=r"truth_pose must have shape \(40, 3\)"):
-        ekf.run(params, prior, controls, obs, config=config, truth_pose=poses[:5], landmarks=lms)
-    with pytest.raises(ValueError, match=r"landmarks must have shape \(6, 2\)"):
-        ekf.run(params, prior, controls, obs, config=config, truth_pose=poses, landmarks=lms[:3])
+    with pytest.raises(ValueError, match="needs the truth"):
+        run(filt, params, prior, controls, obs)
+    with pytest.raises(ValueError, match=r"truth\.landmarks must have shape \(6, 2\)"):
+        run(filt, params, prior, controls, obs, truth=Truth(poses, None))
+    with pytest.raises(ValueError, match=r"truth\.pose must have shape \(40, 3\)"):
+        run(filt, params, prior, controls, obs, truth=Truth(poses[:5], lms))
+    with pytest.raises(ValueError, match=r"truth\.landmarks must have shape \(6, 2\)"):
+        run(filt, params, prior, controls, obs, truth=Truth(poses, lms[:3]))
     with pytest.raises(ValueError, match="needs the true poses"):
         ekf.step(params, ekf.init(params, prior, config), controls[0], jax.tree.map(lambda a: a[0], obs), config=config)
 
@@ -148,19 +150,20 @@ def test_variants_jit_and_vmap(variant):
     config = dataclasses.replace(config, **variant)
     poses, lms = _nonlinear_truth()
     steps = 4
-    truth = {"truth_pose": poses[:steps], "landmarks": lms} if variant.get("jacobians") == "ideal" else {}
+    truth = Truth(poses[:steps], lms) if variant.get("jacobians") == "ideal" else None
+    filt = ekf.build(config)
     prior = Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4)
     cut = jax.tree.map(lambda a: a[:steps], obs)
-    eager_final, eager_out = ekf.run(params, prior, controls[:steps], cut, config=config, **truth)
-    jit_run = jax.jit(ekf.run, static_argnames="config")
-    final, out = jit_run(params, prior, controls[:steps], cut, config=config, **truth)
+    eager_final, eager_out = run(filt, params, prior, controls[:steps], cut, truth=truth)
+    jit_run = jax.jit(run, static_argnums=0)
+    final, out = jit_run(filt, params, prior, controls[:steps], cut, truth=truth)
     np.testing.assert_allclose(final.cov, eager_final.cov, atol=1e-12)
-    np.testing.assert_allclose(out.pose_mean, eager_out.pose_mean, atol=1e-12)
+    np.testing.assert_allclose(out.core.pose_mean, eager_out.core.pose_mean, atol=1e-12)
     batch_u = jnp.stack([controls[:steps] * (1 + 0.01 * i) for i in range(3)])
-    vm_final, vm_out = jax.vmap(lambda u: jit_run(params, prior, u, cut, config=config, **truth))(batch_u)
+    vm_final, vm_out = jax.vmap(lambda u: jit_run(filt, params, prior, u, cut, truth=truth))(batch_u)
     for i in range(3):
-        f, o = jit_run(params, prior, batch_u[i], cut, config=config, **truth)
-        np.testing.assert_allclose(vm_out.pose_mean[i], o.pose_mean, atol=1e-12)
+        f, o = jit_run(filt, params, prior, batch_u[i], cut, truth=truth)
+        np.testing.assert_allclose(vm_out.core.pose_mean[i], o.core.pose_mean, atol=1e-12)
         np.testing.assert_allclose(vm_final.cov[i], f.cov, atol=1e-12)
 
 
@@ -171,8 +174,8 @@ def test_variant_gradients_are_finite():
 
         def loglik(log_q):
             p = params._replace(control_cov=jnp.diag(jnp.exp(log_q)))
-            _, out = ekf.run(p, Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4), controls[:5], jax.tree.map(lambda a: a[:5], obs), config=cfg)
-            return jnp.sum(out.log_likelihood)
+            _, out = run(ekf.build(cfg), p, Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4), controls[:5], jax.tree.map(lambda a: a[:5], obs))
+            return jnp.sum(out.core.log_likelihood)
 
         g = jax.grad(loglik)(jnp.log(jnp.diag(params.control_cov)))
         assert np.all(np.isfinite(g)) and np.any(g != 0)
@@ -180,12 +183,12 @@ def test_variant_gradients_are_finite():
 
 def test_registry_and_runner_pass_truth_to_ideal():
     s = get_scenario("bench", steps=60)
-    specs = {name: make_filter(name, s.motion, s.sensor, len(s.landmarks), s.dt, s.control_cov, s.meas_cov) for name in ("fej", "ideal", "iekf")}
-    assert specs["ideal"].needs_truth and not specs["fej"].needs_truth
-    assert specs["iekf"].config.iterations > 1
-    assert make_filter("iekf", s.motion, s.sensor, 20, s.dt, s.control_cov, s.meas_cov, iterations=5).config.iterations == 5
+    built = {name: make_filter(name, s.motion, s.sensor, len(s.landmarks), s.dt, s.control_cov, s.meas_cov) for name in ("fej", "ideal", "iekf")}
+    assert built["ideal"].filter.needs_truth and not built["fej"].filter.needs_truth
+    assert built["iekf"].filter.config.iterations > 1
+    assert make_filter("iekf", s.motion, s.sensor, 20, s.dt, s.control_cov, s.meas_cov, iterations=5).filter.config.iterations == 5
     source = mc.scenario_source(s, jax.random.PRNGKey(3))
-    res = {name: mc.run_monte_carlo(spec, source, 4, initial_cov=s.initial_cov, chunk=2, progress=False) for name, spec in specs.items()}
+    res = {name: mc.run_monte_carlo(filt, params, source, 4, initial_cov=s.initial_cov, chunk=2, progress=False) for name, (filt, params) in built.items()}
     for name, r in res.items():
         assert np.all(np.isfinite(r.pose_mean)), name
         assert np.isfinite(np.nanmean(r.nees_pose)), name
@@ -193,7 +196,7 @@ def test_registry_and_runner_pass_truth_to_ideal():
     data = simulate(s, 2, jax.random.PRNGKey(0))
     blind = mc.data_source(data._replace(truth_pose=None, landmarks=None))
     with pytest.raises(ValueError, match="ideal.*truth"):
-        mc.run_monte_carlo(specs["ideal"], blind, 2, initial_cov=s.initial_cov, progress=False)
+        mc.run_monte_carlo(*built["ideal"], blind, 2, initial_cov=s.initial_cov, progress=False)
 
 
 def test_command_line_runs_the_variants(tmp_path, capsys):
@@ -205,4 +208,4 @@ def test_command_line_runs_the_variants(tmp_path, capsys):
     assert cli.main(["run", "--data", str(data), "--out", str(tmp_path / "t"), "--filter", "iekf", "--iekf-iterations", "2", *common]) == 0
     assert "iekf" in capsys.readouterr().out
     assert cli.main(["run", "--data", str(data), "--out", str(tmp_path / "e"), "--filter", "ekf", "--iekf-iterations", "2", *common]) == 2
-    assert "--iekf-iterations applies to --filter iekf only" in capsys.readouterr().err
+    assert "--iekf-iterations applies to --filter iekf only, not ekf" in capsys.readouterr().err

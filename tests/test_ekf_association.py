@@ -59,6 +59,7 @@ import jax  # noqa: E402
 from jaxslam import mc  # noqa: E402
 from jaxslam.analysis import association_accuracy  # noqa: E402
 from jaxslam.filters import ekf  # noqa: E402
+from jaxslam.filters.base import run  # noqa: E402
 from jaxslam.filters.registry import make_filter  # noqa: E402
 from jaxslam.sim import get_scenario, simulate  # noqa: E402
 from jaxslam.types import Gaussian, Observations  # noqa: E402
@@ -86,9 +87,9 @@ def test_clean_data_and_generous_gates_recover_the_true_labels(method):
     scenario, data, obs = _bench_run(sigma_r=0.02, sigma_b=0.002)
     capacity = 2 * len(scenario.landmarks)
     acfg = AssociationConfig(method=method, gate_accept=30.0, gate_new=200.0, jcbb_confidence=1 - 1e-9)
-    spec = make_filter("ekf", scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, association=acfg)
-    _, out = jax.jit(spec.run)(spec.params, Gaussian(jnp.asarray(data.initial_pose[0]), jnp.zeros((3, 3))), jnp.asarray(data.controls[0]), obs, None)
-    labels, created, valid, truth = (np.asarray(a) for a in (out.labels, out.created, data.valid[0], data.label[0]))
+    filt, params = make_filter("ekf", scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, association=acfg)
+    _, out = jax.jit(run, static_argnums=0)(filt, params, Gaussian(jnp.asarray(data.initial_pose[0]), jnp.zeros((3, 3))), jnp.asarray(data.controls[0]), obs, None)
+    labels, created, valid, truth = (np.asarray(a) for a in (out.association.labels, out.association.created, data.valid[0], data.label[0]))
     creator = _creators(labels, created, truth, valid)
     assert len(creator) == len(set(creator.values())) == len(np.unique(truth[valid]))  # one slot per true landmark
     mapped = np.array([[creator.get(int(s), -99) for s in row] for row in labels])
@@ -104,11 +105,12 @@ def test_unknown_association_with_right_labels_equals_known_association():
     prior = Gaussian(jnp.asarray(data.initial_pose[0]), jnp.zeros((3, 3)))
     known = make_filter("ekf", scenario.motion, scenario.sensor, L, scenario.dt, scenario.control_cov, scenario.meas_cov)
     nn = make_filter("ekf", scenario.motion, scenario.sensor, L, scenario.dt, scenario.control_cov, scenario.meas_cov, association=AssociationConfig(gate_accept=30.0, gate_new=200.0))
-    _, out_known = jax.jit(known.run)(known.params, prior, jnp.asarray(data.controls[0]), obs, None)
-    _, out_nn = jax.jit(nn.run)(nn.params, prior, jnp.asarray(data.controls[0]), obs, None)
-    np.testing.assert_allclose(out_nn.pose_mean, out_known.pose_mean, atol=1e-9)
-    np.testing.assert_allclose(out_nn.pose_cov, out_known.pose_cov, atol=1e-9)
-    np.testing.assert_allclose(out_nn.nis, out_known.nis, atol=1e-7)
+    jit_run = jax.jit(run, static_argnums=0)
+    _, out_known = jit_run(*known, prior, jnp.asarray(data.controls[0]), obs, None)
+    _, out_nn = jit_run(*nn, prior, jnp.asarray(data.controls[0]), obs, None)
+    np.testing.assert_allclose(out_nn.core.pose_mean, out_known.core.pose_mean, atol=1e-9)
+    np.testing.assert_allclose(out_nn.core.pose_cov, out_known.core.pose_cov, atol=1e-9)
+    np.testing.assert_allclose(out_nn.innovation.nis, out_known.innovation.nis, atol=1e-7)
 
 
 def test_association_accuracy_counts_first_sightings_mispairings_and_clutter():
@@ -144,21 +146,21 @@ def test_landmarks_not_reobserved_are_deleted_and_their_slots_freed():
     config = ekf.EKFConfig(scenario.motion, scenario.sensor, 2 * L, scenario.dt, association=acfg)
     params = ekf.EKFParams(jnp.asarray(scenario.control_cov), jnp.asarray(scenario.meas_cov))
     prior = Gaussian(jnp.asarray(data.initial_pose[0]), jnp.zeros((3, 3)))
-    _, out = jax.jit(lambda *a: ekf.run(*a, config=config))(params, prior, jnp.asarray(data.controls[0]), obs)
-    created = np.asarray(out.created)
-    ghost = int(np.asarray(out.labels)[10, slot])
+    _, out = jax.jit(run, static_argnums=0)(ekf.build(config), params, prior, jnp.asarray(data.controls[0]), obs)
+    created = np.asarray(out.association.created)
+    ghost = int(np.asarray(out.association.labels)[10, slot])
     assert created[10, slot] and ghost >= 0
-    assert bool(out.active[10, ghost]) and not bool(out.active[11, ghost])  # tentative, missed at the next scan
-    np.testing.assert_array_equal(np.asarray(out.landmark_means)[11, ghost], 0.0)
-    np.testing.assert_array_equal(np.asarray(out.landmark_covs)[11, ghost], 0.0)
+    assert bool(out.landmarks.active[10, ghost]) and not bool(out.landmarks.active[11, ghost])  # tentative, missed at the next scan
+    np.testing.assert_array_equal(np.asarray(out.landmarks.means)[11, ghost], 0.0)
+    np.testing.assert_array_equal(np.asarray(out.landmarks.covs)[11, ghost], 0.0)
     # the real landmarks survive: every active slot at the end was matched more than once
-    assert int(np.asarray(out.active)[-1].sum()) == len(np.unique(np.asarray(data.label[0])[np.asarray(data.valid[0])]))
+    assert int(np.asarray(out.landmarks.active)[-1].sum()) == len(np.unique(np.asarray(data.label[0])[np.asarray(data.valid[0])]))
 
 
 def test_summary_reports_association_accuracy_and_created_landmarks():
     scenario = get_scenario("bench", steps=100)
-    spec = make_filter("fej", scenario.motion, scenario.sensor, 40, scenario.dt, scenario.control_cov, scenario.meas_cov, association="jcbb")
-    result = mc.run_monte_carlo(spec, mc.scenario_source(scenario, jax.random.PRNGKey(0)), 2, initial_cov=scenario.initial_cov, progress=False, num_landmarks=40)
+    filt, params = make_filter("fej", scenario.motion, scenario.sensor, 40, scenario.dt, scenario.control_cov, scenario.meas_cov, association="jcbb")
+    result = mc.run_monte_carlo(filt, params, mc.scenario_source(scenario, jax.random.PRNGKey(0)), 2, initial_cov=scenario.initial_cov, progress=False, num_landmarks=40)
     s = mc.summarize(result, filter_name="fej", scenario="bench", wall_s=0.0)
     assert 0.8 < s["association_accuracy"] <= 1.0 and s["association_mispaired"] < 0.05
     assert s["association_accuracy_detections"] == s["association_accuracy"] and s["clutter_paired"] == 0.0  # no clutter in bench
@@ -168,9 +170,9 @@ def test_summary_reports_association_accuracy_and_created_landmarks():
 
 def test_bad_association_requests_are_clear_errors():
     scenario = get_scenario("bench", steps=10)
-    with pytest.raises(ValueError, match="needs the true labels"):
+    with pytest.raises(ValueError, match="'association' does not apply to ideal"):
         make_filter("ideal", scenario.motion, scenario.sensor, 20, scenario.dt, scenario.control_cov, scenario.meas_cov, association="nn")
-    with pytest.raises(ValueError, match="EKF association must be one of"):
+    with pytest.raises(ValueError, match="association for ekf must be one of known, nn, jcbb"):
         make_filter("ekf", scenario.motion, scenario.sensor, 20, scenario.dt, scenario.control_cov, scenario.meas_cov, association="greedy")
 
 
@@ -208,9 +210,9 @@ def test_jcbb_on_its_candidates_equals_jcbb_on_every_landmark():
     outs = []
     for candidates in (capacity, 6):
         acfg = AssociationConfig(method="jcbb", jcbb_candidates=candidates)
-        spec = make_filter("ekf", scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, association=acfg)
-        outs.append(jax.jit(spec.run)(spec.params, prior, jnp.asarray(data.controls[0]), obs, None)[1])
+        filt, params = make_filter("ekf", scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, association=acfg)
+        outs.append(jax.jit(run, static_argnums=0)(filt, params, prior, jnp.asarray(data.controls[0]), obs, None)[1])
     every, few = outs
-    assert not bool(np.any(every.truncated)) and not bool(np.any(few.truncated))
-    np.testing.assert_array_equal(few.labels, every.labels)
-    np.testing.assert_allclose(few.pose_mean, every.pose_mean, atol=1e-10)
+    assert not bool(np.any(every.association.truncated)) and not bool(np.any(few.association.truncated))
+    np.testing.assert_array_equal(few.association.labels, every.association.labels)
+    np.testing.assert_allclose(few.core.pose_mean, every.core.pose_mean, atol=1e-10)

@@ -9,6 +9,7 @@ import pytest
 from test_ekf import nonlinear_problem
 
 from jaxslam.filters import ekf
+from jaxslam.filters.base import run
 from jaxslam.filters.registry import make_filter
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.types import Gaussian
@@ -31,26 +32,26 @@ def _drop(obs, step, slot):
 
 def test_a_wide_gate_changes_nothing():
     config, params, controls, obs = nonlinear_problem()
-    _, plain = ekf.run(params, PRIOR, controls, obs, config=config)
-    _, gated = ekf.run(params, PRIOR, controls, obs, config=_with_gate(config, 1e12))
-    np.testing.assert_array_equal(gated.gated, 0)
-    np.testing.assert_allclose(gated.pose_mean, plain.pose_mean, atol=1e-13)
-    np.testing.assert_allclose(gated.pose_cov, plain.pose_cov, atol=1e-13)
-    assert plain.gated is None
+    _, plain = run(ekf.build(config), params, PRIOR, controls, obs)
+    _, gated = run(ekf.build(_with_gate(config, 1e12)), params, PRIOR, controls, obs)
+    np.testing.assert_array_equal(gated.gating.gated, 0)
+    np.testing.assert_allclose(gated.core.pose_mean, plain.core.pose_mean, atol=1e-13)
+    np.testing.assert_allclose(gated.core.pose_cov, plain.core.pose_cov, atol=1e-13)
+    assert plain.gating is None
 
 
 def test_the_gate_leaves_out_a_misread_observation_as_if_it_were_absent():
     config, params, controls, obs = nonlinear_problem()
     bad = _corrupt(obs, 20, 1, [3.0, 0.5])  # 3 m and 29 deg off: a misread label
-    final, out = ekf.run(params, PRIOR, controls, bad, config=_with_gate(config, 100.0))
-    want_final, want = ekf.run(params, PRIOR, controls, _drop(obs, 20, 1), config=config)
-    assert int(out.gated[20]) == 1 and int(out.gated.sum()) == 1
-    np.testing.assert_allclose(out.pose_mean, want.pose_mean, atol=1e-12)
+    final, out = run(ekf.build(_with_gate(config, 100.0)), params, PRIOR, controls, bad)
+    want_final, want = run(ekf.build(config), params, PRIOR, controls, _drop(obs, 20, 1))
+    assert int(out.gating.gated[20]) == 1 and int(out.gating.gated.sum()) == 1
+    np.testing.assert_allclose(out.core.pose_mean, want.core.pose_mean, atol=1e-12)
     np.testing.assert_allclose(final.cov, want_final.cov, atol=1e-12)
-    np.testing.assert_allclose(out.nis_dof, want.nis_dof)
+    np.testing.assert_allclose(out.innovation.nis_dof, want.innovation.nis_dof)
     # without the gate the outlier pulls the estimate away
-    _, ungated = ekf.run(params, PRIOR, controls, bad, config=config)
-    assert np.max(np.abs(ungated.pose_mean[20:, :2] - want.pose_mean[20:, :2])) > 0.05
+    _, ungated = run(ekf.build(config), params, PRIOR, controls, bad)
+    assert np.max(np.abs(ungated.core.pose_mean[20:, :2] - want.core.pose_mean[20:, :2])) > 0.05
 
 
 def test_the_gate_is_the_individual_innovation_distance():
@@ -79,7 +80,7 @@ def test_the_gate_is_the_individual_innovation_distance():
     far = scan._replace(z=scan.z.at[1:, 0].add(50.0))
     for gate, kept in ((d2 * (1 + 1e-6), True), (d2 * (1 - 1e-6), False)):
         _, out = step_fn(params, state, controls[11], far, config=_with_gate(config, gate))
-        assert int(out.gated) == (far.valid.sum() - 1) + (0 if kept else 1)
+        assert int(out.gating.gated) == (far.valid.sum() - 1) + (0 if kept else 1)
 
 
 def test_gated_nll_is_differentiable():
@@ -89,7 +90,7 @@ def test_gated_nll_is_differentiable():
 
     def loss(scale):
         p = ekf.EKFParams(params.control_cov, params.meas_cov * scale)
-        return -jnp.sum(ekf.run(p, PRIOR, controls, bad, config=gated)[1].log_likelihood)
+        return -jnp.sum(run(ekf.build(gated), p, PRIOR, controls, bad)[1].core.log_likelihood)
 
     g = jax.grad(loss)(1.0)
     eps = 1e-6
@@ -106,8 +107,8 @@ def test_bad_gates_are_refused():
             ekf.EKFConfig(motion, sensor, 4, 0.1, innovation_gate=gate)
     with pytest.raises(ValueError, match="known association"):
         ekf.EKFConfig(motion, sensor, 4, 0.1, association=AssociationConfig(), innovation_gate=9.0)
-    spec = make_filter("fej", motion, sensor, 4, 0.1, np.eye(2) * 0.01, np.eye(2) * 0.01, innovation_gate=13.8)
-    assert spec.config.innovation_gate == 13.8 and spec.config.jacobians == "fej"
+    filt, _ = make_filter("fej", motion, sensor, 4, 0.1, np.eye(2) * 0.01, np.eye(2) * 0.01, innovation_gate=13.8)
+    assert filt.config.innovation_gate == 13.8 and filt.config.jacobians == "fej"
 
 
 def test_command_line_gate(tmp_path, capsys):
@@ -115,7 +116,7 @@ def test_command_line_gate(tmp_path, capsys):
 
     common = ["--scenario", "bench", "--steps", "20", "--runs", "2", "--no-figures", "--no-progress"]
     assert main(["consistency", *common, "--filter", "fastslam1", "--innovation-gate", "9", "--out", str(tmp_path / "a")]) == 2
-    assert "--innovation-gate applies to the EKF family" in capsys.readouterr().err
+    assert "--innovation-gate applies to --filter ekf, fej, ideal, iekf only, not fastslam1" in capsys.readouterr().err
     assert main(["consistency", *common, "--association", "nn", "--innovation-gate", "9", "--out", str(tmp_path / "b")]) == 2
     assert main(["consistency", *common, "--innovation-gate", "1e9", "--out", str(tmp_path / "c")]) == 0
     assert "observations gated out" in capsys.readouterr().out

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from jaxslam.filters import ekf
+from jaxslam.filters.base import run
 from jaxslam.filters.ekf_update import touched_update, touched_update_reverse
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim import get_scenario, simulate
@@ -108,14 +109,14 @@ def test_filter_outputs_equal_those_with_the_dense_update(bench, monkeypatch, de
     params = ekf.EKFParams(jnp.asarray(s.control_cov), jnp.asarray(s.meas_cov))
 
     def filter_runs():
-        one = lambda x0, u, obs: ekf.run(params, Gaussian(x0, jnp.asarray(s.initial_cov)), u, obs, config=config)  # noqa: E731
+        one = lambda x0, u, obs: run(ekf.build(config), params, Gaussian(x0, jnp.asarray(s.initial_cov)), u, obs)  # noqa: E731
         return jax.jit(jax.vmap(one))(batch.initial_pose, batch.controls, batch.observations)
 
     now = filter_runs()
     monkeypatch.setattr(ekf, "touched_update", dense_update)
     monkeypatch.setattr(ekf, "touched_update_reverse", dense_update)
     dense = filter_runs()
-    assert float(jnp.sum(now[1].nis_dof)) > 50  # the landmarks are updated
+    assert float(jnp.sum(now[1].innovation.nis_dof)) > 50  # the landmarks are updated
     for x, y in zip(jax.tree.leaves(now), jax.tree.leaves(dense)):
         if jnp.issubdtype(x.dtype, jnp.floating):
             np.testing.assert_allclose(x, y, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(y))))
@@ -129,8 +130,8 @@ def test_nll_gradient_equals_central_differences_and_forward_mode(bench):
     free, frozen = p.unconstrain({k: 1.5 * v for k, v in s.noise().items()})
 
     def nll(derivative):
-        spec = make_filter("ekf", s.motion, s.sensor, len(s.landmarks), s.dt, s.control_cov, s.meas_cov, derivative=derivative)
-        return jax.jit(lambda u: get_objective("nll")(spec, p.constrain(u, frozen), batch, s.initial_cov))
+        filt, params = make_filter("ekf", s.motion, s.sensor, len(s.landmarks), s.dt, s.control_cov, s.meas_cov, derivative=derivative)
+        return jax.jit(lambda u: get_objective("nll")(filt, params, p.constrain(u, frozen), batch, s.initial_cov))
 
     f = nll("reverse")
     value, grad = jax.jit(jax.value_and_grad(f))(free)
@@ -157,8 +158,8 @@ def test_iterated_and_joseph_gradients_equal_central_differences(bench, variant)
     @jax.jit
     def loglik(log_sigma):
         q, r = noise_covariances(dict(zip(("sigma_v", "sigma_w", "sigma_r", "sigma_b"), jnp.exp(log_sigma))))
-        out = ekf.run(ekf.EKFParams(q, r), Gaussian(batch.initial_pose[0], jnp.asarray(s.initial_cov)), batch.controls[0, :20], obs, config=config)[1]
-        return jnp.sum(out.log_likelihood)
+        out = run(ekf.build(config), ekf.EKFParams(q, r), Gaussian(batch.initial_pose[0], jnp.asarray(s.initial_cov)), batch.controls[0, :20], obs)[1]
+        return jnp.sum(out.core.log_likelihood)
 
     grad = jax.jit(jax.grad(loglik))(log_sigma)
     eps = 1e-5

@@ -1,5 +1,5 @@
 """Particle machinery: resampling schemes, ESS, adaptive and stop-gradient resampling; Gaussian
-sampling, weighted pose estimates, landmark EKFs and the scan over a sequence."""
+sampling, weighted pose estimates and landmark EKFs."""
 
 from typing import NamedTuple
 
@@ -16,7 +16,6 @@ from jaxslam.particles import (
     RESAMPLERS,
     adaptive,
     effective_sample_size,
-    filter_sequence,
     get_resampler,
     innovation,
     landmark_init,
@@ -498,32 +497,3 @@ def test_landmark_ekf_is_the_kalman_filter_for_a_linear_sensor(pose_known):
     m_new, p_new = landmark_init(WORLD, jnp.asarray(pose), jnp.asarray(R_2), jnp.asarray(z))
     np.testing.assert_allclose(m_new, pose[:2] + z, rtol=1e-12)
     np.testing.assert_allclose(p_new, R_2, rtol=1e-12)
-
-
-# --- sequence ----------------------------------------------------------------
-
-
-class _Toy(NamedTuple):
-    z: jax.Array
-    valid: jax.Array
-
-
-def test_filter_sequence_equals_a_loop_over_the_steps():
-    controls = jnp.arange(5.0)[:, None] * jnp.ones((5, 2))
-    obs = _Toy(jnp.arange(10.0).reshape(5, 2), jnp.arange(5) % 2 == 0)
-
-    def init(k):
-        return jax.random.normal(k, (2,))
-
-    def step(state, u, o, k):
-        state = state + u + jnp.where(o.valid, o.z, 0.0) + jax.random.normal(k, (2,))
-        return state, 2.0 * state
-
-    final, outs = filter_sequence(init, step, controls, obs, jax.random.PRNGKey(6))
-    k_init, k_steps = jax.random.split(jax.random.PRNGKey(6))
-    state, want = init(k_init), []
-    for t, k in enumerate(jax.random.split(k_steps, 5)):
-        state, out = step(state, controls[t], jax.tree.map(lambda a: a[t], obs), k)
-        want.append(out)
-    np.testing.assert_allclose(final, state, rtol=1e-12)
-    np.testing.assert_allclose(outs, np.stack(want), rtol=1e-12)

@@ -13,14 +13,15 @@ from jax.scipy.special import logsumexp
 from jaxslam.association.gating import chi2_gate
 from jaxslam.filters import fastslam as fs
 from jaxslam.filters import mh_fastslam as mh
-from jaxslam.filters.registry import PARTICLE_FILTERS, make_filter
+from jaxslam.filters.base import run
+from jaxslam.filters.registry import make_filter
 from jaxslam.mc import data_source, run_monte_carlo
 from jaxslam.models import RandomWalk, RangeBearing, RelativePosition
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian, Observations
 
 T = 60
-run_jit = jax.jit(mh.run, static_argnames="config")
+run_jit = jax.jit(run, static_argnums=0)
 step_jit = jax.jit(mh.step, static_argnames="config")
 hypotheses_jit = jax.jit(mh.hypotheses, static_argnames="config")
 
@@ -166,16 +167,16 @@ def test_clutter_point_is_declared_clutter_and_the_true_pairings_survive():
 
     state = fs.FastSLAMState(particles, log_weights, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
     after, out = step_jit(PARAMS, state, jnp.zeros(3), obs, jax.random.PRNGKey(0), config=config)
-    means, covs, active, _ = mh.final_map(after)
+    means, covs, active, *_ = mh.final_map(after)
     i = int(after.map_index)
     np.testing.assert_array_equal(active, np.arange(8) < 4)  # no landmark from the clutter
     np.testing.assert_array_equal(after.particles.seen[i], [6, 6, 6, 5, 0, 0, 0, 0])
     np.testing.assert_allclose(means, particles.means[0], atol=1e-12)  # zero innovations
     assert np.all(np.linalg.det(np.asarray(covs[:3])) < 0.5 * np.linalg.det(np.asarray(particles.covs[0, :3])))
     np.testing.assert_array_equal(covs[3], particles.covs[0, 3])
-    assert float(out.nis) == pytest.approx(0.0, abs=1e-20) and float(out.nis_dof) == 6.0 and bool(out.resampled)
-    np.testing.assert_allclose(out.pose_mean, POSE, atol=1e-12)
-    np.testing.assert_allclose(out.log_likelihood, logsumexp(hyp.log_weight), rtol=1e-12)
+    assert float(out.innovation.nis) == pytest.approx(0.0, abs=1e-20) and float(out.innovation.nis_dof) == 6.0 and bool(out.particles.resampled)
+    np.testing.assert_allclose(out.core.pose_mean, POSE, atol=1e-12)
+    np.testing.assert_allclose(out.core.log_likelihood, logsumexp(hyp.log_weight), rtol=1e-12)
 
     # when a new landmark is the likelier explanation, both unexplained points start one
     likely_new = crafted_config(8, 200, clutter_rate=1.0, new_landmark_weight=10 * kappa)
@@ -191,7 +192,7 @@ def test_new_landmarks_fill_free_slots_and_overflow_is_counted():
     after, out = step_jit(PARAMS, state, jnp.zeros(3), scan(np.concatenate([measure(MAP[[0]]), measure(np.array(far))])), jax.random.PRNGKey(0), config=config)
     np.testing.assert_array_equal(after.particles.active, True)  # both particles (identical)
     np.testing.assert_allclose(after.particles.means[:, 6:], np.broadcast_to(far[:2], (2, 2, 2)), atol=1e-12)
-    assert int(after.overflow) == 1 and float(out.nis_dof) == 2.0
+    assert int(after.overflow) == 1 and float(out.innovation.nis_dof) == 2.0
     np.testing.assert_array_equal(after.particles.seen, np.broadcast_to([6, 5, 5, 5, 5, 5, 1, 1], (2, 8)))
 
 
@@ -220,19 +221,19 @@ def bench_runs():
 
 @functools.lru_cache(maxsize=None)
 def bench_study():
-    """(scenario, data, spec, StudyResult): MH-FastSLAM with N = 10, M = 50 on the
+    """(scenario, data, (filter, params), StudyResult): MH-FastSLAM with N = 10, M = 50 on the
     three runs, built by the registry and run by the Monte-Carlo runner. The
     99.99 % gate: the default 99 % gate turns 1 % of the true pairings into new
     landmarks when there is no clutter hypothesis."""
     sc, data = bench_runs()
-    spec = make_filter("mhfastslam", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, particles=10, max_hypotheses=50, gate_confidence=0.9999)
-    return sc, data, spec, run_monte_carlo(spec, data_source(data), 3, initial_cov=sc.initial_cov, progress=False)
+    built = make_filter("mhfastslam", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, particles=10, max_hypotheses=50, gate_confidence=0.9999)
+    return sc, data, built, run_monte_carlo(*built, data_source(data), 3, initial_cov=sc.initial_cov, progress=False)
 
 
-def test_registry_spec_runs_in_the_monte_carlo_runner():
-    assert "mhfastslam" in PARTICLE_FILTERS
-    _, _, spec, result = bench_study()
-    assert spec.name == "mhfastslam" and spec.config.num_particles == 10 and spec.config.max_hypotheses == 50
+def test_registry_filter_runs_in_the_monte_carlo_runner():
+    _, _, (filt, _), result = bench_study()
+    assert filt.uses_key  # a particle filter
+    assert filt.name == "mhfastslam" and filt.config.num_particles == 10 and filt.config.max_hypotheses == 50
     assert result.pose_mean.shape == (3, T, 3) and np.all(np.isfinite(result.pose_mean))
     assert np.all(np.isfinite(result.log_likelihood)) and np.all(result.overflow == 0)
     assert np.all(np.isnan(result.nees_map_final))  # no joint map covariance
@@ -253,21 +254,21 @@ def test_clean_bench_maps_each_observed_landmark_once():
 
 def test_vmap_over_runs_equals_single_runs():
     """The runner's vmapped runs against one run at a time (the runner's keys: fold_in(PRNGKey(0), r))."""
-    sc, data, spec, result = bench_study()
+    sc, data, (filt, params), result = bench_study()
     for r in range(3):
         obs = Observations(*(jnp.asarray(a[r]) for a in data.observations))
         prior = Gaussian(jnp.asarray(data.initial_pose[r]), jnp.asarray(sc.initial_cov))
-        final, out = run_jit(spec.params, prior, jnp.asarray(data.controls[r]), obs, jax.random.fold_in(jax.random.PRNGKey(0), r), config=spec.config)
-        means, covs, active, _ = mh.final_map(final)
+        final, out = run_jit(filt, params, prior, jnp.asarray(data.controls[r]), obs, jax.random.fold_in(jax.random.PRNGKey(0), r))
+        means, covs, active, *_ = mh.final_map(final)
         for got, want in [
-            (result.pose_mean[r], out.pose_mean), (result.pose_cov[r], out.pose_cov), (result.nis[r], out.nis),
-            (result.log_likelihood[r], out.log_likelihood), (result.map_means[r], means), (result.map_covs[r], covs),
+            (result.pose_mean[r], out.core.pose_mean), (result.pose_cov[r], out.core.pose_cov), (result.nis[r], out.innovation.nis),
+            (result.log_likelihood[r], out.core.log_likelihood), (result.map_means[r], means), (result.map_covs[r], covs),
         ]:  # fmt: skip
             np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-9)
-        np.testing.assert_array_equal(result.nis_dof[r], out.nis_dof)
+        np.testing.assert_array_equal(result.nis_dof[r], out.innovation.nis_dof)
         np.testing.assert_array_equal(result.map_active[r], active)
-        ess = np.asarray(out.ess)
-        assert np.all((ess >= 1.0 - 1e-9) & (ess <= 50 + 1e-9)) and np.all(np.asarray(out.resampled))
+        ess = np.asarray(out.particles.ess)
+        assert np.all((ess >= 1.0 - 1e-9) & (ess <= 50 + 1e-9)) and np.all(np.asarray(out.particles.resampled))
         np.testing.assert_allclose(final.log_weights, -math.log(10), rtol=1e-12)
 
 
@@ -326,10 +327,10 @@ def test_scan_log_likelihood_gradient_matches_finite_differences():
         ("mhfastslam", {"min_seen": -1}, "min_seen"),
     ],
 )
-def test_make_spec_rejects_bad_options(name, options, match):
+def test_make_rejects_bad_options(name, options, match):
     sc, _ = bench_runs()
     with pytest.raises(ValueError, match=match):
-        mh.make_spec(name, sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, **options)
+        mh.make(name, sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, **options)
 
 
 @pytest.mark.parametrize("sensor,match", [(RangeBearing(), "finite max_range"), (RelativePosition(max_range=5.0), "measurement space volume")])
@@ -339,7 +340,7 @@ def test_clutter_needs_a_bounded_measurement_space(sensor, match):
     mh.MHFastSLAMConfig(RandomWalk(), sensor, 8, 1.0, num_particles=2, max_hypotheses=4)  # no clutter: fine
 
 
-def test_make_spec_rejects_bad_covariances():
+def test_make_rejects_bad_covariances():
     sc, _ = bench_runs()
     with pytest.raises(ValueError, match="meas_cov"):
-        mh.make_spec("mhfastslam", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, np.zeros((2, 2)))
+        mh.make("mhfastslam", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, np.zeros((2, 2)))

@@ -12,16 +12,16 @@ from jax.scipy.special import logsumexp
 
 from jaxslam.filters import ekf
 from jaxslam.filters import fastslam as fs
+from jaxslam.filters.base import run
 from jaxslam.mc import data_source, run_monte_carlo
 from jaxslam.models import RandomWalk, RangeBearing
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian, Observations
 
 T, N = 60, 200  # the common run length and particle count (one compilation per configuration)
-run_jit = jax.jit(fs.run, static_argnames="config")
+run_jit = jax.jit(run, static_argnums=0)
 step_jit = jax.jit(fs.step, static_argnames="config")
 particle_step_jit = jax.jit(fs.particle_step, static_argnames="config")
-ekf_run_jit = jax.jit(ekf.run, static_argnames="config")
 
 
 @functools.lru_cache(maxsize=None)
@@ -95,23 +95,23 @@ def test_zero_control_noise_keeps_true_pose_and_kalman_landmarks(version):
     config = bench_config(sc, num_particles=N, version=version)
     params = fs.make_params(np.zeros((2, 2)), sc.meas_cov, config)
     controls = jnp.asarray(sc.controls)  # noise-free: the motion reproduces the truth
-    final, out = run_jit(params, known_prior(sc), controls, obs, jax.random.PRNGKey(0), config=config)
+    final, out = run_jit(fs.build(config), params, known_prior(sc), controls, obs, jax.random.PRNGKey(0))
     assert all(np.all(np.isfinite(leaf)) for leaf in jax.tree.leaves(out))
 
-    np.testing.assert_allclose(out.pose_mean, truth, atol=1e-9)
-    np.testing.assert_allclose(out.pose_cov, 0.0, atol=1e-18)
+    np.testing.assert_allclose(out.core.pose_mean, truth, atol=1e-9)
+    np.testing.assert_allclose(out.core.pose_cov, 0.0, atol=1e-18)
     np.testing.assert_allclose(final.particles.pose, np.broadcast_to(truth[-1], (N, 3)), atol=1e-9)
     np.testing.assert_allclose(final.log_weights, -math.log(N), atol=1e-12)
-    np.testing.assert_allclose(out.ess, N, rtol=1e-12)
+    np.testing.assert_allclose(out.particles.ess, N, rtol=1e-12)
 
     means, covs, active, loglik, nis, dof = landmark_kalman_reference(truth, obs, sc.meas_cov)
     for i in range(N):
         np.testing.assert_array_equal(final.particles.active[i], active)
         np.testing.assert_allclose(final.particles.means[i], means, atol=1e-9)
         np.testing.assert_allclose(final.particles.covs[i], covs, atol=1e-12)
-    np.testing.assert_allclose(out.log_likelihood, loglik, atol=1e-7)
-    np.testing.assert_allclose(out.nis, nis, atol=1e-7)
-    np.testing.assert_array_equal(out.nis_dof, dof)
+    np.testing.assert_allclose(out.core.log_likelihood, loglik, atol=1e-7)
+    np.testing.assert_allclose(out.innovation.nis, nis, atol=1e-7)
+    np.testing.assert_array_equal(out.innovation.nis_dof, dof)
 
 
 @pytest.mark.parametrize("version", [1, 2])
@@ -121,14 +121,14 @@ def test_many_particles_track_ekf_slam(version):
     sc, controls, obs, _ = bench_data()
     q = 0.09 * sc.control_cov
     config = bench_config(sc, num_particles=N, version=version)
-    _, out = run_jit(fs.make_params(q, sc.meas_cov, config), known_prior(sc), controls, obs, jax.random.PRNGKey(3), config=config)
+    _, out = run_jit(fs.build(config), fs.make_params(q, sc.meas_cov, config), known_prior(sc), controls, obs, jax.random.PRNGKey(3))
     ekf_config = ekf.EKFConfig(sc.motion, sc.sensor, 20, sc.dt)
-    _, ref = ekf_run_jit(ekf.EKFParams(jnp.asarray(q), jnp.asarray(sc.meas_cov)), known_prior(sc), controls, obs, config=ekf_config)
+    _, ref = run_jit(ekf.build(ekf_config), ekf.EKFParams(jnp.asarray(q), jnp.asarray(sc.meas_cov)), known_prior(sc), controls, obs)
 
-    diff = np.asarray(out.pose_mean - ref.pose_mean)
+    diff = np.asarray(out.core.pose_mean - ref.core.pose_mean)
     assert np.abs(diff[:, :2]).max() < 0.025
     assert np.abs(wrap(diff[:, 2])).max() < math.radians(0.3)
-    ratio = np.asarray(out.pose_cov[10:, 0, 0] / ref.pose_cov[10:, 0, 0])
+    ratio = np.asarray(out.core.pose_cov[10:, 0, 0] / ref.core.pose_cov[10:, 0, 0])
     assert 0.6 < np.median(ratio) < 1.4
 
 
@@ -137,20 +137,20 @@ def test_one_particle_equals_ekf_slam_in_small_noise_limit(version):
     sc, controls, obs, _ = bench_data()
     q = 1e-12 * sc.control_cov
     config = bench_config(sc, num_particles=1, version=version)
-    final, out = run_jit(fs.make_params(q, sc.meas_cov, config), known_prior(sc), controls, obs, jax.random.PRNGKey(0), config=config)
+    final, out = run_jit(fs.build(config), fs.make_params(q, sc.meas_cov, config), known_prior(sc), controls, obs, jax.random.PRNGKey(0))
     ekf_config = ekf.EKFConfig(sc.motion, sc.sensor, 20, sc.dt)
-    ekf_final, ref = ekf_run_jit(ekf.EKFParams(jnp.asarray(q), jnp.asarray(sc.meas_cov)), known_prior(sc), controls, obs, config=ekf_config)
+    ekf_final, ref = run_jit(ekf.build(ekf_config), ekf.EKFParams(jnp.asarray(q), jnp.asarray(sc.meas_cov)), known_prior(sc), controls, obs)
 
-    np.testing.assert_allclose(out.pose_mean, ref.pose_mean, atol=1e-6)
-    means, covs, active, joint = fs.final_map(final)
-    ref_means, ref_covs, ref_active, _ = ekf.final_map(ekf_final, ekf_config)
+    np.testing.assert_allclose(out.core.pose_mean, ref.core.pose_mean, atol=1e-6)
+    means, covs, active, joint, _ = fs.final_map(final)
+    ref_means, ref_covs, ref_active, *_ = ekf.final_map(ekf_final, ekf_config)
     assert joint is None
     np.testing.assert_array_equal(active, ref_active)
     np.testing.assert_allclose(means, ref_means, atol=1e-6)
     np.testing.assert_allclose(covs, ref_covs, atol=1e-9)
-    np.testing.assert_allclose(out.log_likelihood, ref.log_likelihood, atol=1e-4)
-    np.testing.assert_allclose(out.nis, ref.nis, atol=1e-4)
-    np.testing.assert_array_equal(out.nis_dof, ref.nis_dof)
+    np.testing.assert_allclose(out.core.log_likelihood, ref.core.log_likelihood, atol=1e-4)
+    np.testing.assert_allclose(out.innovation.nis, ref.innovation.nis, atol=1e-4)
+    np.testing.assert_array_equal(out.innovation.nis_dof, ref.innovation.nis_dof)
 
 
 # A hand-made map for the association tests: slot 1 and slot 4 are 0.3 m apart.
@@ -286,14 +286,14 @@ def test_known_association_counts_labels_beyond_capacity():
     label = int(np.asarray(obs.label)[np.asarray(obs.valid)].max())  # an observed landmark, renamed to 25 >= L
     relabelled = obs._replace(label=jnp.where(obs.label == label, 25, obs.label))
     params = fs.make_params(sc.control_cov, sc.meas_cov, config)
-    final, _ = run_jit(params, known_prior(sc), controls, relabelled, jax.random.PRNGKey(0), config=config)
+    final, _ = run_jit(fs.build(config), params, known_prior(sc), controls, relabelled, jax.random.PRNGKey(0))
     expected = int(np.sum(np.asarray(obs.valid) & (np.asarray(obs.label) == label)))
     assert expected > 0 and int(final.overflow) == expected
     assert not final.particles.active[:, label].any()
 
 
 def run_batch(config, params, controls, obs, keys, prior):
-    return jax.vmap(lambda u, o, k: fs.run(params, prior, u, o, k, config=config))(controls, obs, keys)
+    return jax.vmap(lambda u, o, k: run(fs.build(config), params, prior, u, o, k))(controls, obs, keys)
 
 
 def test_vmap_over_runs_equals_single_runs():
@@ -310,9 +310,10 @@ def test_vmap_over_runs_equals_single_runs():
     keys = jax.random.split(jax.random.PRNGKey(2), 3)
     batched = jax.jit(run_batch, static_argnums=0)(config, params, jnp.asarray(data.controls), obs, keys, known_prior(sc))
     for i in range(3):
-        single = run_jit(params, known_prior(sc), jnp.asarray(data.controls[i]), jax.tree.map(lambda a: a[i], obs), keys[i], config=config)
+        single = run_jit(fs.build(config), params, known_prior(sc), jnp.asarray(data.controls[i]), jax.tree.map(lambda a: a[i], obs), keys[i])
         got_state, got_out = jax.tree.map(lambda a: a[i], batched)
-        got_out, want_out = got_out._replace(map_index=None), single[1]._replace(map_index=None)
+        no_index = lambda out: out._replace(particles=out.particles._replace(map_index=None))  # noqa: E731
+        got_out, want_out = no_index(got_out), no_index(single[1])
         for got, want in zip(jax.tree.leaves((got_state, got_out)), jax.tree.leaves((single[0], want_out))):
             if jnp.issubdtype(want.dtype, jnp.floating):
                 np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-8)
@@ -347,17 +348,17 @@ def test_jit_equals_eager():
 def test_weights_normalised_ess_bounded_and_map_particle(version):
     sc, controls, obs, truth = bench_data()
     config = bench_config(sc, num_particles=N, version=version)
-    final, out = run_jit(fs.make_params(sc.control_cov, sc.meas_cov, config), known_prior(sc), controls, obs, jax.random.PRNGKey(4), config=config)
+    final, out = run_jit(fs.build(config), fs.make_params(sc.control_cov, sc.meas_cov, config), known_prior(sc), controls, obs, jax.random.PRNGKey(4))
     assert abs(float(logsumexp(final.log_weights))) < 1e-12
-    ess = np.asarray(out.ess)
+    ess = np.asarray(out.particles.ess)
     assert np.all((ess >= 1.0 - 1e-9) & (ess <= N + 1e-9))
-    assert np.all(np.asarray(out.resampled) == (ess < 0.75 * N)) and out.resampled.any()
+    assert np.all(np.asarray(out.particles.resampled) == (ess < 0.75 * N)) and out.particles.resampled.any()
     means, covs, active, weights = fs.particle_maps(final)
     i = int(final.map_index)
     assert weights[i] == weights.max()
     for got, want in zip(fs.final_map(final)[:3], (means[i], covs[i], active[i])):
         np.testing.assert_array_equal(got, want)
-    err = np.linalg.norm(np.asarray(out.pose_mean[:, :2]) - truth[:, :2], axis=1)
+    err = np.linalg.norm(np.asarray(out.core.pose_mean[:, :2]) - truth[:, :2], axis=1)
     assert err.max() < 0.5
 
 
@@ -377,22 +378,22 @@ def test_gradients_match_finite_differences_and_stop_gradient_keeps_values(versi
 
     def increments(log_scale, config):
         scaled = fs.FastSLAMParams(params.control_cov * jnp.exp(log_scale[0]), params.meas_cov * jnp.exp(log_scale[1]))
-        return run_jit(scaled, known_prior(sc), controls, obs, jax.random.PRNGKey(0), config=config)[1]
+        return run_jit(fs.build(config), scaled, known_prior(sc), controls, obs, jax.random.PRNGKey(0))[1]
 
     @jax.jit
     def value_and_vjp(log_scale, cotangent):
-        values, pullback = jax.vjp(lambda x: increments(x, sg).log_likelihood, log_scale)
+        values, pullback = jax.vjp(lambda x: increments(x, sg).core.log_likelihood, log_scale)
         return values, pullback(cotangent)[0]
 
     x = jnp.zeros(2)
     out = increments(x, plain)
-    first = int(np.argmax(np.asarray(out.resampled)))
-    assert first >= 2 and out.resampled.any()
+    first = int(np.argmax(np.asarray(out.particles.resampled)))
+    assert first >= 2 and out.particles.resampled.any()
     before = (jnp.arange(T) <= first).astype(float)
     values, grad_before = value_and_vjp(x, before)
-    np.testing.assert_array_equal(values, out.log_likelihood)
+    np.testing.assert_array_equal(values, out.core.log_likelihood)
     h = 1e-3
-    partial_sum = lambda x: float(before @ increments(x, plain).log_likelihood)  # noqa: E731
+    partial_sum = lambda x: float(before @ increments(x, plain).core.log_likelihood)  # noqa: E731
     fd = [(partial_sum(x.at[i].set(h)) - partial_sum(x.at[i].set(-h))) / (2 * h) for i in range(2)]
     np.testing.assert_allclose(grad_before, fd, rtol=1e-4)
     _, grad = value_and_vjp(x, jnp.ones(T))
@@ -406,12 +407,12 @@ def test_float32_run_stays_finite_and_as_accurate_as_float64():
     params32 = fs.FastSLAMParams(f32(sc.control_cov), f32(sc.meas_cov))
     prior32 = Gaussian(f32(sc.initial_pose), f32(sc.initial_cov))
     obs32 = obs._replace(z=f32(obs.z))
-    _, out32 = run_jit(params32, prior32, f32(controls), obs32, jax.random.PRNGKey(0), config=config)
-    _, out64 = run_jit(fs.make_params(sc.control_cov, sc.meas_cov, config), known_prior(sc), controls, obs, jax.random.PRNGKey(0), config=config)
-    assert out32.pose_mean.dtype == jnp.float32
-    assert np.all(np.isfinite(np.asarray(out32.pose_mean))) and np.all(np.isfinite(np.asarray(out32.log_likelihood)))
-    err32 = np.linalg.norm(np.asarray(out32.pose_mean[:, :2], float) - truth[:, :2], axis=1)
-    err64 = np.linalg.norm(np.asarray(out64.pose_mean[:, :2]) - truth[:, :2], axis=1)
+    _, out32 = run_jit(fs.build(config), params32, prior32, f32(controls), obs32, jax.random.PRNGKey(0))
+    _, out64 = run_jit(fs.build(config), fs.make_params(sc.control_cov, sc.meas_cov, config), known_prior(sc), controls, obs, jax.random.PRNGKey(0))
+    assert out32.core.pose_mean.dtype == jnp.float32
+    assert np.all(np.isfinite(np.asarray(out32.core.pose_mean))) and np.all(np.isfinite(np.asarray(out32.core.log_likelihood)))
+    err32 = np.linalg.norm(np.asarray(out32.core.pose_mean[:, :2], float) - truth[:, :2], axis=1)
+    err64 = np.linalg.norm(np.asarray(out64.core.pose_mean[:, :2]) - truth[:, :2], axis=1)
     assert err32.max() < max(2.0 * err64.max(), 0.1)
 
 
@@ -420,20 +421,20 @@ def test_ml_association_reproduces_known_association_on_bench():
     known = bench_config(sc, num_particles=N)
     ml = dataclasses.replace(known, association="ml")
     params = fs.make_params(sc.control_cov, sc.meas_cov, known)
-    final_k, out_k = run_jit(params, known_prior(sc), controls, obs, jax.random.PRNGKey(5), config=known)
-    final_m, out_m = run_jit(params, known_prior(sc), controls, obs, jax.random.PRNGKey(5), config=ml)
-    np.testing.assert_allclose(out_m.pose_mean, out_k.pose_mean, atol=1e-9)
+    final_k, out_k = run_jit(fs.build(known), params, known_prior(sc), controls, obs, jax.random.PRNGKey(5))
+    final_m, out_m = run_jit(fs.build(ml), params, known_prior(sc), controls, obs, jax.random.PRNGKey(5))
+    np.testing.assert_allclose(out_m.core.pose_mean, out_k.core.pose_mean, atol=1e-9)
     np.testing.assert_array_equal(final_m.particles.active.sum(1), final_k.particles.active.sum(1))
-    means_k, _, active_k, _ = fs.final_map(final_k)
-    means_m, _, active_m, _ = fs.final_map(final_m)
+    means_k, _, active_k, *_ = fs.final_map(final_k)
+    means_m, _, active_m, *_ = fs.final_map(final_m)
     np.testing.assert_allclose(np.sort(means_m[active_m], axis=0), np.sort(means_k[active_k], axis=0), atol=1e-9)
 
 
-def test_make_spec_runs_in_the_monte_carlo_runner():
+def test_make_runs_in_the_monte_carlo_runner():
     sc, data = bench_runs()
-    spec = fs.make_spec("fastslam1", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, particles=10)
-    assert spec.name == "fastslam1" and spec.config.version == 1 and spec.config.num_particles == 10
-    result = run_monte_carlo(spec, data_source(data), 3, initial_cov=sc.initial_cov, progress=False)
+    filt, params = fs.make("fastslam1", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, particles=10)
+    assert filt.name == "fastslam1" and filt.config.version == 1 and filt.config.num_particles == 10
+    result = run_monte_carlo(filt, params, data_source(data), 3, initial_cov=sc.initial_cov, progress=False)
     assert result.pose_mean.shape == (3, T, 3) and np.all(np.isfinite(result.pose_mean))
     assert np.all(result.overflow == 0) and np.all(result.map_active.sum(-1) > 0)
     assert np.all(np.isnan(result.nees_map_final))
@@ -451,17 +452,17 @@ def test_make_spec_runs_in_the_monte_carlo_runner():
         ("fastslam1", {"new_landmark_gate": 0.0}, "new_landmark_gate"),
     ],
 )
-def test_make_spec_rejects_bad_options(name, options, match):
+def test_make_rejects_bad_options(name, options, match):
     sc, _ = bench_runs()
     with pytest.raises(ValueError, match=match):
-        fs.make_spec(name, sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, **options)
+        fs.make(name, sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, **options)
 
 
 @pytest.mark.parametrize(
     "control_cov,meas_cov,match",
     [(np.eye(3), np.eye(2), "control_cov"), (np.eye(2), np.zeros((2, 2)), "meas_cov"), (-np.eye(2), np.eye(2), "control_cov")],
 )
-def test_make_spec_rejects_bad_covariances(control_cov, meas_cov, match):
+def test_make_rejects_bad_covariances(control_cov, meas_cov, match):
     sc, _ = bench_runs()
     with pytest.raises(ValueError, match=match):
-        fs.make_spec("fastslam1", sc.motion, sc.sensor, 20, sc.dt, control_cov, meas_cov)
+        fs.make("fastslam1", sc.motion, sc.sensor, 20, sc.dt, control_cov, meas_cov)

@@ -13,7 +13,8 @@ from jaxslam import mc
 from jaxslam.filters import gmphd
 from jaxslam.filters import rbphd as rb
 from jaxslam.filters.gmphd import GaussianMixture
-from jaxslam.filters.registry import PARTICLE_FILTERS, make_filter
+from jaxslam.filters.base import run
+from jaxslam.filters.registry import make_filter
 from jaxslam.models import RandomWalk, RangeBearing, RelativePosition
 from jaxslam.models.sensors import clutter_intensity
 from jaxslam.sim import get_scenario
@@ -233,7 +234,7 @@ def test_reduce_gradients_are_finite_and_match_finite_differences():
 
 MAP = np.array([[4.0, 1.0], [2.0, -3.0], [-3.0, 2.5], [-1.0, -4.0], [5.0, -2.0], [3.0, 5.0]])
 SMALL_SENSOR = RangeBearing(max_range=8.0)
-SMALL = rb.RBPHDConfig(RandomWalk(), SMALL_SENSOR, 1.0, num_particles=4, capacity=8)
+SMALL = rb.RBPHDConfig(RandomWalk(), SMALL_SENSOR, 1.0, num_particles=4, capacity=8, slots=6)
 SMALL_PARAMS = rb.make_params(np.diag([0.05, 0.05, 0.01]) ** 2, R, 0.9, 1.0, 0.02, SMALL)
 
 
@@ -273,7 +274,7 @@ def correct_all(params, poses, state, obs, *, config):
 def filtered_state(config):
     """The filter after three scans of `small_scans` (its maps hold components)."""
     control, scans = small_scans(3)
-    state = rb.init(SMALL_PARAMS, SMALL_PRIOR, config, jax.random.PRNGKey(0), slots=6)
+    state = rb.init(SMALL_PARAMS, SMALL_PRIOR, config, jax.random.PRNGKey(0))
     for t, obs in enumerate(scans):
         state, _ = step_jit(SMALL_PARAMS, state, control, obs, jax.random.PRNGKey(t), config=config)
     return state
@@ -348,7 +349,7 @@ def test_vmap_over_particles_equals_a_loop_and_weights_follow_the_strategies():
 
 
 def test_single_feature_weight_of_an_empty_map_is_the_empty_map_weight_and_no_scan_changes_nothing():
-    state = rb.init(SMALL_PARAMS, SMALL_PRIOR, SINGLE, jax.random.PRNGKey(0), slots=6)
+    state = rb.init(SMALL_PARAMS, SMALL_PRIOR, SINGLE, jax.random.PRNGKey(0))
     control, scans = small_scans(1)
     _, corr = correct_all(SMALL_PARAMS, state.particles.pose, state, scans[0], config=SINGLE)
     n_z = int(scans[0].valid.sum())
@@ -360,27 +361,29 @@ def test_single_feature_weight_of_an_empty_map_is_the_empty_map_weight_and_no_sc
     kept = lambda s: (s.particles.phd, s.particles.scan_pose, s.last_z, s.last_valid, s.log_weights)  # noqa: E731
     for got, want in zip(jax.tree.leaves(kept(after)), jax.tree.leaves(kept(filtered))):
         np.testing.assert_array_equal(got, want)
-    assert abs(float(out.log_likelihood)) < 1e-12 and not bool(out.resampled)
+    assert abs(float(out.core.log_likelihood)) < 1e-12 and not bool(out.particles.resampled)
 
 
 def test_map_and_eap_estimates():
     state = filtered_state(SMALL)
-    means, covs, weights, active = rb.map_estimate(state)
+    estimate = rb.map_estimate(state)
+    means, covs, weights, active = estimate.means, estimate.covs, estimate.weights, estimate.active
     i = int(state.map_index)
     assert float(state.log_weights[i]) == float(state.log_weights.max())
     np.testing.assert_array_equal(weights, state.particles.phd.weights[i])
     assert int(active.sum()) == round(float(weights.sum())) and 0 < int(active.sum()) < SMALL.capacity
     assert float(weights[active].min()) >= float(weights[~active].max())
-    got = rb.final_map(state)
-    for a, b in zip(got[:3], (means, covs, active)):
+    got = rb.build(SMALL).final_map(state)
+    for a, b in zip((got.means, got.covs, got.active), (means, covs, active)):
         np.testing.assert_array_equal(a, b)
-    assert got[3] is None
+    assert got.joint_cov is None
 
     # identical particles: the expected map is every particle's map
     copies = jax.tree.map(lambda a: jnp.broadcast_to(a[i], a.shape), state.particles)
     same = state._replace(particles=copies, log_weights=jnp.log(jnp.array([0.1, 0.2, 0.3, 0.4])))
     no_pruning = dataclasses.replace(SMALL, prune_threshold=0.0)
-    e_means, e_covs, e_weights, e_active = jax.jit(rb.eap_estimate, static_argnums=1)(same, no_pruning)
+    eap = jax.jit(rb.eap_estimate, static_argnums=1)(same, no_pruning)
+    e_means, e_covs, e_weights, e_active = eap.means, eap.covs, eap.weights, eap.active
     direct = reduce_jit(jax.tree.map(lambda a: a[i], state.particles.phd), SMALL.capacity, 0.0, SMALL.merge_threshold).mixture
     np.testing.assert_allclose(e_weights, direct.weights, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(e_means, direct.means, rtol=1e-12, atol=1e-12)
@@ -401,8 +404,8 @@ def test_gradients_of_the_log_likelihood_are_finite():
             clutter_rate=jnp.exp(log_scale[2]),
             birth_weight=0.02 * jnp.exp(log_scale[3]),
         )
-        _, out = rb.run(params, SMALL_PRIOR, controls, obs, jax.random.PRNGKey(0), config=dataclasses.replace(SMALL, stop_gradient=True))
-        return jnp.sum(out.log_likelihood)
+        _, out = run(rb.build(dataclasses.replace(SMALL, stop_gradient=True)), params, SMALL_PRIOR, controls, obs, jax.random.PRNGKey(0))
+        return jnp.sum(out.core.log_likelihood)
 
     grad = jax.grad(total)(jnp.zeros(4))
     assert np.all(np.isfinite(grad)) and np.all(grad != 0.0)
@@ -415,12 +418,13 @@ def cluttered_bench():
 
 def test_make_filter_runs_in_the_monte_carlo_runner_with_clutter():
     sc = cluttered_bench()
-    assert "rbphd" in PARTICLE_FILTERS
-    spec = make_filter("rbphd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, particles=8, detection_prob=0.9, clutter_rate=2.0)
-    assert spec.name == "rbphd" and spec.config.capacity == 40 and spec.config.num_particles == 8
-    result = mc.run_monte_carlo(spec, mc.scenario_source(sc, jax.random.PRNGKey(3)), 2, initial_cov=sc.initial_cov, progress=False)
+    filt, params = make_filter("rbphd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, slots=sc.max_obs, particles=8, detection_prob=0.9, clutter_rate=2.0)
+    assert filt.uses_key  # a particle filter
+    assert filt.name == "rbphd" and filt.config.capacity == 40 and filt.config.num_particles == 8
+    result = mc.run_monte_carlo(filt, params, mc.scenario_source(sc, jax.random.PRNGKey(3)), 2, initial_cov=sc.initial_cov, progress=False)
     assert result.pose_mean.shape == (2, 40, 3) and np.all(np.isfinite(result.pose_mean))
-    assert np.all(np.isfinite(result.log_likelihood)) and np.all(result.nis == 0) and np.all(result.nis_dof == 0)
+    assert np.all(np.isfinite(result.log_likelihood)) and result.nis is None and result.nis_dof is None
+    assert "innovation" not in rb.RBPHDOutput._fields  # no NIS: the PHD update associates nothing
     err = np.linalg.norm(result.pose_mean[..., :2] - result.truth_pose[..., :2], axis=-1)
     assert err.max() < 0.5
     assert result.map_means.shape == (2, 40, 2) and np.all(result.overflow == 0)
@@ -437,7 +441,7 @@ def test_make_filter_runs_in_the_monte_carlo_runner_with_clutter():
     "options,match",
     [
         ({"particles": 0}, "num_particles"),
-        ({"capacity": 0}, "capacity"),
+        ({"mixture_capacity": 0}, "capacity"),
         ({"weighting": "both"}, "weighting"),
         ({"resampler": "bogus"}, "resampling scheme"),
         ({"ess_threshold": 1.5}, "threshold"),
@@ -452,25 +456,25 @@ def test_make_filter_runs_in_the_monte_carlo_runner_with_clutter():
 def test_bad_options_are_clear_errors(options, match):
     sc = cluttered_bench()
     with pytest.raises(ValueError, match=match):
-        make_filter("rbphd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, **options)
+        make_filter("rbphd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, slots=sc.max_obs, **options)
 
 
 def test_bad_models_and_inputs_are_clear_errors():
     sc = cluttered_bench()
     with pytest.raises(ValueError, match="finite max_range"):
-        rb.make_spec("rbphd", sc.motion, RangeBearing(), 20, sc.dt, sc.control_cov, sc.meas_cov)
+        rb.make("rbphd", sc.motion, RangeBearing(), 20, sc.dt, sc.control_cov, sc.meas_cov, slots=sc.max_obs)
     with pytest.raises(ValueError, match="clutter model"):
-        rb.make_spec("rbphd", sc.motion, RelativePosition(), 20, sc.dt, sc.control_cov, sc.meas_cov)
+        rb.make("rbphd", sc.motion, RelativePosition(), 20, sc.dt, sc.control_cov, sc.meas_cov, slots=sc.max_obs)
     with pytest.raises(ValueError, match="unknown RB-PHD variant"):
-        rb.make_spec("phd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov)
+        rb.make("phd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, slots=sc.max_obs)
     with pytest.raises(ValueError, match="meas_cov"):
-        rb.make_spec("rbphd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, np.zeros((2, 2)))
+        rb.make("rbphd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, np.zeros((2, 2)), slots=sc.max_obs)
     control, scans = small_scans(2)
     obs = jax.tree.map(lambda *a: jnp.stack(a), *scans)
     with pytest.raises(ValueError, match=r"controls must have shape \(T, 3\)"):
-        rb.run(SMALL_PARAMS, SMALL_PRIOR, jnp.zeros((2, 2)), obs, jax.random.PRNGKey(0), config=SMALL)
+        run(rb.build(SMALL), SMALL_PARAMS, SMALL_PRIOR, jnp.zeros((2, 2)), obs, jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="clutter_rate"):
-        rb.run(SMALL_PARAMS._replace(clutter_rate=jnp.asarray(0.0)), SMALL_PRIOR, jnp.zeros((2, 3)), obs, jax.random.PRNGKey(0), config=SMALL)
+        run(rb.build(SMALL), SMALL_PARAMS._replace(clutter_rate=jnp.asarray(0.0)), SMALL_PRIOR, jnp.zeros((2, 3)), obs, jax.random.PRNGKey(0))
 
 
 def test_command_line_weighting(tmp_path, capsys):
@@ -485,7 +489,7 @@ def test_command_line_weighting(tmp_path, capsys):
         assert main([*common, "--filter", "rbphd", "--particles", "3", "--weighting", weighting, "--out", str(out)]) == 0
         summaries[weighting] = strict_loads((out / "summary.json").read_text())
         assert {"gospa_final", "landmark_count_final"} <= summaries[weighting].keys()
-        assert summaries[weighting]["anis"] is None  # no NIS: null, not NaN
+        assert "anis" not in summaries[weighting] and "frac_inside_nis" not in summaries[weighting]  # no NIS: left out, not NaN
     assert summaries["cluster"]["log_likelihood_per_run"] != summaries["empty_map"]["log_likelihood_per_run"]  # the two weights
     assert main([*common, "--filter", "fastslam1", "--weighting", "cluster", "--out", str(tmp_path / "bad")]) == 2
-    assert "--weighting applies to --filter rbphd only" in capsys.readouterr().err
+    assert "--weighting applies to --filter rbphd only, not fastslam1" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""The NumPy MH-FastSLAM reference against `mh_fastslam.run`, and `jaxslam bench mhfastslam` with it."""
+"""The NumPy MH-FastSLAM reference against MH-FastSLAM run by `jaxslam.filters.base.run`, and `jaxslam bench mhfastslam` with it."""
 
 import functools
 
@@ -9,9 +9,11 @@ import pytest
 from particle_draws import run_draws
 
 from jaxslam.baselines import numpy_mhfastslam
-from jaxslam.bench import FASTSLAM_BENCH_KEYS, bench_mhfastslam, cluttered_bench, format_table
+from jaxslam.bench import BENCH_KEYS, bench, format_table
 from jaxslam.filters import mh_fastslam as mh
+from jaxslam.filters.base import run
 from jaxslam.models.sensors import clutter_intensity
+from jaxslam.sim import cluttered_bench
 from jaxslam.types import Gaussian, Observations
 
 STEPS, PARTICLES, HYPOTHESES, CAPACITY = 14, 4, 16, 8
@@ -62,11 +64,11 @@ def scene():
 
 @functools.lru_cache(maxsize=None)
 def both_filters():
-    """(final state, outputs) of `mh_fastslam.run` and the `MHFastSLAMResult` of the reference on the scene, same draws."""
+    """(final state, outputs) of MH-FastSLAM (the generic `run`) and the `MHFastSLAMResult` of the reference on the scene, same draws."""
     controls, obs = scene()
     key = jax.random.key(11)
     params = mh.make_params(CONTROL_COV, SCENARIO.meas_cov, CONFIG)
-    final, out = jax.jit(mh.run, static_argnames="config")(params, Gaussian(np.zeros(3), PRIOR_COV), controls, obs, key, config=CONFIG)
+    final, out = jax.jit(run, static_argnums=0)(mh.build(CONFIG), params, Gaussian(np.zeros(3), PRIOR_COV), controls, obs, key)
     ref = numpy_mhfastslam.mh_fastslam(controls, obs.z, obs.valid, np.zeros(3), PRIOR_COV, CONTROL_COV, SCENARIO.meas_cov, *run_draws(key, STEPS, PARTICLES), **OPTIONS)
     return final, out, ref
 
@@ -79,12 +81,12 @@ def test_the_scene_has_clutter_missed_detections_and_an_empty_scan():
 
 def test_reference_matches_the_jax_filter_given_the_same_draws():
     final, out, ref = both_filters()
-    np.testing.assert_allclose(ref.pose_mean, out.pose_mean, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(ref.pose_cov, out.pose_cov, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(ref.log_likelihood, out.log_likelihood, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(ref.ess, out.ess, rtol=1e-9)
-    np.testing.assert_allclose(ref.nis, out.nis, rtol=0, atol=1e-9)
-    np.testing.assert_array_equal(ref.nis_dof, out.nis_dof)
+    np.testing.assert_allclose(ref.pose_mean, out.core.pose_mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ref.pose_cov, out.core.pose_cov, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ref.log_likelihood, out.core.log_likelihood, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ref.ess, out.particles.ess, rtol=1e-9)
+    np.testing.assert_allclose(ref.nis, out.innovation.nis, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(ref.nis_dof, out.innovation.nis_dof)
     p = final.particles
     np.testing.assert_allclose(ref.poses, p.pose, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(ref.active, p.active)
@@ -126,13 +128,13 @@ def test_reference_rejects_bad_options():
 
 def test_bench_mhfastslam_rejects_more_numpy_runs_than_runs():
     with pytest.raises(ValueError, match="numpy_runs"):
-        bench_mhfastslam(particles=3, runs=2, steps=5, numpy_runs=3)
+        bench("mhfastslam", runs=2, steps=5, particles=3, numpy_runs=3)
 
 
 @pytest.mark.slow  # compiles MH-FastSLAM under vmap (about 15 s)
 def test_bench_mhfastslam_times_the_reference():
-    result = bench_mhfastslam(particles=2, runs=2, steps=6, landmarks=4, numpy_runs=1)
-    assert tuple(result) == FASTSLAM_BENCH_KEYS
+    result = bench("mhfastslam", runs=2, steps=6, landmarks=4, particles=2, numpy_runs=1)
+    assert tuple(result) == BENCH_KEYS + ("particles",)
     assert (result["filter"], result["particles"], result["runs"], result["steps"], result["landmarks"]) == ("mhfastslam", 2, 2, 6, 4)
     assert result["us_per_step_run"] > 0 and result["numpy_us_per_step_run"] > 0 and result["speedup_vs_numpy"] > 0
     np.testing.assert_allclose(result["speedup_vs_numpy"], result["numpy_us_per_step_run"] / result["us_per_step_run"])

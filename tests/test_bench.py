@@ -12,7 +12,7 @@ import pytest
 
 from jaxslam.baselines import numpy_ekf
 from jaxslam.batching import map_runs
-from jaxslam.bench import BENCH_KEYS, bench_ekf, filter_runs, format_table, openblas_thread_controls, single_threaded_blas
+from jaxslam.bench import BENCH_KEYS, bench, filter_runs, format_table, openblas_thread_controls, single_threaded_blas
 from jaxslam.filters import ekf
 from jaxslam.models import Bicycle, RangeBearing, Unicycle
 from jaxslam.sim import get_scenario, simulate
@@ -36,7 +36,7 @@ def numpy_reference(scenario, data):
 
 
 def test_bench_returns_the_promised_keys_with_sane_values():
-    result = bench_ekf(runs=3, steps=20, landmarks=6, numpy_runs=2, chunk=2)
+    result = bench("ekf", runs=3, steps=20, landmarks=6, numpy_runs=2, chunk=2)
     assert tuple(result) == BENCH_KEYS
     assert (result["runs"], result["steps"], result["landmarks"], result["dtype"]) == (3, 20, 6, "f64")
     assert result["devices"] == len(jax.local_devices())
@@ -51,7 +51,7 @@ def test_bench_returns_the_promised_keys_with_sane_values():
 def test_bench_rejects_bad_arguments(bad):
     args = dict(runs=2, steps=5) | bad
     with pytest.raises(ValueError):
-        bench_ekf(**args)
+        bench("ekf", **args)
 
 
 BENCH = get_scenario("bench", steps=200, num_landmarks=20)
@@ -61,7 +61,7 @@ BENCH = get_scenario("bench", steps=200, num_landmarks=20)
 def bench_f64():
     """Three runs of `bench` filtered in float64: (data, pose means, pose covs)."""
     data, config, params, priors, obs = prepare(BENCH, runs=3, seed=4)
-    return data, *filter_runs(params, priors, data.controls, obs, config, chunk=2)
+    return data, *filter_runs(ekf.build(config), params, priors, data.controls, obs, chunk=2)
 
 
 def test_numpy_reference_equals_the_jax_filter_on_bench(bench_f64):
@@ -82,7 +82,7 @@ def test_numpy_reference_equals_the_jax_filter_on_bench(bench_f64):
 )
 def test_numpy_reference_equals_the_jax_filter(scenario):
     data, config, params, priors, obs = prepare(scenario, runs=3, seed=4)
-    mean, cov = filter_runs(params, priors, data.controls, obs, config, chunk=2)
+    mean, cov = filter_runs(ekf.build(config), params, priors, data.controls, obs, chunk=2)
     want_mean, want_cov = numpy_reference(scenario, data)
     assert data.valid.sum() > 50  # the runs do update and initialise landmarks
     np.testing.assert_allclose(mean, want_mean, atol=1e-6)
@@ -125,7 +125,7 @@ def test_map_runs_equals_vmap_for_any_chunk():
 def test_float32_filter_stays_close_to_float64(bench_f64):
     data, mean64, _ = bench_f64
     _, config, params32, priors32, obs32 = prepare(BENCH, runs=3, seed=4, dtype=np.float32)
-    mean32, cov32 = filter_runs(params32, priors32, data.controls.astype(np.float32), obs32, config, chunk=2)
+    mean32, cov32 = filter_runs(ekf.build(config), params32, priors32, data.controls.astype(np.float32), obs32, chunk=2)
     assert mean32.dtype == cov32.dtype == jnp.float32
     assert np.max(np.abs(np.asarray(mean32[..., :2], float) - np.asarray(mean64[..., :2]))) < 1e-3
 
@@ -155,7 +155,7 @@ SHARDED = textwrap.dedent(
     sc = get_scenario("bench", steps=40, num_landmarks=8)
     d = simulate(sc, 5, jax.random.key(3))
     config = ekf.EKFConfig(sc.motion, sc.sensor, num_landmarks=8, dt=sc.dt, landmark_outputs=False)
-    args = (ekf.EKFParams(sc.control_cov, sc.meas_cov), Gaussian(d.initial_pose, sc.initial_cov), d.controls, Observations(d.z, d.valid, d.label), config)
+    args = (ekf.build(config), ekf.EKFParams(sc.control_cov, sc.meas_cov), Gaussian(d.initial_pose, sc.initial_cov), d.controls, Observations(d.z, d.valid, d.label))
     mean, cov = filter_runs(*args, chunk=2)  # 5 runs over 2 devices: padded to 2 x 2 x 2
     np.savez(OUT, mean=np.asarray(mean), cov=np.asarray(cov))
     """
@@ -169,7 +169,7 @@ def test_sharded_runs_equal_the_single_device_run(tmp_path):
     subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=os.path.dirname(os.path.dirname(__file__)), timeout=300)
     scenario = get_scenario("bench", steps=40, num_landmarks=8)
     data, config, params, priors, obs = prepare(scenario, runs=5, seed=3)
-    mean, cov = filter_runs(params, priors, data.controls, obs, config, chunk=2)
+    mean, cov = filter_runs(ekf.build(config), params, priors, data.controls, obs, chunk=2)
     with np.load(out) as f:
         np.testing.assert_allclose(f["mean"], mean, atol=1e-12)
         np.testing.assert_allclose(f["cov"], cov, atol=1e-12)

@@ -7,8 +7,9 @@ import pytest
 from particle_draws import run_draws
 
 from jaxslam.baselines import numpy_fastslam
-from jaxslam.bench import FASTSLAM_BENCH_KEYS, add_bench_arguments, bench_fastslam, format_table, run_bench_command
+from jaxslam.bench import BENCH_KEYS, add_bench_arguments, bench, format_table, run_bench_command
 from jaxslam.filters import fastslam
+from jaxslam.filters.base import run
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian, Observations
 
@@ -25,14 +26,14 @@ def test_reference_matches_the_jax_filter_given_the_same_draws(version):
     params = fastslam.make_params(scenario.control_cov, scenario.meas_cov, config)
     key = jax.random.key(7)
     obs = Observations(data.z[0], data.valid[0], data.label[0])
-    _, out = fastslam.run(params, Gaussian(data.initial_pose[0], PRIOR_COV), data.controls[0], obs, key, config=config)
-    assert 0 < int(np.sum(out.resampled)) < STEPS  # both branches of adaptive resampling are exercised
+    _, out = run(fastslam.build(config), params, Gaussian(data.initial_pose[0], PRIOR_COV), data.controls[0], obs, key)
+    assert 0 < int(np.sum(out.particles.resampled)) < STEPS  # both branches of adaptive resampling are exercised
     mean, cov = numpy_fastslam.fastslam(
         data.controls[0], data.z[0], data.valid[0], data.label[0], data.initial_pose[0], PRIOR_COV, scenario.control_cov, scenario.meas_cov,
         *run_draws(key, STEPS, PARTICLES, 2 if version == 1 else 3), version=version, motion=scenario.motion, sensor=scenario.sensor, num_landmarks=LANDMARKS, dt=scenario.dt,
     )  # fmt: skip
-    np.testing.assert_allclose(mean, out.pose_mean, rtol=0, atol=1e-8)
-    np.testing.assert_allclose(cov, out.pose_cov, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(mean, out.core.pose_mean, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(cov, out.core.pose_cov, rtol=0, atol=1e-8)
     assert np.max(np.trace(cov[-10:], axis1=1, axis2=2)) > 1e-6  # the particles have really spread
 
 
@@ -65,8 +66,8 @@ def test_reference_rejects_an_unsupported_sensor_and_version():
 
 
 def test_bench_fastslam_returns_the_promised_keys_with_sane_values():
-    result = bench_fastslam("fastslam2", particles=4, runs=3, steps=10, landmarks=6, numpy_runs=1, chunk=2)
-    assert tuple(result) == FASTSLAM_BENCH_KEYS
+    result = bench("fastslam2", runs=3, steps=10, landmarks=6, particles=4, numpy_runs=1, chunk=2)
+    assert tuple(result) == BENCH_KEYS + ("particles",)
     assert (result["filter"], result["particles"], result["runs"], result["steps"], result["landmarks"], result["dtype"]) == ("fastslam2", 4, 3, 10, 6, "f64")
     assert result["compile_s"] > result["wall_s"] > 0
     np.testing.assert_allclose(result["us_per_step_run"], result["wall_s"] / 30 * 1e6)
@@ -79,7 +80,7 @@ def test_bench_fastslam_returns_the_promised_keys_with_sane_values():
 def test_bench_fastslam_rejects_bad_arguments(bad):
     args = dict(name="fastslam1", particles=3, runs=2, steps=5) | bad
     with pytest.raises(ValueError):
-        bench_fastslam(**args)
+        bench(**args)
 
 
 def test_bench_command_dispatches_on_the_filter_name(capsys):

@@ -1,4 +1,4 @@
-"""`jaxslam bench rbphd|mhfastslam` and the NumPy RB-PHD-SLAM reference against `rbphd.run`."""
+"""`jaxslam bench rbphd|mhfastslam` and the NumPy RB-PHD-SLAM reference against RB-PHD-SLAM run by `jaxslam.filters.base.run`."""
 
 import argparse
 import dataclasses
@@ -11,10 +11,12 @@ import pytest
 from particle_draws import run_draws
 
 from jaxslam.baselines import numpy_rbphd
-from jaxslam.bench import FASTSLAM_BENCH_KEYS, add_bench_arguments, bench_mhfastslam, bench_rbphd, cluttered_bench, format_table, run_bench_command
+from jaxslam.bench import BENCH_KEYS, add_bench_arguments, bench, format_table, run_bench_command
 from jaxslam.cli import main
 from jaxslam.filters import rbphd
-from jaxslam.sim import simulate
+from jaxslam.filters.base import run
+from jaxslam.filters.registry import make_filter
+from jaxslam.sim import cluttered_bench, simulate
 from jaxslam.types import Gaussian, Observations
 
 STEPS, PARTICLES, CAPACITY = 15, 4, 40
@@ -22,8 +24,8 @@ PD, RATE, BIRTH = 0.95, 2.0, 0.1
 
 
 SCENARIO = cluttered_bench(STEPS)
-CONFIG = rbphd.RBPHDConfig(SCENARIO.motion, SCENARIO.sensor, SCENARIO.dt, num_particles=PARTICLES, capacity=CAPACITY)
-run_jit = jax.jit(rbphd.run, static_argnames="config")
+CONFIG = rbphd.RBPHDConfig(SCENARIO.motion, SCENARIO.sensor, SCENARIO.dt, num_particles=PARTICLES, capacity=CAPACITY, slots=SCENARIO.max_obs)
+run_jit = jax.jit(run, static_argnums=0)
 
 
 @functools.lru_cache(maxsize=None)
@@ -33,12 +35,12 @@ def scene():
 
 
 def both_filters(control_cov, prior_cov, key, draws, weighting="cluster"):
-    """(final state, outputs) of `rbphd.run` and the `RBPHDResult` of the reference on the scene."""
+    """(final state, outputs) of RB-PHD-SLAM (the generic `run`) and the `RBPHDResult` of the reference on the scene."""
     scenario, data = scene()
     config = dataclasses.replace(CONFIG, weighting=weighting)
     params = rbphd.make_params(control_cov, scenario.meas_cov, PD, RATE, BIRTH, config)
     obs = Observations(*(a[0] for a in data.observations))
-    final, out = run_jit(params, Gaussian(data.initial_pose[0], prior_cov), data.controls[0], obs, key, config=config)
+    final, out = run_jit(rbphd.build(config), params, Gaussian(data.initial_pose[0], prior_cov), data.controls[0], obs, key)
     ref = numpy_rbphd.rbphd(
         data.controls[0], data.z[0], data.valid[0], data.initial_pose[0], prior_cov, control_cov, scenario.meas_cov, PD, RATE, BIRTH, *draws,
         motion=scenario.motion, sensor=scenario.sensor, dt=scenario.dt, capacity=CAPACITY, weighting=weighting,
@@ -52,11 +54,11 @@ def assert_same_maps_and_weights(final, out, ref):
     np.testing.assert_allclose(ref.weights, phd.weights, rtol=0, atol=1e-9)  # component weights, heaviest first
     np.testing.assert_allclose(ref.means, phd.means, rtol=0, atol=1e-9)
     np.testing.assert_allclose(ref.covs, phd.covs, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(ref.log_likelihood, out.log_likelihood, rtol=0, atol=1e-9)  # the particle weights of every step
+    np.testing.assert_allclose(ref.log_likelihood, out.core.log_likelihood, rtol=0, atol=1e-9)  # the particle weights of every step
     np.testing.assert_allclose(ref.log_weights, final.log_weights, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(ref.pose_mean, out.pose_mean, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(ref.pose_cov, out.pose_cov, rtol=0, atol=1e-12)
-    np.testing.assert_array_equal(ref.resampled, out.resampled)
+    np.testing.assert_allclose(ref.pose_mean, out.core.pose_mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ref.pose_cov, out.core.pose_cov, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(ref.resampled, out.particles.resampled)
 
 
 def test_reference_matches_the_jax_filter_without_control_noise():
@@ -97,8 +99,8 @@ def test_reference_rejects_an_unsupported_sensor_and_no_clutter():
 
 
 def test_bench_rbphd_has_the_keys_of_the_fastslam_bench():
-    result = bench_rbphd(particles=4, runs=2, steps=20, numpy_runs=1)
-    assert tuple(result) == FASTSLAM_BENCH_KEYS
+    result = bench("rbphd", runs=2, steps=20, particles=4, numpy_runs=1)
+    assert tuple(result) == BENCH_KEYS + ("particles",)
     assert (result["filter"], result["particles"], result["runs"], result["steps"], result["landmarks"], result["dtype"]) == ("rbphd", 4, 2, 20, 20, "f64")
     assert result["compile_s"] > 0 and result["wall_s"] > 0 and result["numpy_us_per_step_run"] > 0
     np.testing.assert_allclose(result["us_per_step_run"], result["wall_s"] / 40 * 1e6)
@@ -109,7 +111,7 @@ def test_bench_rbphd_has_the_keys_of_the_fastslam_bench():
 def test_cli_bench_rbphd_prints_json(capsys):
     assert main(["bench", "rbphd", "--particles", "4", "--runs", "2", "--steps", "20", "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
-    assert tuple(printed) == FASTSLAM_BENCH_KEYS
+    assert tuple(printed) == BENCH_KEYS + ("particles",)
     assert (printed["filter"], printed["particles"], printed["runs"], printed["steps"]) == ("rbphd", 4, 2, 20)
     assert printed["us_per_step_run"] > 0 and printed["speedup_vs_numpy"] > 0
 
@@ -124,7 +126,7 @@ def bench_parser():
 def test_bench_mhfastslam_times_its_numpy_reference(capsys):
     result = run_bench_command(bench_parser().parse_args(["mhfastslam", "--particles", "2", "--runs", "2", "--steps", "6", "--landmarks", "4", "--numpy-runs", "1", "--json"]))
     printed = json.loads(capsys.readouterr().out)
-    assert tuple(result) == tuple(printed) == FASTSLAM_BENCH_KEYS
+    assert tuple(result) == tuple(printed) == BENCH_KEYS + ("particles",)
     assert (printed["filter"], printed["particles"], printed["runs"], printed["steps"], printed["landmarks"]) == ("mhfastslam", 2, 2, 6, 4)
     assert printed["numpy_us_per_step_run"] > 0 and printed["speedup_vs_numpy"] > 0 and printed["us_per_step_run"] > 0
 
@@ -132,10 +134,18 @@ def test_bench_mhfastslam_times_its_numpy_reference(capsys):
 @pytest.mark.parametrize("bad", [dict(particles=0), dict(runs=0), dict(steps=-1), dict(dtype="f16"), dict(numpy_runs=5), dict(landmarks=1), dict(chunk=0)])
 def test_bench_rbphd_rejects_bad_arguments(bad):
     with pytest.raises(ValueError):
-        bench_rbphd(**(dict(particles=3, runs=2, steps=5) | bad))
+        bench("rbphd", **(dict(particles=3, runs=2, steps=5) | bad))
 
 
-@pytest.mark.parametrize("bad", [dict(particles=0), dict(runs=0), dict(dtype="f16"), dict(max_hypotheses=0), dict(particles=4, max_hypotheses=3)])
+@pytest.mark.parametrize("bad", [dict(particles=0), dict(runs=0), dict(dtype="f16")])
 def test_bench_mhfastslam_rejects_bad_arguments(bad):
     with pytest.raises(ValueError):
-        bench_mhfastslam(**(dict(particles=3, runs=2, steps=5) | bad))
+        bench("mhfastslam", **(dict(particles=3, runs=2, steps=5) | bad))
+
+
+@pytest.mark.parametrize("bad", [dict(max_hypotheses=0), dict(particles=4, max_hypotheses=3)])
+def test_mhfastslam_rejects_bad_hypothesis_counts(bad):
+    # bench keeps M = HYPOTHESES_PER_PARTICLE N; a hypothesis count given to the filter is checked where it is given
+    sc = cluttered_bench(5)
+    with pytest.raises(ValueError, match="max_hypotheses"):
+        make_filter("mhfastslam", sc.motion, sc.sensor, 40, sc.dt, sc.control_cov, sc.meas_cov, **(dict(particles=3) | bad))

@@ -7,10 +7,11 @@ import pytest
 
 from jaxslam.analysis import bounds, theory
 from jaxslam.filters import ekf
+from jaxslam.filters.base import run
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.sim.scenarios import Scenario, integrate
-from jaxslam.types import Gaussian, Observations
+from jaxslam.types import Gaussian, Observations, Truth
 
 R = np.diag([0.1**2, math.radians(1.0) ** 2])
 P0 = np.diag([1.0, 1.0, 0.03])
@@ -132,8 +133,8 @@ def _filter(s, jacobians, seed=0, truth=True):
     config = ekf.EKFConfig(s.motion, s.sensor, len(s.landmarks), 1.0, jacobians=jacobians)
     params = ekf.EKFParams(jnp.asarray(s.control_cov), jnp.asarray(s.meas_cov))
     obs = Observations(*(jnp.asarray(a[0]) for a in (data.z, data.valid, data.label)))
-    kw = {"truth_pose": jnp.asarray(s.truth_pose), "landmarks": jnp.asarray(s.landmarks)} if truth else {}
-    return ekf.run(params, Gaussian(jnp.asarray(POSE_A), jnp.asarray(s.initial_cov)), jnp.asarray(data.controls[0]), obs, config=config, **kw)
+    given = Truth(jnp.asarray(s.truth_pose), jnp.asarray(s.landmarks)) if truth else None
+    return run(ekf.build(config), params, Gaussian(jnp.asarray(POSE_A), jnp.asarray(s.initial_cov)), jnp.asarray(data.controls[0]), obs, truth=given)
 
 
 @pytest.mark.parametrize("p_phi", [0.03, 0.001])
@@ -143,8 +144,8 @@ def test_stationary_limit_equals_ideal_filter(p_phi):
     final, out = _filter(_scenario(np.zeros((n, 2)), M1, p0), "ideal")
     np.testing.assert_allclose(final.cov, bounds.stationary_covariance(p0, POSE_A, M1, R, n), rtol=1e-8, atol=1e-12)
     limit = bounds.stationary_covariance(p0, POSE_A, M1)[3:, 3:]
-    assert np.linalg.norm(out.landmark_covs[-1, 0] - limit) < 0.01 * np.linalg.norm(limit)
-    np.testing.assert_allclose(out.pose_cov[-1], p0, atol=1e-12)
+    assert np.linalg.norm(out.landmarks.covs[-1, 0] - limit) < 0.01 * np.linalg.norm(limit)
+    np.testing.assert_allclose(out.core.pose_cov[-1], p0, atol=1e-12)
 
 
 def test_two_feature_limits_equal_ideal_filter():
@@ -175,23 +176,23 @@ def test_moving_after_the_limit_matches_theorem_1_7():
     g = np.asarray(Unicycle().jacobians(jnp.zeros(3), jnp.asarray(control), 1.0)[1])
     for k in (1, 10, l + 1):  # output n + k - 1 follows the k-th update at B
         want = bounds.moving_covariance(P0, POSE_A, s.truth_pose[n], M1, g, q, R, k)
-        np.testing.assert_allclose(out.pose_cov[n + k - 1], want[:3, :3], rtol=2e-3, atol=1e-5)
-        np.testing.assert_allclose(out.landmark_covs[n + k - 1, 0], want[3:, 3:], rtol=2e-3)
+        np.testing.assert_allclose(out.core.pose_cov[n + k - 1], want[:3, :3], rtol=2e-3, atol=1e-5)
+        np.testing.assert_allclose(out.landmarks.covs[n + k - 1, 0], want[3:, 3:], rtol=2e-3)
     limit = bounds.stationary_covariance(P0, POSE_A, M1)[3:, 3:]
-    assert np.linalg.eigvalsh(np.asarray(out.landmark_covs[n:, 0]) - limit).min() > -1e-9
+    assert np.linalg.eigvalsh(np.asarray(out.landmarks.covs[n:, 0]) - limit).min() > -1e-9
 
 
 def test_estimated_jacobians_are_overconfident_and_match_the_information_sum():
     n = 400
     final, out = _filter(_scenario(np.zeros((n, 2)), M1, P0), "ekf", seed=3, truth=False)
-    poses, lms = np.asarray(out.pose_mean), np.asarray(out.landmark_means[:, 0])
+    poses, lms = np.asarray(out.core.pose_mean), np.asarray(out.landmarks.means[:, 0])
     points = [0] + list(range(n - 1))
     jac = np.stack([bounds.feature_jacobian(poses[t], lms[t]) for t in points])
     np.testing.assert_allclose(final.cov, bounds.stationary_posterior(P0, jac, R), rtol=1e-6, atol=1e-9)
     w = bounds.heading_information(jac, R)
     assert w > 0 and float(final.cov[2, 2]) < P0[2, 2]
     limit = bounds.stationary_covariance(P0, POSE_A, M1)[3:, 3:]
-    assert bounds.overconfidence(np.asarray(out.landmark_covs[-1, 0]), limit)["max_ratio"] > 1.0
+    assert bounds.overconfidence(np.asarray(out.landmarks.covs[-1, 0]), limit)["max_ratio"] > 1.0
 
 
 @pytest.mark.parametrize("jacobians", ["ekf", "ideal"])

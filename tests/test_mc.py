@@ -1,5 +1,6 @@
 import dataclasses
 import functools
+import inspect
 import math
 import struct
 import zipfile
@@ -10,13 +11,13 @@ import numpy as np
 import pytest
 
 from jaxslam import mc
-from jaxslam.filters import ekf
+from jaxslam.filters.base import run
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian, Observations
 
 
-def _spec(s):
+def _built(s):
     return make_filter("ekf", s.motion, s.sensor, len(s.landmarks), s.dt, s.control_cov, s.meas_cov)
 
 
@@ -25,7 +26,7 @@ def test_ekf_is_consistent_on_bench_with_small_heading_noise():
     are negligible and the pose ANEES stays inside its 95 % bounds (seen: 96.5 %
     of the steps; 97 % with bench's 1 deg/s)."""
     s = dataclasses.replace(get_scenario("bench", steps=400), sigma_w=math.radians(0.5))
-    res = mc.run_monte_carlo(_spec(s), mc.scenario_source(s, jax.random.PRNGKey(7)), 100, initial_cov=s.initial_cov, chunk=50, progress=False)
+    res = mc.run_monte_carlo(*_built(s), mc.scenario_source(s, jax.random.PRNGKey(7)), 100, initial_cov=s.initial_cov, chunk=50, progress=False)
     summary = mc.summarize(res, filter_name="ekf", scenario="bench", wall_s=0.0)
     lo, hi = summary["anees_pose_bounds"]
     assert lo < summary["anees_pose"] < hi
@@ -36,55 +37,61 @@ def test_ekf_is_consistent_on_bench_with_small_heading_noise():
 
 def test_runner_is_chunk_independent_and_equals_single_runs():
     s = get_scenario("bench", steps=50)
-    spec = _spec(s)
+    filt, params = _built(s)
     source = mc.scenario_source(s, jax.random.PRNGKey(1))
-    a = mc.run_monte_carlo(spec, source, 5, initial_cov=s.initial_cov, chunk=2, progress=False)
-    b = mc.run_monte_carlo(spec, source, 5, initial_cov=s.initial_cov, chunk=5, progress=False)
+    a = mc.run_monte_carlo(filt, params, source, 5, initial_cov=s.initial_cov, chunk=2, progress=False)
+    b = mc.run_monte_carlo(filt, params, source, 5, initial_cov=s.initial_cov, chunk=5, progress=False)
     np.testing.assert_allclose(a.pose_mean, b.pose_mean, atol=1e-12)
     np.testing.assert_allclose(a.nees_pose, b.nees_pose, atol=1e-9)
     data = simulate(s, 5, jax.random.PRNGKey(1))
-    _, out = ekf.run(spec.params, Gaussian(jnp.asarray(data.initial_pose[3]), jnp.asarray(s.initial_cov)), jnp.asarray(data.controls[3]), Observations(*(jnp.asarray(x[3]) for x in (data.z, data.valid, data.label))), config=spec.config)
-    np.testing.assert_allclose(a.pose_mean[3], out.pose_mean, atol=1e-12)
+    _, out = run(filt, params, Gaussian(jnp.asarray(data.initial_pose[3]), jnp.asarray(s.initial_cov)), jnp.asarray(data.controls[3]), Observations(*(jnp.asarray(x[3]) for x in (data.z, data.valid, data.label))))
+    np.testing.assert_allclose(a.pose_mean[3], out.core.pose_mean, atol=1e-12)
 
 
 def test_bad_filter_inputs_are_clear_errors():
     s = get_scenario("bench", steps=10)
-    spec = _spec(s)
+    filt, params = _built(s)
     data = simulate(s, 1, jax.random.PRNGKey(0))
     u = jnp.asarray(data.controls[0])
     obs = Observations(jnp.asarray(data.z[0]), jnp.asarray(data.valid[0]), jnp.asarray(data.label[0]))
     prior = Gaussian(jnp.zeros(3), jnp.zeros((3, 3)))
-    run = lambda params=spec.params, prior=prior, u=u, obs=obs: ekf.run(params, prior, u, obs, config=spec.config)  # noqa: E731
+    filter_run = lambda params=params, prior=prior, u=u, obs=obs: run(filt, params, prior, u, obs)  # noqa: E731
     with pytest.raises(ValueError, match=r"controls must have shape \(T, 2\)"):
-        run(u=u[:, :1])
+        filter_run(u=u[:, :1])
     with pytest.raises(ValueError, match="observations.z must have shape"):
-        run(obs=obs._replace(z=obs.z[:5]))
+        filter_run(obs=obs._replace(z=obs.z[:5]))
     with pytest.raises(ValueError, match="NaN"):
-        run(u=u.at[3, 0].set(jnp.nan))
-    bad_r = spec.params._replace(meas_cov=jnp.array([[1.0, 2.0], [2.0, 1.0]]))
+        filter_run(u=u.at[3, 0].set(jnp.nan))
+    bad_r = params._replace(meas_cov=jnp.array([[1.0, 2.0], [2.0, 1.0]]))
     with pytest.raises(ValueError, match="meas_cov is not positive definite"):
-        run(params=bad_r)
+        filter_run(params=bad_r)
     with pytest.raises(ValueError, match="meas_cov must be 2x2"):
-        run(params=spec.params._replace(meas_cov=jnp.eye(3)))
+        filter_run(params=params._replace(meas_cov=jnp.eye(3)))
     with pytest.raises(ValueError, match="prior must have"):
-        run(prior=Gaussian(jnp.zeros(2), jnp.zeros((2, 2))))
+        filter_run(prior=Gaussian(jnp.zeros(2), jnp.zeros((2, 2))))
 
 
 def _count_filtered(monkeypatch) -> list:
     """The first runs of the chunks filtered from now on (stored runs are not filtered)."""
     filtered = []
     inner = mc._filter_chunk
-    monkeypatch.setattr(mc, "_filter_chunk", lambda fn, spec, data, key, start, n: filtered.append(start) or inner(fn, spec, data, key, start, n))
+    signature = inspect.signature(inner)
+
+    def counting(*args, **kwargs):
+        filtered.append(signature.bind(*args, **kwargs).arguments["start"])
+        return inner(*args, **kwargs)
+
+    monkeypatch.setattr(mc, "_filter_chunk", counting)
     return filtered
 
 
 def test_stored_runs_are_reused_across_chunk_sizes_and_run_counts(tmp_path, monkeypatch):
     s = get_scenario("bench", steps=10, num_landmarks=4)
-    spec = _spec(s)
+    built = _built(s)
     source = mc.scenario_source(s, jax.random.PRNGKey(2))
-    fresh = mc.run_monte_carlo(spec, source, 7, initial_cov=s.initial_cov, chunk=7, progress=False)
+    fresh = mc.run_monte_carlo(*built, source, 7, initial_cov=s.initial_cov, chunk=7, progress=False)
     filtered = _count_filtered(monkeypatch)
-    study = functools.partial(mc.run_monte_carlo, spec, source, initial_cov=s.initial_cov, out_dir=str(tmp_path), fingerprint={"study": 1}, progress=False)
+    study = functools.partial(mc.run_monte_carlo, *built, source, initial_cov=s.initial_cov, out_dir=str(tmp_path), fingerprint={"study": 1}, progress=False)
     study(3, chunk=2)
     assert filtered == [0, 2]
     filtered.clear()
@@ -114,7 +121,7 @@ def _flip_last_byte(path, member: str) -> None:
 
 def test_unreadable_chunks_are_recomputed(tmp_path, monkeypatch):
     s = get_scenario("bench", steps=10, num_landmarks=4)
-    study = functools.partial(mc.run_monte_carlo, _spec(s), mc.scenario_source(s, jax.random.PRNGKey(2)), 4, initial_cov=s.initial_cov, chunk=2, out_dir=str(tmp_path), progress=False)
+    study = functools.partial(mc.run_monte_carlo, *_built(s), mc.scenario_source(s, jax.random.PRNGKey(2)), 4, initial_cov=s.initial_cov, chunk=2, out_dir=str(tmp_path), progress=False)
     fresh = study()
     chunks = tmp_path / "chunks"
     truncated = chunks / "chunk_0000000.npz"

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from jaxslam.cli import main
+from jaxslam.filters.base import run
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.tuning import CholeskyLogDiag, Log, Logit, Softplus, fit, get_objective, make_batch, noise_parameterisation
@@ -35,32 +36,32 @@ def test_parameterisations_round_trip_and_reject_invalid_values():
 def problem():
     s = get_scenario("bench", steps=40)
     data = simulate(s, 4, jax.random.PRNGKey(0))
-    spec = make_filter("ekf", s.motion, s.sensor, 20, s.dt, s.control_cov, s.meas_cov)
-    return s, data, spec, make_batch(data, np.arange(4), jax.random.PRNGKey(1))
+    filt, params = make_filter("ekf", s.motion, s.sensor, 20, s.dt, s.control_cov, s.meas_cov)
+    return s, data, (filt, params), make_batch(data, np.arange(4), jax.random.PRNGKey(1))
 
 
 def test_objective_values_match_the_filter_outputs(problem):
-    s, data, spec, batch = problem
+    s, data, built, batch = problem
     natural = {k: jnp.asarray(v) for k, v in s.noise().items()}
     from jaxslam.tuning.objectives import filter_outputs
 
-    out = filter_outputs(spec, natural, batch, s.initial_cov)
-    nll = get_objective("nll")(spec, natural, batch, s.initial_cov)
-    np.testing.assert_allclose(nll, -np.mean(np.sum(np.asarray(out.log_likelihood), -1)), rtol=1e-12)
-    nis = get_objective("nis")(spec, natural, batch, s.initial_cov)
-    np.testing.assert_allclose(nis, np.log(np.sum(out.nis) / np.sum(out.nis_dof)) ** 2, rtol=1e-12)
+    out = filter_outputs(*built, natural, batch, s.initial_cov)
+    nll = get_objective("nll")(*built, natural, batch, s.initial_cov)
+    np.testing.assert_allclose(nll, -np.mean(np.sum(np.asarray(out.core.log_likelihood), -1)), rtol=1e-12)
+    nis = get_objective("nis")(*built, natural, batch, s.initial_cov)
+    np.testing.assert_allclose(nis, np.log(np.sum(out.innovation.nis) / np.sum(out.innovation.nis_dof)) ** 2, rtol=1e-12)
     # the true noise is calibrated: NIS ratio near 1, NEES objective small, RMSE of decimetres
-    assert float(nis) < 0.05 and float(get_objective("nees")(spec, natural, batch, s.initial_cov)) < 0.2
-    assert 0.0 < float(get_objective("rmse")(spec, natural, batch, s.initial_cov)) < 0.5
+    assert float(nis) < 0.05 and float(get_objective("nees")(*built, natural, batch, s.initial_cov)) < 0.2
+    assert 0.0 < float(get_objective("rmse")(*built, natural, batch, s.initial_cov)) < 0.5
     with pytest.raises(ValueError, match="unknown objective"):
         get_objective("mse")
 
 
 def test_nll_gradient_equals_central_differences(problem):
-    s, data, spec, batch = problem
+    s, data, built, batch = problem
     p = noise_parameterisation()
     free, frozen = p.unconstrain(s.noise())
-    f = jax.jit(lambda u: get_objective("nll")(spec, p.constrain(u, frozen), batch, s.initial_cov))
+    f = jax.jit(lambda u: get_objective("nll")(*built, p.constrain(u, frozen), batch, s.initial_cov))
     grad = jax.grad(f)(free)
     for k in free:
         eps = 1e-5
@@ -71,8 +72,8 @@ def test_nll_gradient_equals_central_differences(problem):
 
 
 def test_fit_recovers_the_measurement_noise_and_is_deterministic(problem):
-    s, data, spec, _ = problem
-    obj = functools.partial(get_objective("nll"), spec, initial_cov=s.initial_cov)
+    s, data, built, _ = problem
+    obj = functools.partial(get_objective("nll"), *built, initial_cov=s.initial_cov)
     init = dict(s.noise(), sigma_r=0.4, sigma_b=0.2)
     kw = dict(key=jax.random.PRNGKey(3), steps=60, learning_rate=0.1, progress=False)
     res = fit(lambda q, b: obj(q, b), noise_parameterisation(("sigma_r", "sigma_b")), init, data, **kw)
@@ -116,13 +117,13 @@ def test_particle_score_with_stop_gradient_resampling_approaches_the_kalman_scor
     def kalman_nll(log_scales):
         config = ekf.EKFConfig(motion, sensor, 3, 1.0)
         params = ekf.EKFParams(jnp.exp(2 * log_scales[0]) * q, jnp.exp(2 * log_scales[1]) * r)
-        return -ekf.run(params, prior, controls, obs, config=config)[1].log_likelihood.sum()
+        return -run(ekf.build(config), params, prior, controls, obs)[1].core.log_likelihood.sum()
 
-    spec = make_filter("fastslam1", motion, sensor, 3, 1.0, q, r, particles=400, stop_gradient=True, ess_threshold=1.0)
+    filt, fastslam_params = make_filter("fastslam1", motion, sensor, 3, 1.0, q, r, particles=400, stop_gradient=True, ess_threshold=1.0)
 
     def particle_nll(log_scales, key):
-        params = spec.params._replace(control_cov=jnp.exp(2 * log_scales[0]) * q, meas_cov=jnp.exp(2 * log_scales[1]) * r)
-        return -spec.run(params, prior, controls, obs, key)[1].log_likelihood.sum()
+        params = fastslam_params._replace(control_cov=jnp.exp(2 * log_scales[0]) * q, meas_cov=jnp.exp(2 * log_scales[1]) * r)
+        return -run(filt, params, prior, controls, obs, key)[1].core.log_likelihood.sum()
 
     at = jnp.array([0.2, -0.1])
     want = jax.grad(kalman_nll)(at)

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxslam.filters.base import run
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian
 
@@ -46,15 +47,16 @@ def test_eigenvalue_statistics_see_negative_and_asymmetric_matrices(study):
 def test_a_short_run_is_finite_and_psd(study, name):
     scenario = get_scenario("bench", steps=200)
     data = simulate(scenario, 1, jax.random.PRNGKey(0))
-    spec, _ = study.build(name, scenario, {"fastslam2": 4, "rbphd": 3})
+    config, _ = study.build(name, scenario, {"fastslam2": 4, "rbphd": 3})
     obs = jax.tree.map(lambda a: a[0], data.observations)
     key = jax.random.PRNGKey(1)
-    result = study.long_run(spec, data.controls[0], obs, data.initial_pose[0], scenario.initial_cov, data.truth_pose[0], key, segment=100, windows=10)
+    result = study.long_run(config, data.controls[0], obs, data.initial_pose[0], scenario.initial_cov, data.truth_pose[0], key, segment=100, windows=10)
     assert result["steps"] == 200 and not result["any_nonfinite"] and result["first_nonfinite_step"] is None
     assert result["min_eigenvalue_ratio"] > -1e-12  # the exactly known start is singular: PSD to rounding
     assert result["min_eigenvalue_second_half"] > 0 and result["max_relative_asymmetry"] < 1e-12
     assert len(next(iter(result["covariances"].values()))["min_eigenvalue_series"]) == 10
     if name == "ekf":  # the segments carry the state as the filter's own run does
-        _, out = jax.jit(spec.run)(spec.params, Gaussian(jnp.asarray(data.initial_pose[0]), jnp.asarray(scenario.initial_cov)), data.controls[0], obs, key)
-        error = np.linalg.norm(np.asarray(out.pose_mean[-1, :2]) - data.truth_pose[0, -1, :2])
+        prior = Gaussian(jnp.asarray(data.initial_pose[0]), jnp.asarray(scenario.initial_cov))
+        _, out = jax.jit(run, static_argnums=0)(config.filter, config.params, prior, data.controls[0], obs, key)
+        error = np.linalg.norm(np.asarray(out.core.pose_mean[-1, :2]) - data.truth_pose[0, -1, :2])
         assert result["final_position_error_m"] == pytest.approx(error, rel=1e-9)

@@ -385,8 +385,8 @@ def test_mrclam_slice_ekf_slam_is_consistent():
 
     data, meta, _ = load_mrclam(MRCLAM6_SLICE, robot=[1, 2])
     q, r = noise_covariances({k: jnp.asarray(v) for k, v in meta.noise.items()})
-    spec = make_filter("ekf", meta.motion, meta.sensor, data.landmarks.shape[1], data.dt, q, r)
-    res = mc.run_monte_carlo(spec, mc.data_source(data), data.runs, initial_cov=meta.initial_cov, chunk=data.runs, progress=False)
+    filt, params = make_filter("ekf", meta.motion, meta.sensor, data.landmarks.shape[1], data.dt, q, r)
+    res = mc.run_monte_carlo(filt, params, mc.data_source(data), data.runs, initial_cov=meta.initial_cov, chunk=data.runs, progress=False)
     anees = np.nanmean(res.nees_pose, axis=1)
     rmse = np.sqrt(np.mean(np.sum((res.pose_mean[..., :2] - res.truth_pose[..., :2]) ** 2, axis=-1), axis=1))
     assert np.all(anees < 2.2) and np.all(rmse < 0.05)

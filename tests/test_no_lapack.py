@@ -77,20 +77,21 @@ def test_every_registered_filter_is_checked():
     assert set(FILTER_VARIANTS) == set(FILTERS)
 
 
-def _spec(s, name, options):
+def _built(s, name, options):
     capacity = 2 * len(s.landmarks) if options.get("association") in ("nn", "jcbb") else len(s.landmarks)
-    return make_filter(name, s.motion, s.sensor, capacity, s.dt, s.control_cov, s.meas_cov, **options)
+    return make_filter(name, s.motion, s.sensor, capacity, s.dt, s.control_cov, s.meas_cov, slots=s.max_obs, **options)
 
 
 @pytest.mark.parametrize("name, options", CASES, ids=[f"{n}-{'-'.join(f'{k}={v}' for k, v in o.items() if k != 'particles') or 'default'}" for n, o in CASES])
 def test_monte_carlo_chunk_program_has_no_lapack_call(bench, name, options):
     """The chunk program: the filter's `run` vmapped over runs, with the pose and map NEES."""
     s, data = bench
-    spec = _spec(s, name, options)
-    fn = mc._chunk_filter(spec, s.initial_cov)
+    filt, params = _built(s, name, options)
     obs = Observations(jnp.asarray(data.z), jnp.asarray(data.valid), jnp.asarray(data.label, dtype=jnp.int32))
     keys = jax.random.split(jax.random.PRNGKey(1), RUNS)
-    lowered = fn.lower(spec.params, jnp.asarray(data.initial_pose), jnp.asarray(data.controls), obs, keys, jnp.asarray(data.truth_pose), jnp.asarray(data.landmarks), True)
+    lowered = mc._filter_runs.lower(
+        filt, params, jnp.asarray(s.initial_cov), jnp.asarray(data.initial_pose), jnp.asarray(data.controls), obs, keys, jnp.asarray(data.truth_pose), jnp.asarray(data.landmarks), True
+    )
     assert_no_solver_calls(lowered, f"the chunk program of {name} {options}")
 
 
@@ -102,10 +103,10 @@ def test_monte_carlo_chunk_program_has_no_lapack_call(bench, name, options):
 ])
 def test_tuning_objective_and_gradient_have_no_lapack_call(bench, name, options, objective, mode):
     s, data = bench
-    spec = _spec(s, name, options)
+    filt, params = _built(s, name, options)
     parameterisation = noise_parameterisation()
     free, frozen = parameterisation.unconstrain(s.noise())
-    loss = lambda free, batch: OBJECTIVES[objective](spec, parameterisation.constrain(free, frozen), batch, s.initial_cov)  # noqa: E731
+    loss = lambda free, batch: OBJECTIVES[objective](filt, params, parameterisation.constrain(free, frozen), batch, s.initial_cov)  # noqa: E731
     value_and_grad = value_and_grad_forward if mode == "forward" else jax.value_and_grad
     lowered = jax.jit(value_and_grad(loss)).lower(free, make_batch(data, np.arange(RUNS), jax.random.PRNGKey(2)))
     assert_no_solver_calls(lowered, f"value and gradient of {objective} for {name} {options} ({mode} mode)")

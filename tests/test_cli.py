@@ -119,12 +119,6 @@ def test_precision_is_one_option_of_every_command(capsys):
     assert "--f32 and --dtype f64 contradict each other" in capsys.readouterr().err
 
 
-@pytest.mark.xfail(
-    reason="library: the declared help of the EKF option `derivative` (jaxslam/filters/ekf.py) and of the particle option "
-    "`stop_gradient` (jaxslam/filters/particle_options.py) does not say its default, so --derivative and --stop-gradient "
-    "of run and consistency do not",
-    strict=True,
-)
 def test_options_say_their_default():
     (commands,) = [a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
     for name, parser in commands.choices.items():

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from jaxslam.filters import ekf, ekf_linearisation
+from jaxslam.filters.base import run
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.sim import simulate
 from jaxslam.sim.builders import integrate
@@ -52,24 +53,24 @@ def test_covariance_runs_equal_scheduled_filter_steps(jacobians):
     out = ekf_linearisation.covariance_runs(params, prior, controls, observations, config, control_scale=moving, **truth)
     final, want = _scheduled_steps(*args)
     assert out.cov.shape == (3, 22, 7, 7) and out.vehicle_dim == 3
-    np.testing.assert_allclose(out.pose_mean, want.pose_mean, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(out.pose_cov, want.pose_cov, rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(out.landmark_means, want.landmark_means, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(out.landmark_covs, want.landmark_covs, rtol=1e-12, atol=1e-14)
-    np.testing.assert_array_equal(out.active, want.active)
+    np.testing.assert_allclose(out.pose_mean, want.core.pose_mean, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(out.pose_cov, want.core.pose_cov, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(out.landmark_means, want.landmarks.means, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(out.landmark_covs, want.landmarks.covs, rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(out.active, want.landmarks.active)
     np.testing.assert_allclose(out.cov[:, -1], final.cov, rtol=1e-12, atol=1e-14)
     if jacobians == "ideal":  # the stationary steps leave the pose covariance as it is (Theorem 1.5)
         np.testing.assert_allclose(out.pose_cov[:, :12], np.broadcast_to(P0, (3, 12, 3, 3)), atol=1e-12)
 
 
-def test_covariance_runs_without_schedule_equal_ekf_run():
+def test_covariance_runs_without_schedule_equal_the_generic_run():
     params, prior, controls, observations, config, _, _ = _case("ekf", runs=2)
     out = ekf_linearisation.covariance_runs(params, prior, controls, observations, config)
     for r in range(2):
         obs = jax.tree.map(lambda a: a[r], observations)
-        final, want = ekf.run(params, prior, controls[r], obs, config=config)
-        np.testing.assert_allclose(out.pose_cov[r], want.pose_cov, rtol=1e-12, atol=1e-14)
-        np.testing.assert_allclose(out.landmark_covs[r], want.landmark_covs, rtol=1e-12, atol=1e-14)
+        final, want = run(ekf.build(config), params, prior, controls[r], obs)
+        np.testing.assert_allclose(out.pose_cov[r], want.core.pose_cov, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(out.landmark_covs[r], want.landmarks.covs, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(out.mean[r, -1], final.mean, rtol=1e-12, atol=1e-12)
 
 

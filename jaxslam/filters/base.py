@@ -121,7 +121,7 @@ def check_truth(truth: Truth | None, steps: int, num_landmarks: int, name: str) 
     A ValueError when it is missing or misshapen, or (when concrete) not finite.
     """
     if truth is None:
-        raise ValueError(f"filter {name!r} linearises at the true states and needs the truth: give truth=Truth(pose (T, 3), landmarks (L, 2))")
+        raise ValueError(f"filter {name!r} linearises at the true states and needs the true poses and landmarks: give truth=Truth(pose (T, 3), landmarks (L, 2))")
     if jax.numpy.shape(truth.pose) != (steps, 3):
         raise ValueError(f"truth.pose must have shape ({steps}, 3), got {jax.numpy.shape(truth.pose)}")
     if jax.numpy.shape(truth.landmarks) != (num_landmarks, 2):

@@ -26,7 +26,7 @@ from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.filters.registry import FILTERS, make_filter
 from jaxslam.filters.rbphd import WEIGHTINGS
 from jaxslam.linalg import cho_solve, cholesky, inverse_2x2, inverse_lower_2x2, is_full_rank, log_det_chol, safe_inverse_2x2, whiten_2x2
-from jaxslam.sim import get_scenario, simulate
+from jaxslam.sim import get_scenario, observation_slots, simulate
 from jaxslam.sim.simulate import _simulate_batch
 from jaxslam.tuning import OBJECTIVES, noise_parameterisation
 from jaxslam.tuning.fit import value_and_grad_forward
@@ -79,7 +79,7 @@ def test_every_registered_filter_is_checked():
 
 def _built(s, name, options):
     capacity = 2 * len(s.landmarks) if options.get("association") in ("nn", "jcbb") else len(s.landmarks)
-    return make_filter(name, s.motion, s.sensor, capacity, s.dt, s.control_cov, s.meas_cov, slots=s.max_obs, **options)
+    return make_filter(name, s.motion, s.sensor, capacity, s.dt, s.control_cov, s.meas_cov, slots=observation_slots(s), **options)
 
 
 @pytest.mark.parametrize("name, options", CASES, ids=[f"{n}-{'-'.join(f'{k}={v}' for k, v in o.items() if k != 'particles') or 'default'}" for n, o in CASES])
@@ -90,7 +90,7 @@ def test_monte_carlo_chunk_program_has_no_lapack_call(bench, name, options):
     obs = Observations(jnp.asarray(data.z), jnp.asarray(data.valid), jnp.asarray(data.label, dtype=jnp.int32))
     keys = jax.random.split(jax.random.PRNGKey(1), RUNS)
     lowered = mc._filter_runs.lower(
-        filt, params, jnp.asarray(s.initial_cov), jnp.asarray(data.initial_pose), jnp.asarray(data.controls), obs, keys, jnp.asarray(data.truth_pose), jnp.asarray(data.landmarks), True
+        filt, False, params, jnp.asarray(s.initial_cov), jnp.asarray(data.initial_pose), jnp.asarray(data.controls), obs, keys, jnp.asarray(data.truth_pose), jnp.asarray(data.landmarks), True
     )
     assert_no_solver_calls(lowered, f"the chunk program of {name} {options}")
 

@@ -12,7 +12,7 @@ from jaxslam.filters.base import run
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian
 
-EXPERIMENTS = pathlib.Path(__file__).resolve().parents[1] / "experiments"
+EXPERIMENTS = pathlib.Path(__file__).resolve().parents[2] / "experiments"
 
 
 @pytest.fixture(scope="module")

@@ -123,9 +123,9 @@ def test_ideal_uses_the_truth_and_needs_it():
     # the ideal filter is closer to the truth than estimated Jacobians would suggest: finite and bounded
     err = np.linalg.norm(np.asarray(out.core.pose_mean[:, :2] - poses[:, :2]), axis=1)
     assert err.max() < 1.0
-    with pytest.raises(ValueError, match="needs the truth"):
+    with pytest.raises(ValueError, match="needs the true poses"):
         run(filt, params, prior, controls, obs)
-    with pytest.raises(ValueError, match=r"truth\.landmarks must have shape \(6, 2\)"):
+    with pytest.raises(ValueError, match="needs the true poses"):
         run(filt, params, prior, controls, obs, truth=Truth(poses, None))
     with pytest.raises(ValueError, match=r"truth\.pose must have shape \(40, 3\)"):
         run(filt, params, prior, controls, obs, truth=Truth(poses[:5], lms))

@@ -11,7 +11,7 @@ from jaxslam.sim import SCENARIOS, get_scenario, simulate, slots_needed
 from jaxslam.sim.builders import clutter_slots, integrate
 from jaxslam.sim.cluttered import clutter_carpark, load_phdslam3, phdslam3
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _wrap(a):

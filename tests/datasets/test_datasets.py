@@ -24,7 +24,7 @@ from jaxslam.datasets.mrclam import INITIAL_SD, ODOMETRY_DELAY, TURN_SPEED_LOSS
 from jaxslam.models.motion import Ackermann, Unicycle
 from jaxslam.models.sensors import RangeBearing
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"
 ROBOT_BARCODES = {5, 14, 41, 32, 23}  # subjects 1-5 in Barcodes.dat of Dataset 6
 BASE = 1248444000.0
 

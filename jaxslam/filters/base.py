@@ -120,7 +120,7 @@ def check_truth(truth: Truth | None, steps: int, num_landmarks: int, name: str) 
 
     A ValueError when it is missing or misshapen, or (when concrete) not finite.
     """
-    if truth is None:
+    if truth is None or truth.pose is None or truth.landmarks is None:
         raise ValueError(f"filter {name!r} linearises at the true states and needs the true poses and landmarks: give truth=Truth(pose (T, 3), landmarks (L, 2))")
     if jax.numpy.shape(truth.pose) != (steps, 3):
         raise ValueError(f"truth.pose must have shape ({steps}, 3), got {jax.numpy.shape(truth.pose)}")

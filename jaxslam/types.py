@@ -137,6 +137,18 @@ class LandmarkCount(NamedTuple):
     count: jax.Array
 
 
+class InformationSparsity(NamedTuple):
+    """The fill-in of an information filter's information matrix Y at a step.
+
+    nonzeros () int32: entries of Y with magnitude above 1e-9 of its largest
+    diagonal entry (over the active rows and columns); entries () int32: the
+    active rows times the active columns (the count a dense matrix would have).
+    """
+
+    nonzeros: jax.Array
+    entries: jax.Array
+
+
 class SimData(NamedTuple):
     """Simulated (or loaded) runs; the data-file arrays of jaxslam.
 

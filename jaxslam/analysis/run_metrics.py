@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from jaxslam.analysis.association import association_accuracy
 from jaxslam.analysis.consistency import chi2_average_test
-from jaxslam.types import AssociationDecisions, GateCount, NormalisedInnovation, LandmarkCount, Observations
+from jaxslam.types import AssociationDecisions, GateCount, InformationSparsity, NormalisedInnovation, LandmarkCount, Observations
 
 
 class RunTruth(NamedTuple):
@@ -58,6 +58,11 @@ def gate_metrics(x: GateCount, truth: RunTruth) -> dict:
 def count_metrics(x: LandmarkCount, truth: RunTruth) -> dict:
     """landmark_count (T,): the estimated number of landmarks at every step."""
     return {"landmark_count": x.count}
+
+
+def sparsity_metrics(x: InformationSparsity, truth: RunTruth) -> dict:
+    """info_nonzeros, info_entries (T,): the information matrix's non-zero and total entries per step."""
+    return {"info_nonzeros": x.nonzeros, "info_entries": x.entries}
 
 
 def innovation_summary(r: dict, confidence: float) -> dict:
@@ -125,6 +130,18 @@ def count_rows(s: dict) -> list:
     return [("landmarks estimated / seen", f"{count['estimated']:.1f} / {count['true']:.1f}")]
 
 
+def sparsity_summary(r: dict, confidence: float) -> dict:
+    """info_nonzeros, info_entries: means over runs at the final step; info_fraction: their ratio."""
+    nonzeros, entries = float(np.mean(r["info_nonzeros"][:, -1])), float(np.mean(r["info_entries"][:, -1]))
+    return {"info_nonzeros": nonzeros, "info_entries": entries, "info_fraction": nonzeros / max(entries, 1.0)}
+
+
+def sparsity_rows(s: dict) -> list:
+    if "info_nonzeros" not in s:
+        return []
+    return [("information non-zeros (final)", f"{s['info_nonzeros']:.0f} of {s['info_entries']:.0f} ({100 * s['info_fraction']:.1f} %)")]
+
+
 class Metric(NamedTuple):
     """A metric of one extra type.
 
@@ -146,6 +163,7 @@ METRICS: dict[type, Metric] = {
     AssociationDecisions: Metric(association_metrics, "landmarks_created", association_summary, association_rows),
     GateCount: Metric(gate_metrics, "observations_gated", gate_summary, gate_rows),
     LandmarkCount: Metric(count_metrics, "landmark_count", count_summary, count_rows),
+    InformationSparsity: Metric(sparsity_metrics, "info_nonzeros", sparsity_summary, sparsity_rows),
 }
 """The metric of each extra type."""
 

@@ -236,6 +236,28 @@ def inverse_lower_2x2(l: Float[Array, "*batch 2 2"]) -> Float[Array, "*batch 2 2
     return jnp.stack([jnp.stack([1.0 / l00, zero], -1), jnp.stack([-l10 / (l00 * l11), 1.0 / l11], -1)], -2)
 
 
+# -- 3x3 closed forms -----------------------------------------------------------
+
+
+def adjugate_3x3(s: Float[Array, "*batch 3 3"]) -> tuple[Float[Array, "*batch 3 3"], Float[Array, "*batch"]]:
+    """Adjugate (..., 3, 3) and determinant (...) of symmetric (..., 3, 3) matrices (inverse = adj / det),
+    by cofactors of the symmetrised matrix (a handful of fused elementwise operations: cheap to compile)."""
+    s = symmetrize(s)
+    a, b, c = s[..., 0, 0], s[..., 0, 1], s[..., 0, 2]
+    d, e, f = s[..., 1, 1], s[..., 1, 2], s[..., 2, 2]
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    adj = jnp.stack([jnp.stack([c00, c01, c02], -1), jnp.stack([c01, c11, c12], -1), jnp.stack([c02, c12, c22], -1)], -2)
+    return adj, det
+
+
+def inverse_3x3(s: Float[Array, "*batch 3 3"]) -> tuple[Float[Array, "*batch 3 3"], Float[Array, "*batch"]]:
+    """Inverse and determinant of symmetric positive-definite (..., 3, 3) matrices, closed form (cofactors)."""
+    adj, det = adjugate_3x3(s)
+    return adj / det[..., None, None], det
+
+
 # -- quadratic forms, densities, determinants -------------------------------------
 
 

@@ -1,0 +1,261 @@
+"""D-SLAM in plain NumPy, one run at a time: the reference `jaxslam bench` times the JAX filter
+against, and an independent check of it in the tests.
+
+The same filter as `jaxslam.filters.dslam` (Wang, Huang, Dissanayake, "D-SLAM: decoupled
+localization and mapping"; see that module for the algorithm and the choices), written the way
+it is usually written by hand: a Python loop over steps with lists of the scan's observations,
+the relative map's information matrix and vector in dense NumPy arrays grown in place, the
+Jacobians of the recast and of the map measurement model written out analytically, the map
+covariance by `np.linalg.inv` of the information matrix on its estimated entries, the mean by
+`np.linalg.solve`, and the covariance-intersection weight by the same golden-section search.
+Outputs are in the map frame (the JAX filter's frame="map").
+
+Models: `Unicycle` and `Bicycle` motion (`numpy_ekf.motion_step`), `RangeBearing` sensor.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from jaxtyping import Bool, Float, Int
+from scipy.linalg import solve_triangular
+
+from jaxslam.baselines.numpy_ekf import initialise, motion_step, observe, wrap_angle
+from jaxslam.models.motion import MotionModel
+from jaxslam.models.sensors import RangeBearing, SensorModel
+
+GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
+
+
+class DSLAMRun(NamedTuple):
+    """pose_mean (T, 3), pose_cov (T, 3, 3) in the map frame; the final relative map rel (L, 2), its
+    info_matrix (2L, 2L) and info_vector (2L,), active (L,) and anchors (f1, f2) (or None)."""
+
+    pose_mean: np.ndarray
+    pose_cov: np.ndarray
+    rel: np.ndarray
+    info_matrix: np.ndarray
+    info_vector: np.ndarray
+    active: np.ndarray
+    anchors: tuple[int, int] | None
+
+
+def _angle_grad(v):
+    return np.array([-v[1], v[0]]) / (v @ v)
+
+
+def _recast(points, robot=True):
+    """(z_new (m, 2), d z_new / d points (2m, 2m)) of points (m, 2), reference points 0 and 1.
+    Without `robot` the robot entries (rows 0-2) are left zero (points may then sit at the origin)."""
+    m = len(points)
+    z, jac = np.zeros((m, 2)), np.zeros((2 * m, 2 * m))
+    p1, p2 = points[0], points[1]
+    v12 = p2 - p1
+    axis, g12 = math.atan2(v12[1], v12[0]), _angle_grad(v12)
+    if robot:
+        z[0] = wrap_angle(math.atan2(-p1[1], -p1[0]) - axis), math.hypot(*p1)
+        jac[0, 0:2], jac[0, 2:4] = -_angle_grad(-p1) + g12, -g12
+        jac[1, 0:2] = p1 / z[0, 1]
+        z[1, 0] = wrap_angle(-axis)
+        jac[2, 0:2], jac[2, 2:4] = g12, -g12
+    for j in range(1, m):
+        v = points[j] - p1
+        d = math.hypot(*v)
+        z[j, 1] = d
+        jac[2 * j + 1, 2 * j : 2 * j + 2] += v / d
+        jac[2 * j + 1, 0:2] -= v / d
+        if j >= 2:
+            g = _angle_grad(v)
+            z[j, 0] = wrap_angle(math.atan2(v[1], v[0]) - axis)
+            jac[2 * j, 2 * j : 2 * j + 2] += g
+            jac[2 * j, 0:2] += -g + g12
+            jac[2 * j, 2:4] -= g12
+    return z, jac
+
+
+def _polar(rel):
+    return rel[1] * np.array([math.cos(rel[0]), math.sin(rel[0])])
+
+
+def _polar_jacobian(rel):
+    c, s = math.cos(rel[0]), math.sin(rel[0])
+    return np.array([[-rel[1] * s, c], [rel[1] * c, s]])
+
+
+def _robot_from_recast(z_rob, p1, p2):
+    beta = math.atan2(p2[1] - p1[1], p2[0] - p1[0])
+    a = beta + z_rob[0]
+    return np.array([p1[0] + z_rob[1] * math.cos(a), p1[1] + z_rob[1] * math.sin(a), beta + z_rob[2]])
+
+
+def _ci_cost(info1, info2, w, criterion):
+    m = w * info1 + (1.0 - w) * info2
+    if criterion == "det":
+        return -2.0 * np.sum(np.log(np.diag(np.linalg.cholesky(m))))
+    return np.trace(np.linalg.inv(m))
+
+
+def covariance_intersection(x1, p1, x2, p2, criterion="det", iterations=40):
+    """(x (3,), P (3, 3), w) of covariance intersection, w by golden-section search on [0, 1]."""
+    info1, info2 = np.linalg.inv(p1), np.linalg.inv(p2)
+    lo, hi = 0.0, 1.0
+    c, d = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
+    fc, fd = _ci_cost(info1, info2, c, criterion), _ci_cost(info1, info2, d, criterion)
+    for _ in range(iterations):
+        if fc < fd:
+            hi, d, fd = d, c, fc
+            c = hi - GOLDEN * (hi - lo)
+            fc = _ci_cost(info1, info2, c, criterion)
+        else:
+            lo, c, fc = c, d, fd
+            d = lo + GOLDEN * (hi - lo)
+            fd = _ci_cost(info1, info2, d, criterion)
+    w = 0.5 * (lo + hi)
+    cov = np.linalg.inv(w * info1 + (1.0 - w) * info2)
+    cov = 0.5 * (cov + cov.T)
+    diff = x1 - x2
+    diff[2] = wrap_angle(diff[2])
+    return x2 + cov @ (w * info1 @ diff), cov, w
+
+
+def dslam(
+    controls: Float[np.ndarray, "T 2"],
+    z: Float[np.ndarray, "T K 2"],
+    valid: Bool[np.ndarray, "T K"],
+    label: Int[np.ndarray, "T K"],
+    prior_mean: Float[np.ndarray, " 3"],
+    prior_cov: Float[np.ndarray, "3 3"],
+    control_cov: Float[np.ndarray, "2 2"],
+    meas_cov: Float[np.ndarray, "2 2"],
+    *,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+    ci_criterion: str = "det",
+    localisation_iterations: int = 2,
+    ci_iterations: int = 40,
+) -> DSLAMRun:
+    """D-SLAM on one run: controls (T, 2), scans z (T, K, 2), valid, label (T, K); L = num_landmarks."""
+    if not isinstance(sensor, RangeBearing):
+        raise ValueError(f"the NumPy reference has no {type(sensor).__name__} sensor (range-bearing only)")
+    L = num_landmarks
+    info, vec = np.zeros((2 * L, 2 * L)), np.zeros(2 * L)
+    rel = np.zeros((L, 2))
+    active = np.zeros(L, bool)
+    anchors = None
+    map_cov = np.zeros((2 * L, 2 * L))  # covariance of the relative map's entries
+    x, p = np.array(prior_mean, float), np.array(prior_cov, float)
+    steps = len(controls)
+    pose_mean, pose_cov = np.zeros((steps, 3)), np.zeros((steps, 3, 3))
+
+    def estimated(i):
+        """The estimated entry indices of feature i (f1 has none, f2 only its distance)."""
+        if anchors is not None and i == anchors[0]:
+            return []
+        if anchors is not None and i == anchors[1]:
+            return [2 * i + 1]
+        return [2 * i, 2 * i + 1]
+
+    for t in range(steps):
+        x2, f, g = motion_step(motion, x, controls[t], dt)
+        p2 = f @ p @ f.T + g @ control_cov @ g.T
+        seen = [k for k in range(z.shape[1]) if valid[t, k] and 0 <= label[t, k] < L]
+        old = [k for k in seen if active[label[t, k]]]
+        order = old + [k for k in seen if not active[label[t, k]]]
+        labels = [int(label[t, k]) for k in order]
+        first = anchors is None and len(order) >= 2
+        mapping = first or (anchors is not None and len(old) >= 2)
+        x, p = x2, p2
+        if len(order) >= 2:
+            points, dpoints = [], np.zeros((2 * len(order), 2 * len(order)))
+            for i, k in enumerate(order):
+                pt, _, gz = initialise(sensor, np.zeros(3), z[t, k])
+                points.append(pt)
+                dpoints[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = gz
+            z_new, jac = _recast(np.array(points))
+            jac = jac @ dpoints
+            r_new = jac @ np.kron(np.eye(len(order)), meas_cov) @ jac.T
+            z_rob = np.array([z_new[0, 0], z_new[0, 1], z_new[1, 0]])
+        if first:
+            x = _robot_from_recast(z_rob, np.zeros(2), np.array([1.0, 0.0]))
+            a, d = z_rob[0], z_rob[1]
+            jr = np.array([[-d * math.sin(a), math.cos(a), 0.0], [d * math.cos(a), math.sin(a), 0.0], [0.0, 0.0, 1.0]])
+            p = jr @ r_new[:3, :3] @ jr.T
+        elif anchors is not None and len(old) >= 2:
+            # estimate 1: the pose from the mapped features' measurements and the previous map
+            mapped = [labels[i] for i in range(len(old))]
+            pts = [_polar(rel[i]) for i in mapped]
+            cols = [2 * i + c for i in mapped for c in (0, 1)]
+            pm = map_cov[np.ix_(cols, cols)]
+            pose = _robot_from_recast(z_rob, pts[0], pts[1])
+            n = len(mapped)
+            for _ in range(localisation_iterations):
+                hx, hs, res = np.zeros((2 * n, 3)), np.zeros((2 * n, 2 * n)), np.zeros(2 * n)
+                for i, lm in enumerate(mapped):
+                    zhat, hx[2 * i : 2 * i + 2], hm = observe(sensor, pose, pts[i])
+                    hs[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = hm @ _polar_jacobian(rel[lm])
+                    res[2 * i : 2 * i + 2] = z[t, old[i]] - zhat
+                    res[2 * i + 1] = wrap_angle(res[2 * i + 1])
+                s = np.kron(np.eye(n), meas_cov) + hs @ pm @ hs.T
+                chol = np.linalg.cholesky(0.5 * (s + s.T))
+                a_ = solve_triangular(chol, hx, lower=True)
+                b_ = solve_triangular(chol, res, lower=True)
+                cov1 = np.linalg.inv(a_.T @ a_)
+                cov1 = 0.5 * (cov1 + cov1.T)
+                pose = pose + cov1 @ (a_.T @ b_)
+            x, p, _ = covariance_intersection(pose, cov1, x2, p2, ci_criterion, ci_iterations)
+        if mapping:
+            if first:
+                anchors = (labels[0], labels[1])
+                rel[labels[1]] = 0.0, z_new[1, 1]
+                active[labels[0]] = active[labels[1]] = True
+            pts = [_polar(rel[i]) for i in labels[:2]]
+            beta = math.atan2(pts[1][1] - pts[0][1], pts[1][0] - pts[0][0])
+            for j in range(2, len(order)):
+                if not active[labels[j]]:
+                    placed = pts[0] + z_new[j, 1] * np.array([math.cos(beta + z_new[j, 0]), math.sin(beta + z_new[j, 0])])
+                    rel[labels[j]] = math.atan2(placed[1], placed[0]), math.hypot(*placed)
+                    active[labels[j]] = True
+            # the EIF update with z_map: rows d_12 and (alpha_j12, d_1j), j >= 2
+            m = len(order)
+            rows = [3] + list(range(4, 2 * m))
+            zhat, dz = _recast(np.array([_polar(rel[i]) for i in labels]), robot=False)
+            dpolar = np.zeros((2 * m, 2 * m))
+            for i, lm in enumerate(labels):
+                dpolar[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = _polar_jacobian(rel[lm])
+            entries = [e for lm in labels for e in estimated(lm)]
+            local = [2 * i + c for i, lm in enumerate(labels) for c in (0, 1) if 2 * lm + c in entries]
+            h = (dz @ dpolar)[np.ix_(rows, local)]
+            res = (z_new - zhat).reshape(-1)[rows]
+            angles = [i for i, row in enumerate(rows) if row % 2 == 0]
+            res[angles] = wrap_angle(res[angles])
+            r_map = r_new[np.ix_(rows, rows)]
+            r_inv_h = np.linalg.solve(r_map, h)
+            info[np.ix_(entries, entries)] += h.T @ r_inv_h
+            vec[entries] += r_inv_h.T @ (res + h @ rel.reshape(-1)[entries])
+            keep = [e for lm in np.flatnonzero(active) for e in estimated(lm)]
+            flat = np.zeros(2 * L)
+            flat[keep] = np.linalg.solve(info[np.ix_(keep, keep)], vec[keep])
+            rel = flat.reshape(L, 2)
+            map_cov = np.zeros((2 * L, 2 * L))
+            map_cov[np.ix_(keep, keep)] = np.linalg.inv(info[np.ix_(keep, keep)])
+        pose_mean[t], pose_cov[t] = x, p
+    return DSLAMRun(pose_mean, pose_cov, rel, info, vec, active, anchors)
+
+
+def filter_runs(
+    controls: Float[np.ndarray, "R T 2"],
+    z: Float[np.ndarray, "R T K 2"],
+    valid: Bool[np.ndarray, "R T K"],
+    label: Int[np.ndarray, "R T K"],
+    prior_means: Float[np.ndarray, "R 3"],
+    prior_cov: Float[np.ndarray, "3 3"],
+    control_cov: Float[np.ndarray, "2 2"],
+    meas_cov: Float[np.ndarray, "2 2"],
+    **config,
+) -> list[DSLAMRun]:
+    """`dslam` on each run in turn: inputs with a leading run axis R, prior_means (R, 3); config: `dslam`'s keywords."""
+    return [dslam(controls[i], z[i], valid[i], label[i], prior_means[i], prior_cov, control_cov, meas_cov, **config) for i in range(len(controls))]

@@ -1,0 +1,605 @@
+"""D-SLAM: decoupled localisation and mapping with a compact relative map (Z. Wang, S. Huang,
+G. Dissanayake, "D-SLAM: decoupled localization and mapping").
+
+The map is estimated without the robot: a static extended information filter (EIF) on the
+relative map of Eq. 7 (the polar coordinates of every feature in the common frame, origin at
+f1, x-axis toward f2; `jaxslam.filters.dslam_geometry`), updated with the part z_map of each
+recast scan that does not depend on the robot pose (Eqs. 3-6, 8-10). With no prediction step
+its information matrix is exactly sparse: the entries of two features are linked only when
+some scan observed both (its non-zero pattern is the co-observation graph). The robot pose
+relative to the map frame is estimated on the side (Eqs. 11-14) and never feeds the mapping.
+
+State over a fixed capacity of L features (label i = map slot i, known association; labels
+beyond the capacity are counted in `overflow`): information matrix Y (2L, 2L) and vector y (2L,)
+over the relative map's entries in row-major order (feature i: 2i = alpha_i12 [rad], 2i + 1 =
+d_1i [m]), the recovered mean rel (L, 2), the Cholesky factor of Y on its active entries (the
+others carry an identity), `active` (L,), the labels of f1 and f2 (`anchors`, -1 until the
+frame exists), the robot pose (3,) and covariance (3, 3) in the map frame, and `frame` (3,), the
+pose of the map frame in the output frame (below). The entries fixed by the frame (f1's two,
+f2's angle) are never active, so n features give 2n - 3 estimated quantities.
+
+One step, with the scan's usable observations ordered with the mapped features first (in slot
+order), then the new ones (in slot order):
+1. recast the scan (`dslam_geometry.recast_scan`): z_rob, z_map and their joint covariance by
+   the Jacobian of the transform (Sec. IV-B);
+2. localisation (Eqs. 11-14): estimate 2 predicts the previous pose with the process model;
+   estimate 1 solves Eq. 13 for the pose from the range-bearing measurements of the scan's
+   mapped features and the map of the previous step with its covariance (the map uncertainty
+   enters as measurement noise, H_m P_map H_m^T; Gauss-Newton from the pose that z_rob and the
+   two reference features give, `localisation_iterations` passes, the covariance from the last
+   pass's Jacobians); the two correlated estimates are fused by covariance intersection,
+   P^-1 = w P1^-1 + (1 - w) P2^-1, with w in [0, 1] minimising det P or trace P
+   (`ci_criterion`) by a golden-section search of `ci_iterations` steps (both criteria are
+   unimodal in w: log det P is convex and trace P is convex in w);
+3. mapping (Eqs. 8-10): features new in the scan are initialised from z_map and the current
+   estimates of the two reference features, then Y += H^T R_map^-1 H and
+   y += H^T R_map^-1 (z_map - H_map(X) + H X), H the Jacobian of H_map at the estimate;
+   the mean is recovered by a Cholesky solve of Y (`jaxslam.linalg`).
+The first scan with at least two usable observations fixes the frame: its first two (in slot
+order; the simulator's slots are nearest first) become f1 and f2, z_map initialises the map,
+and the pose is z_rob alone (its covariance from the recast). Before that the pose is predicted
+in the prior's frame. Later scans with fewer than two mapped features are not used for mapping
+(a new feature cannot be placed without two mapped ones, and the robot pose must not feed the
+map), and the pose is predicted only.
+
+Output frame (`frame` option). "map": the common frame itself (f1 at the origin, f2 on +x).
+"truth": the common frame placed at its true pose in the world (origin at the true f1, x-axis
+toward the true f2), which needs the true landmarks (`Filter.needs_truth`); they are read once,
+when the frame is fixed, and only to place the outputs: the pose mean and covariance and the
+map are rigidly moved, so an error in the world frame is the error in the map frame against the
+truth expressed in the map frame, rotated. The generic pose NEES, RMSE and map errors are then
+honest comparisons with the world-frame truth. Before the frame exists the pose is in the
+prior's frame (the world, for simulated data).
+
+No likelihood: the core log_likelihood is 0. `final_map` returns the absolute map in the output
+frame with its marginal covariances and no joint covariance (in the common frame the joint
+covariance of 2n coordinates has rank 2n - 3: `absolute_map(..., joint=True)` gives it and
+`dslam_geometry.common_frame_nees` the map NEES on the 2n - 3 estimated coordinates).
+
+Shapes: L capacity, K observation slots; lengths [m], angles [rad].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
+
+from jaxslam.baselines import numpy_dslam
+from jaxslam.filters.base import BenchSetup, Built, Family, Option
+from jaxslam.filters.dslam_geometry import (
+    check_sensor,
+    frame_of,
+    map_rows,
+    placeholder_points,
+    point_to_polar,
+    points_from_frame,
+    polar_jacobian,
+    polar_to_point,
+    pose_from_frame,
+    recast_scan,
+    relative_jacobian,
+    relative_measurements,
+    robot_from_recast,
+)
+from jaxslam.linalg import adjugate_3x3, cho_solve, cholesky, inverse_3x3, solve_lower, symmetrize, wrap_angle
+from jaxslam.models.motion import MotionModel
+from jaxslam.models.sensors import SensorModel
+from jaxslam.sim import bench_scenario
+from jaxslam.types import Gaussian, InformationSparsity, LandmarkMarginals, MapEstimate, Observations, StepOutput, Truth
+from jaxslam.validation import check_filter_inputs, check_int, check_positive_number
+
+CI_CRITERIA = ("det", "trace")
+"""What covariance intersection minimises over its weight: det P or trace P."""
+FRAMES = ("truth", "map")
+"""Output frames: the map frame placed at its true pose in the world, or the map frame itself."""
+SPARSITY_THRESHOLD = 1e-9
+"""An entry of Y is a non-zero when its magnitude exceeds this fraction of Y's largest diagonal entry."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DSLAMConfig:
+    """Static choices of D-SLAM (hashable; changing them recompiles).
+
+    motion (3-dim pose), sensor (range-bearing, or robot-frame relative position): the models;
+    num_landmarks: capacity L; dt: step [s]; ci_criterion: "det" or "trace", what covariance
+    intersection minimises; frame: the output frame, "truth" (needs the true landmarks) or
+    "map" (module docstring); landmark_outputs: return every feature's absolute mean and
+    marginal covariance at every step (a solve with 2L right-hand sides per step);
+    localisation_iterations: Gauss-Newton passes of the pose from the scan and the map;
+    ci_iterations: golden-section steps of the CI weight (the bracket shrinks by 0.618 a step).
+    """
+
+    motion: MotionModel
+    sensor: SensorModel
+    num_landmarks: int
+    dt: float
+    ci_criterion: str = "det"
+    frame: str = "truth"
+    landmark_outputs: bool = False
+    localisation_iterations: int = 2
+    ci_iterations: int = 40
+
+    def __post_init__(self):
+        if self.motion.dim != 3:
+            raise ValueError(f"D-SLAM localises a 3-DOF pose: the motion model's state must be (x, y, heading), got dim {self.motion.dim}")
+        check_sensor(self.sensor)
+        check_int("num_landmarks", self.num_landmarks)
+        if self.num_landmarks < 2:
+            raise ValueError(f"D-SLAM's map frame needs two features: num_landmarks must be at least 2, got {self.num_landmarks}")
+        check_positive_number("dt", self.dt, "s")
+        if self.ci_criterion not in CI_CRITERIA:
+            raise ValueError(f"ci_criterion must be one of {', '.join(map(repr, CI_CRITERIA))}, got {self.ci_criterion!r}")
+        if self.frame not in FRAMES:
+            raise ValueError(f"frame must be one of {', '.join(map(repr, FRAMES))}, got {self.frame!r}")
+        check_int("localisation_iterations", self.localisation_iterations)
+        check_int("ci_iterations", self.ci_iterations)
+
+
+class DSLAMParams(NamedTuple):
+    """Differentiable noise parameters: control_cov (m, m), meas_cov (2, 2)."""
+
+    control_cov: jax.Array
+    meas_cov: jax.Array
+
+
+class DSLAMState(NamedTuple):
+    """info_matrix (2L, 2L), info_vector (2L,), rel (L, 2) the relative map's mean (rows (alpha_i12,
+    d_1i)), chol (2L, 2L) the Cholesky factor of Y on its active entries (identity elsewhere),
+    active (L,) bool, anchors (2,) int32 the labels of f1, f2 (-1 before the frame exists),
+    pose_mean (3,), pose_cov (3, 3) in the map frame, frame (3,) the map frame's pose in the
+    output frame, overflow () int32 observations whose label does not fit the capacity."""
+
+    info_matrix: jax.Array
+    info_vector: jax.Array
+    rel: jax.Array
+    chol: jax.Array
+    active: jax.Array
+    anchors: jax.Array
+    pose_mean: jax.Array
+    pose_cov: jax.Array
+    frame: jax.Array
+    overflow: jax.Array
+
+
+class DSLAMOutput(NamedTuple):
+    """Per-step summary.
+
+    core: the pose in the output frame (module docstring), log_likelihood 0, overflow;
+    sparsity: the non-zeros of Y (above SPARSITY_THRESHOLD of its largest diagonal entry,
+    over its active rows and columns) and the active dimension squared; landmarks: with
+    config.landmark_outputs (else None) every feature's absolute mean and marginal covariance
+    in the output frame (f1's covariance is zero, f2's has rank 1).
+    """
+
+    core: StepOutput
+    sparsity: InformationSparsity
+    landmarks: LandmarkMarginals | None = None
+
+
+def entry_mask(active: Bool[ArrayLike, " L"], anchors: Int[ArrayLike, " 2"]) -> Bool[Array, "L 2"]:
+    """The estimated entries (L, 2) of the relative map: those of active features, less the three the
+    frame fixes (both of f1 = anchors[0], the angle of f2 = anchors[1])."""
+    active, anchors = jnp.asarray(active, bool), jnp.asarray(anchors)
+    ids = jnp.arange(active.shape[0])
+    not_first = ids != anchors[0]
+    return jnp.stack([active & not_first & (ids != anchors[1]), active & not_first], -1)
+
+
+def init(params: DSLAMParams, prior: Gaussian, config: DSLAMConfig) -> DSLAMState:
+    """An empty map (no frame yet) and the pose ~ prior (mean (3,), cov (3, 3)) in the prior's frame."""
+    del params
+    n = 2 * config.num_landmarks
+    dtype = jnp.result_type(prior.mean, prior.cov, float)
+    return DSLAMState(
+        info_matrix=jnp.zeros((n, n), dtype),
+        info_vector=jnp.zeros(n, dtype),
+        rel=jnp.zeros((config.num_landmarks, 2), dtype),
+        chol=jnp.eye(n, dtype=dtype),
+        active=jnp.zeros(config.num_landmarks, bool),
+        anchors=jnp.full(2, -1, jnp.int32),
+        pose_mean=jnp.asarray(prior.mean, dtype),
+        pose_cov=jnp.asarray(prior.cov, dtype),
+        frame=jnp.zeros(3, dtype),
+        overflow=jnp.zeros((), jnp.int32),
+    )
+
+
+# -- covariance intersection ---------------------------------------------------------------
+
+
+def _inverse_spd(p: Float[Array, "3 3"]) -> Float[Array, "3 3"]:
+    return symmetrize(inverse_3x3(p)[0])
+
+
+def ci_cost(info1: Float[Array, "3 3"], info2: Float[Array, "3 3"], weight: Float[ArrayLike, ""], criterion: str) -> Float[Array, ""]:
+    """log det P ("det") or trace P ("trace") of the CI covariance P = (w I1 + (1 - w) I2)^-1 for
+    information matrices info1, info2 (3, 3) and weight w (closed forms: trace P = trace adj / det)."""
+    adj, det = adjugate_3x3(weight * info1 + (1.0 - weight) * info2)
+    if criterion == "det":
+        return -jnp.log(det)
+    return jnp.trace(adj) / det
+
+
+GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
+
+
+def golden_section(cost, iterations: int, dtype) -> Float[Array, ""]:
+    """The minimiser in [0, 1] of a unimodal scalar function `cost`, by `iterations` golden-section
+    steps (the bracket shrinks by GOLDEN each step); the midpoint of the final bracket."""
+    lo, hi = jnp.zeros((), dtype), jnp.ones((), dtype)
+    c, d = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
+
+    def body(_, s):
+        lo, hi, c, d, fc, fd = s
+        left = fc < fd
+        lo, hi = jnp.where(left, lo, c), jnp.where(left, d, hi)
+        new = jnp.where(left, hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo))
+        f_new = cost(new)
+        return lo, hi, jnp.where(left, new, d), jnp.where(left, c, new), jnp.where(left, f_new, fd), jnp.where(left, fc, f_new)
+
+    lo, hi, *_ = jax.lax.fori_loop(0, iterations, body, (lo, hi, c, d, cost(c), cost(d)))
+    return 0.5 * (lo + hi)
+
+
+def covariance_intersection(
+    x1: Float[ArrayLike, " 3"], p1: Float[ArrayLike, "3 3"], x2: Float[ArrayLike, " 3"], p2: Float[ArrayLike, "3 3"], criterion: str = "det", iterations: int = 40
+) -> tuple[Float[Array, " 3"], Float[Array, "3 3"], Float[Array, ""]]:
+    """Covariance intersection of two pose estimates (x1, p1), (x2, p2) with unknown correlation.
+
+    P^-1 = w P1^-1 + (1 - w) P2^-1, x = P (w P1^-1 x1 + (1 - w) P2^-1 x2) (headings fused through
+    the wrapped difference x1 - x2), with w in [0, 1] minimising log det P or trace P
+    (`criterion`) by golden-section search. For any correlation of the two errors, P bounds the
+    covariance of the fused error. Returns (x (3,), P (3, 3), w ()).
+    """
+    x1, p1, x2, p2 = (jnp.asarray(a) for a in (x1, p1, x2, p2))
+    info1, info2 = _inverse_spd(p1), _inverse_spd(p2)
+    w = golden_section(lambda w: ci_cost(info1, info2, w, criterion), iterations, p1.dtype)
+    cov = _inverse_spd(w * info1 + (1.0 - w) * info2)
+    diff = (x1 - x2).at[2].set(wrap_angle(x1[2] - x2[2]))
+    return x2 + cov @ (w * info1 @ diff), cov, w
+
+
+# -- one step ------------------------------------------------------------------------------
+
+
+class _Scan(NamedTuple):
+    """A scan ordered for D-SLAM: z (K, 2), labels (K,) (0 where unusable), valid (K,) usable,
+    old (K,) of features mapped before the step, z_new (K, 2) recast, cov (2K, 2K) its covariance."""
+
+    z: jax.Array
+    labels: jax.Array
+    valid: jax.Array
+    old: jax.Array
+    z_new: jax.Array
+    cov: jax.Array
+
+
+def _ordered_scan(params: DSLAMParams, state: DSLAMState, obs: Observations, config: DSLAMConfig) -> tuple[_Scan, jax.Array]:
+    """The scan with mapped features first, then new ones, then the unusable slots (each in slot
+    order), recast; and its overflow () (valid observations with labels beyond the capacity)."""
+    L, K = config.num_landmarks, obs.z.shape[0]
+    usable = obs.valid & (obs.label >= 0) & (obs.label < L)
+    overflow = jnp.sum(obs.valid & (obs.label >= L)).astype(jnp.int32)
+    labels = jnp.where(usable, obs.label, 0).astype(jnp.int32)
+    old = usable & state.active[labels]
+    order = jnp.argsort(jnp.where(old, 0, jnp.where(usable, 1, 2)) * K + jnp.arange(K))
+    z, labels, valid, old = obs.z[order], labels[order], usable[order], old[order]
+    z_new, cov = recast_scan(config.sensor, z, valid, params.meas_cov)
+    return _Scan(z, labels, valid, old, z_new, cov), overflow
+
+
+def _predict(params: DSLAMParams, state: DSLAMState, control, config: DSLAMConfig):
+    """Estimate 2: the previous pose through the process model (Eq. 14), (mean (3,), cov (3, 3))."""
+    f, g = config.motion.jacobians(state.pose_mean, control, config.dt)
+    mean = config.motion(state.pose_mean, control, config.dt)
+    return mean, symmetrize(f @ state.pose_cov @ f.T + g @ params.control_cov @ g.T)
+
+
+def _map_block(state: DSLAMState, labels: Int[Array, " K"], used: Bool[Array, " K"], L: int) -> Float[Array, "2K 2K"]:
+    """The covariance (2K, 2K) of the relative-map entries of the features `labels` (K,) from the
+    state's Cholesky factor (a solve with 2K right-hand sides); zero for the slots not `used` and
+    for the entries the frame fixes."""
+    idx = (2 * labels[:, None] + jnp.arange(2)).reshape(-1)
+    pick = jax.nn.one_hot(idx, 2 * L, dtype=state.chol.dtype).T
+    block = cho_solve(state.chol, pick)[idx]
+    keep = (entry_mask(state.active, state.anchors)[labels] & used[:, None]).reshape(-1)
+    return jnp.where(keep[:, None] & keep[None, :], symmetrize(block), 0.0)
+
+
+def _block_diagonal(blocks: Float[Array, "K a b"]) -> Float[Array, "Ka Kb"]:
+    k, a, b = blocks.shape
+    return jnp.einsum("kab,kl->kalb", blocks, jnp.eye(k, dtype=blocks.dtype)).reshape(k * a, k * b)
+
+
+def _observed_pose(params: DSLAMParams, state: DSLAMState, scan: _Scan, config: DSLAMConfig, usable: Bool[Array, ""]):
+    """Estimate 1 (Eq. 13): the pose in the map frame from the range-bearing measurements of the
+    scan's mapped features and the previous map with its covariance; (mean (3,), cov (3, 3)).
+
+    `usable` () says whether the scan has two mapped features; without, the result is a finite
+    placeholder (identity covariance)."""
+    sensor, L, K = config.sensor, config.num_landmarks, scan.z.shape[0]
+    dtype = state.pose_mean.dtype
+    rel = state.rel[scan.labels]
+    points = polar_to_point(rel)
+    map_cov = _map_block(state, scan.labels, scan.old, L)
+    z_rob = jnp.stack([scan.z_new[0, 0], scan.z_new[0, 1], scan.z_new[1, 0]])
+    pose = robot_from_recast(z_rob, points[0], points[1])
+    rows = jnp.repeat(scan.old, 2)
+    noise = jnp.kron(jnp.eye(K, dtype=dtype), params.meas_cov)
+    spread = _block_diagonal(polar_jacobian(rel))
+    eye3 = jnp.eye(3, dtype=dtype)
+
+    def gauss_newton(_, carry):
+        pose, _ = carry
+        hx, hm = jax.vmap(sensor.jacobians, (None, 0))(pose, points)
+        hs = _block_diagonal(hm) @ spread
+        s = jnp.where(rows[:, None] & rows[None, :], noise + hs @ map_cov @ hs.T, jnp.eye(2 * K, dtype=dtype))
+        residual = jax.vmap(lambda zk, m: sensor.residual(zk, sensor.h(pose, m)))(scan.z, points).reshape(-1)
+        rhs = jnp.where(rows[:, None], jnp.concatenate([hx.reshape(2 * K, 3), residual[:, None]], 1), 0.0)
+        whitened = solve_lower(cholesky(s), rhs)
+        a, b = whitened[:, :3], whitened[:, 3]
+        cov = _inverse_spd(a.T @ a + jnp.where(usable, 0.0, eye3))
+        return pose + cov @ (a.T @ b), cov
+
+    pose, cov = jax.lax.fori_loop(0, config.localisation_iterations, gauss_newton, (pose, eye3))
+    return pose, cov
+
+
+def _first_pose(scan: _Scan):
+    """The pose in the frame the scan fixes (its slots 0, 1 are f1, f2): z_rob converted, with the
+    covariance of z_rob from the recast; (mean (3,), cov (3, 3))."""
+    z_rob = jnp.stack([scan.z_new[0, 0], scan.z_new[0, 1], scan.z_new[1, 0]])
+    origin, axis = jnp.zeros(2, z_rob.dtype), jnp.array([1.0, 0.0], z_rob.dtype)
+    jac = jax.jacfwd(robot_from_recast)(z_rob, origin, axis)
+    pick = jnp.array([0, 1, 2])
+    return robot_from_recast(z_rob, origin, axis), symmetrize(jac @ scan.cov[pick][:, pick] @ jac.T)
+
+
+def _localise(params, state: DSLAMState, control, scan: _Scan, first, config: DSLAMConfig):
+    """The fused pose (Eqs. 11-14): (mean (3,), cov (3, 3)) in the map frame."""
+    pred_mean, pred_cov = _predict(params, state, control, config)
+    observed = (state.anchors[0] >= 0) & (jnp.sum(scan.old) >= 2)
+    obs_mean, obs_cov = _observed_pose(params, state, scan, config, observed)
+    # the CI inputs are kept finite where they are not used
+    fused_mean, fused_cov, _ = covariance_intersection(
+        jnp.where(observed, obs_mean, pred_mean), jnp.where(observed, obs_cov, pred_cov + jnp.eye(3, dtype=pred_cov.dtype)),
+        pred_mean, jnp.where(observed, pred_cov, pred_cov + jnp.eye(3, dtype=pred_cov.dtype)),
+        config.ci_criterion, config.ci_iterations,
+    )  # fmt: skip
+    first_mean, first_cov = _first_pose(scan)
+    mean = jnp.where(first, first_mean, jnp.where(observed, fused_mean, pred_mean))
+    cov = jnp.where(first, first_cov, jnp.where(observed, fused_cov, pred_cov))
+    return mean, cov
+
+
+def _new_features(state: DSLAMState, scan: _Scan, first, mapping, L: int):
+    """The frame (anchors) and the features the scan initialises: (rel (L, 2), active (L,), anchors (2,))."""
+    anchors = jnp.where(first, scan.labels[:2], state.anchors)
+    rel = jnp.where(first, state.rel.at[scan.labels[1]].set(jnp.stack([0.0, scan.z_new[1, 1]]).astype(state.rel.dtype)), state.rel)
+    points = polar_to_point(rel[scan.labels])
+    beta = jnp.arctan2(points[1, 1] - points[0, 1], points[1, 0] - points[0, 0])
+    angle = beta + scan.z_new[:, 0]
+    placed = points[0] + scan.z_new[:, 1:2] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
+    new = mapping & scan.valid & ~scan.old & (jnp.arange(scan.valid.shape[0]) >= 2)
+    rel = rel.at[jnp.where(new, scan.labels, L)].set(point_to_polar(placed), mode="drop")
+    active = state.active.at[jnp.where(mapping & scan.valid, scan.labels, L)].set(True, mode="drop")
+    return rel, active, anchors
+
+
+def _map_update(params, state: DSLAMState, scan: _Scan, rel, active, anchors, mapping, L: int):
+    """The EIF update with z_map (Eq. 10) and the mean recovery: (Y, y, chol, rel)."""
+    K = scan.z.shape[0]
+    dtype = rel.dtype
+    rows = (map_rows(scan.valid) & mapping).reshape(-1)
+    estimated = entry_mask(active, anchors)
+    cols = (estimated[scan.labels] & scan.valid[:, None]).reshape(-1)
+    slots = rel[scan.labels]
+
+    points = placeholder_points(polar_to_point(slots), scan.valid)
+    jac = relative_jacobian(points) @ _block_diagonal(polar_jacobian(slots))
+    h = jnp.where(rows[:, None] & cols[None, :], jac, 0.0)
+    predicted = relative_measurements(points).reshape(-1)
+    residual = (scan.z_new.reshape(-1) - predicted).reshape(K, 2)
+    residual = jnp.where(rows, residual.at[:, 0].set(wrap_angle(residual[:, 0])).reshape(-1), 0.0)
+    noise = jnp.where(rows[:, None] & rows[None, :], scan.cov, jnp.eye(2 * K, dtype=dtype))
+    chol_r = cholesky(noise)
+    whitened = solve_lower(chol_r, jnp.concatenate([h, (residual + h @ slots.reshape(-1))[:, None]], 1))
+    a, b = whitened[:, :-1], whitened[:, -1]
+    idx = jnp.where(cols, (2 * scan.labels[:, None] + jnp.arange(2)).reshape(-1), 2 * L)
+    info_matrix = state.info_matrix.at[idx[:, None], idx[None, :]].add(a.T @ a, mode="drop")
+    info_vector = state.info_vector.at[idx].add(a.T @ b, mode="drop")
+    keep = estimated.reshape(-1)
+    masked = jnp.where(keep[:, None] & keep[None, :], symmetrize(info_matrix), 0.0) + jnp.diag((~keep).astype(dtype))
+    chol = cholesky(masked)
+    mean = cho_solve(chol, jnp.where(keep, info_vector, 0.0)[:, None])[:, 0]
+    return info_matrix, info_vector, chol, jnp.where(keep, mean, 0.0).reshape(L, 2)
+
+
+def step(
+    params: DSLAMParams,
+    state: DSLAMState,
+    control: Float[ArrayLike, " m"],
+    obs: Observations,
+    key: PRNGKeyArray | None = None,
+    *,
+    config: DSLAMConfig,
+    landmarks: Float[ArrayLike, "L 2"] | None = None,
+) -> tuple[DSLAMState, DSLAMOutput]:
+    """One D-SLAM step (module docstring) with control (m,) and the scan obs (z (K, 2), valid (K,),
+    label (K,)); landmarks (L, 2): the true landmarks, read when the frame is fixed to place it in
+    the world (frame="truth"; ignored with "map"). `key` is unused."""
+    del key
+    if config.frame == "truth" and landmarks is None:
+        raise ValueError("D-SLAM with frame='truth' places its map frame at its true pose: give the true landmarks (L, 2)")
+    L = config.num_landmarks
+    scan, overflow = _ordered_scan(params, state, obs, config)
+    framed = state.anchors[0] >= 0
+    first = ~framed & (jnp.sum(scan.valid) >= 2)
+    mapping = first | (framed & (jnp.sum(scan.old) >= 2))
+    pose_mean, pose_cov = _localise(params, state, control, scan, first, config)
+    rel, active, anchors = _new_features(state, scan, first, mapping, L)
+    info_matrix, info_vector, chol, rel = _map_update(params, state, scan, rel, active, anchors, mapping, L)
+    frame = state.frame
+    if config.frame == "truth":
+        true = jnp.asarray(landmarks, frame.dtype)
+        frame = jnp.where(first, frame_of(true[scan.labels[0]], true[scan.labels[1]]), frame)
+    state = DSLAMState(info_matrix, info_vector, rel, chol, active, anchors, pose_mean, pose_cov, frame, state.overflow + overflow)
+    return state, _output(state, overflow, config)
+
+
+def _output(state: DSLAMState, overflow, config: DSLAMConfig) -> DSLAMOutput:
+    mean, cov = pose_from_frame(state.frame, state.pose_mean, state.pose_cov)
+    core = StepOutput(mean, cov, jnp.zeros((), mean.dtype), overflow)
+    landmarks = None
+    if config.landmark_outputs:
+        m = absolute_map(state, config)
+        landmarks = LandmarkMarginals(m.means, m.covs, m.active)
+    return DSLAMOutput(core, information_sparsity(state), landmarks)
+
+
+def information_sparsity(state: DSLAMState) -> InformationSparsity:
+    """The non-zeros of Y over its estimated rows and columns (magnitude above SPARSITY_THRESHOLD of
+    its largest diagonal entry) and the count of those entries, (2n - 3)^2."""
+    keep = entry_mask(state.active, state.anchors).reshape(-1)
+    both = keep[:, None] & keep[None, :]
+    y = jnp.where(both, state.info_matrix, 0.0)
+    scale = jnp.max(jnp.diagonal(y))
+    nonzeros = jnp.sum(both & (jnp.abs(y) > SPARSITY_THRESHOLD * scale))
+    dim = jnp.sum(keep)
+    return InformationSparsity(nonzeros.astype(jnp.int32), (dim * dim).astype(jnp.int32))
+
+
+def relative_map_cov(state: DSLAMState) -> Float[Array, "2L 2L"]:
+    """The covariance Y^-1 (2L, 2L) of the relative map's entries (zero where not estimated)."""
+    keep = entry_mask(state.active, state.anchors).reshape(-1)
+    full = cho_solve(state.chol, jnp.eye(keep.shape[0], dtype=state.chol.dtype))
+    return jnp.where(keep[:, None] & keep[None, :], symmetrize(full), 0.0)
+
+
+def absolute_map(state: DSLAMState, config: DSLAMConfig, *, placed: bool = True, joint: bool = False) -> MapEstimate:
+    """The absolute map of the relative map: means (L, 2), marginal covs (L, 2, 2), active (L,), and
+    with `joint` the joint covariance (2L, 2L) (rank 2n - 3), all by the Jacobian of the polar
+    coordinates at the mean. placed: in the output frame (config.frame; module docstring);
+    otherwise in the common frame (f1 at the origin, f2 on +x)."""
+    L = config.num_landmarks
+    cov = relative_map_cov(state)
+    frame = state.frame if placed else jnp.zeros(3, state.frame.dtype)
+    c, s = jnp.cos(frame[2]), jnp.sin(frame[2])
+    rotation = jnp.array([[c, -s], [s, c]])
+    jac = rotation @ polar_jacobian(state.rel)
+    means = points_from_frame(frame, polar_to_point(state.rel))
+    blocks = jnp.einsum("iaib->iab", cov.reshape(L, 2, L, 2))
+    covs = symmetrize(jac @ blocks @ jnp.swapaxes(jac, -1, -2))
+    joint_cov = None
+    if joint:
+        big = _block_diagonal(jac)
+        joint_cov = symmetrize(big @ cov @ big.T)
+    return MapEstimate(means, covs, state.active, joint_cov)
+
+
+def final_map(state: DSLAMState, config: DSLAMConfig) -> MapEstimate:
+    """The absolute map in the output frame with marginal covariances (no joint covariance: module docstring)."""
+    return absolute_map(state, config)
+
+
+@dataclasses.dataclass(frozen=True)
+class DSLAM:
+    """D-SLAM with its config bound: the `jaxslam.filters.base.Filter` of this module.
+
+    `run(build(config), params, prior, controls, observations, truth=Truth(poses (T, 3),
+    landmarks (L, 2)))`; the truth is needed with frame="truth" only, and only its landmarks
+    are read (to place the map frame).
+    """
+
+    config: DSLAMConfig
+    name: str = "dslam"
+    uses_key: ClassVar[bool] = False
+    labelled_map: ClassVar[bool] = True
+    remat: ClassVar[bool] = False
+
+    @property
+    def needs_truth(self) -> bool:
+        return self.config.frame == "truth"
+
+    def check(self, params: DSLAMParams, prior: Gaussian, controls: Float[Array, "T m"], observations: Observations) -> None:
+        motion = self.config.motion
+        check_filter_inputs(
+            state_dim=motion.dim,
+            control_dim=motion.control_dim,
+            covariances={"control_cov": (params.control_cov, motion.control_dim), "meas_cov": (params.meas_cov, 2)},
+            prior=prior,
+            controls=controls,
+            observations=observations,
+        )
+        if np.shape(observations.z)[1] < 2:
+            raise ValueError(f"D-SLAM recasts scans of at least two features: observations need K >= 2 slots, got {np.shape(observations.z)[1]}")
+
+    def init(self, params: DSLAMParams, prior: Gaussian, key: PRNGKeyArray | None = None) -> DSLAMState:
+        return init(params, prior, self.config)
+
+    def step(
+        self, params: DSLAMParams, state: DSLAMState, control: Float[Array, " m"], observations: Observations, key: PRNGKeyArray | None = None, truth: Truth | None = None
+    ) -> tuple[DSLAMState, DSLAMOutput]:
+        return step(params, state, control, observations, config=self.config, landmarks=None if truth is None else truth.landmarks)
+
+    def final_map(self, state: DSLAMState) -> MapEstimate:
+        return final_map(state, self.config)
+
+
+def build(config: DSLAMConfig, name: str = "dslam") -> DSLAM:
+    """The filter object of `config` (registry name `name`)."""
+    return DSLAM(config, name)
+
+
+def make(
+    name: str,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+    control_cov: Float[ArrayLike, "m m"],
+    meas_cov: Float[ArrayLike, "2 2"],
+    *,
+    slots: int | None = None,
+    ci_criterion: str = "det",
+    frame: str = "truth",
+) -> Built:
+    """D-SLAM and its params; the options are those of `OPTIONS`; `slots` is not needed."""
+    del slots
+    if name != "dslam":
+        raise ValueError(f"unknown D-SLAM variant {name!r}; known: dslam")
+    config = DSLAMConfig(motion, sensor, num_landmarks, float(dt), ci_criterion=ci_criterion, frame=frame)
+    return Built(build(config, name), DSLAMParams(jnp.asarray(control_cov), jnp.asarray(meas_cov)))
+
+
+OPTIONS = (
+    Option("ci_criterion", str, "det", "dslam: what covariance intersection minimises over its weight, det (the default) or trace of the fused covariance", choices=CI_CRITERIA),
+    Option("frame", str, "truth", "dslam: output frame, truth (the map frame placed at its true pose: needs the truth; the default) or map (f1 at the origin, f2 on +x)", choices=FRAMES),
+)
+
+
+def _numpy_reference(filt: DSLAM, params: DSLAMParams, data, initial_cov, runs: int, seed: int) -> None:
+    """`jaxslam.baselines.numpy_dslam` on the first `runs` runs of `data` (SimData), float64, in the map frame."""
+    del seed
+    c = filt.config
+    numpy_dslam.filter_runs(
+        data.controls[:runs], data.z[:runs], data.valid[:runs], data.label[:runs], data.initial_pose[:runs], initial_cov,
+        np.asarray(params.control_cov, np.float64), np.asarray(params.meas_cov, np.float64),
+        motion=c.motion, sensor=c.sensor, num_landmarks=c.num_landmarks, dt=c.dt, ci_criterion=c.ci_criterion,
+        localisation_iterations=c.localisation_iterations, ci_iterations=c.ci_iterations,
+    )  # fmt: skip
+
+
+FAMILY = Family(
+    {"dslam": "D-SLAM: relative-map EIF with an exactly sparse information matrix, CI localisation (Wang, Huang, Dissanayake)"},
+    make,
+    OPTIONS,
+    bench=BenchSetup(scenario=bench_scenario, options=lambda particles, landmarks: {"frame": "map"}, reference=_numpy_reference, numpy_runs=10),
+)
+"""D-SLAM as the registry, the command line and `bench` see it."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from jaxslam.sim.cluttered import clutter_carpark, phdslam3
-from jaxslam.sim.scenarios import bench, huang_circle, webmap, webmap_clutter
+from jaxslam.sim.scenarios import bench, dslam_grid, huang_circle, webmap, webmap_clutter
 from jaxslam.types import Scenario
 
 SCENARIOS = {
@@ -15,6 +15,7 @@ SCENARIOS = {
     "webmap_clutter": webmap_clutter,
     "clutter_carpark": clutter_carpark,
     "phdslam3": phdslam3,
+    "dslam_grid": dslam_grid,
 }
 """Scenario name -> builder (its options are the builder's arguments)."""
 

@@ -18,7 +18,7 @@ from jaxtyping import ArrayLike, Float
 from jaxslam.linalg import wrap_angle
 from jaxslam.models.motion import Bicycle, Unicycle
 from jaxslam.models.sensors import RangeBearing
-from jaxslam.sim.builders import clutter_slots, integrate
+from jaxslam.sim.builders import clutter_slots, integrate, slots_needed
 from jaxslam.types import Scenario
 
 
@@ -217,3 +217,89 @@ def webmap_clutter(loops: int = 1, steps: int | None = None) -> Scenario:
     360 deg (about 0.8 points per 100 m^2 near the vehicle); all else as `webmap`.
     """
     return dataclasses.replace(webmap(loops, steps, detection_prob=0.9, clutter_rate=5.0), name="webmap_clutter")
+
+
+def rounded_square_controls(side: float, speed: float, turn_rate: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Controls (T, 2) = (v, w) of one counter-clockwise lap of a rounded square, and its start pose (3,).
+
+    The lap starts in the middle of the bottom-left corner arc (heading -45 deg) and ends there:
+    half a quarter turn, then four times a straight and a quarter turn, then the other half of the
+    first. Corners are quarter circles of radius speed / turn_rate turned at `turn_rate` [rad/s]
+    (`dt` must make a quarter turn a whole number of steps, (pi / 2) / (turn_rate dt)); the
+    straights are the whole number of steps nearest to side - 2 radius [m], side being the
+    square's outer width [m], whose bottom-left corner is the origin of the returned pose.
+    """
+    radius = speed / turn_rate
+    turn = 0.5 * math.pi / (turn_rate * dt)
+    if abs(turn - round(turn)) > 1e-9 or round(turn) % 2:
+        raise ValueError(f"a quarter turn must take an even whole number of steps, got {turn:.6f}")
+    turn, straight = int(round(turn)), int(round((side - 2.0 * radius) / (speed * dt)))
+    if straight < 0:
+        raise ValueError(f"the square ({side} m) is narrower than two corner radii ({2 * radius} m)")
+    rates = [turn_rate] * (turn // 2) + ([0.0] * straight + [turn_rate] * turn) * 3 + [0.0] * straight + [turn_rate] * (turn // 2)
+    controls = np.stack([np.full(len(rates), speed), np.array(rates)], axis=1)
+    corner = radius * (1.0 - math.sqrt(0.5))
+    return controls, np.array([corner, corner, -0.25 * math.pi])
+
+
+DSLAM_GRID_SPEED = 2.0
+"""Robot speed of `dslam_grid` [m/s] (chosen: the paper's value is illegible in the OCR text)."""
+
+
+def dslam_grid(rows: int = 14, loops: int = 1) -> Scenario:
+    """`dslam_grid`: the simulation of D-SLAM (Z. Wang, S. Huang, G. Dissanayake, "D-SLAM:
+    decoupled localization and mapping", Sec. VI).
+
+    From the paper: 196 point features on a 14 x 14 grid with 3 m between neighbours (x, y in
+    0..39 m); the robot starts near the bottom-left corner, follows a circular-type trajectory
+    and returns near its start; turn rate 0.2 rad/s; range-bearing sensor with a 180 deg field of
+    view (+-90 deg) and 6 m maximum range.
+
+    Chosen here (illegible or not given in the paper): speed 2 m/s (the OCR reads "20" followed
+    by garbage, taken as 2.0 m/s with the decimal point lost: 20 m/s would cross the 45 m square in
+    2 s, and at 0.2 m/s the 0.2 rad/s turns would have a 1 m radius, sharp corners rather than a
+    circular path; at 2 m/s the turns have a 10 m radius). Trajectory: one counter-clockwise lap
+    of a rounded square (`rounded_square_controls`) whose straights run 4.5 m inside the outer
+    rows and columns, midway between the first and second row (so no feature lies on the path),
+    with 10 m corner arcs turned at exactly 0.2 rad/s; it starts and ends in the middle of the
+    bottom-left arc at (7.43, 7.43) m heading -45 deg and closes the loop over the first features
+    seen. Unicycle (exact arc) with dt = pi / 16 s = 0.196 s, so that a quarter turn is 40 steps;
+    straights of 25 steps (9.8 m); 260 steps (51 s, 102 m) a lap, `loops` laps; a scan at every
+    step (5.1 Hz). About 136 features are seen in a lap: with 6 m range the centre of the grid
+    stays out of view. (The paper's information matrix has 18841 = 137^2 entries, i.e. 70 mapped
+    features, 2 x 70 - 3 = 137: its trajectory saw fewer; the trajectory here is the
+    circular-type lap that keeps to the grid's outer rings with its 10 m turns.) Noise (the
+    paper gives none): sigma_v = 0.1 m/s, sigma_w = 1 deg/s, sigma_r = 0.1 m, sigma_b = 1 deg.
+    Initial pose known exactly. K holds every visible feature. rows: the grid is rows x rows
+    (at least 11, so that the corners fit), 3 m apart.
+    """
+    if int(rows) != rows or rows < 11:
+        raise ValueError(f"rows must be an integer of at least 11 (the 10 m turns need a 30 m grid), got {rows!r}")
+    if int(loops) != loops or loops < 1:
+        raise ValueError(f"loops must be a positive integer, got {loops!r}")
+    spacing, inset, turn_rate, dt = 3.0, 4.5, 0.2, math.pi / 16.0
+    coords = spacing * np.arange(int(rows))
+    landmarks = np.array([(x, y) for y in coords for x in coords])
+    lap, start = rounded_square_controls(coords[-1] - 2.0 * inset, DSLAM_GRID_SPEED, turn_rate, dt)
+    controls = np.tile(lap, (int(loops), 1))
+    x0 = start + np.array([inset, inset, 0.0])
+    motion = Unicycle(exact=True)
+    sensor = RangeBearing(max_range=6.0, fov_half_angle=0.5 * math.pi)
+    scenario = Scenario(
+        name="dslam_grid",
+        motion=motion,
+        sensor=sensor,
+        landmarks=landmarks,
+        controls=controls,
+        truth_pose=integrate(motion, x0, controls, dt),
+        initial_pose=x0,
+        initial_cov=np.zeros((3, 3)),
+        dt=dt,
+        sigma_v=0.1,
+        sigma_w=math.radians(1.0),
+        sigma_r=0.1,
+        sigma_b=math.radians(1.0),
+        max_obs=1,
+        truncate_nearest=False,
+    )
+    return dataclasses.replace(scenario, max_obs=slots_needed(scenario))

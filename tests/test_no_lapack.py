@@ -69,6 +69,7 @@ FILTER_VARIANTS = {
     "fastslam2": [{"particles": PARTICLES}, {"particles": PARTICLES, "association": "ml"}],
     "mhfastslam": [{"particles": PARTICLES}],
     "rbphd": [{"particles": PARTICLES, "weighting": w} for w in WEIGHTINGS],
+    "dslam": [{}, {"ci_criterion": "trace"}],
 }
 CASES = [(name, options) for name, variants in FILTER_VARIANTS.items() for options in variants]
 

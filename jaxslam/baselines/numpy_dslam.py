@@ -112,7 +112,8 @@ def covariance_intersection(x1, p1, x2, p2, criterion="det", iterations=40):
             lo, c, fc = c, d, fd
             d = lo + GOLDEN * (hi - lo)
             fd = _ci_cost(info1, info2, d, criterion)
-    w = 0.5 * (lo + hi)
+    candidates = [0.5 * (lo + hi), 0.0, 1.0]
+    w = candidates[int(np.argmin([_ci_cost(info1, info2, c, criterion) for c in candidates]))]
     cov = np.linalg.inv(w * info1 + (1.0 - w) * info2)
     cov = 0.5 * (cov + cov.T)
     diff = x1 - x2

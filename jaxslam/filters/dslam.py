@@ -231,7 +231,8 @@ GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
 
 def golden_section(cost, iterations: int, dtype) -> Float[Array, ""]:
     """The minimiser in [0, 1] of a unimodal scalar function `cost`, by `iterations` golden-section
-    steps (the bracket shrinks by GOLDEN each step); the midpoint of the final bracket."""
+    steps (the bracket shrinks by GOLDEN each step): the midpoint of the final bracket, or an end
+    of [0, 1] where that costs less (the optimum of CI often is an end: one estimate alone)."""
     lo, hi = jnp.zeros((), dtype), jnp.ones((), dtype)
     c, d = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
 
@@ -244,7 +245,8 @@ def golden_section(cost, iterations: int, dtype) -> Float[Array, ""]:
         return lo, hi, jnp.where(left, new, d), jnp.where(left, c, new), jnp.where(left, f_new, fd), jnp.where(left, fc, f_new)
 
     lo, hi, *_ = jax.lax.fori_loop(0, iterations, body, (lo, hi, c, d, cost(c), cost(d)))
-    return 0.5 * (lo + hi)
+    candidates = jnp.stack([0.5 * (lo + hi), jnp.zeros((), dtype), jnp.ones((), dtype)])
+    return candidates[jnp.argmin(jnp.stack([cost(w) for w in candidates]))]
 
 
 def covariance_intersection(
@@ -306,10 +308,9 @@ def _map_block(state: DSLAMState, labels: Int[Array, " K"], used: Bool[Array, " 
     state's Cholesky factor (a solve with 2K right-hand sides); zero for the slots not `used` and
     for the entries the frame fixes."""
     idx = (2 * labels[:, None] + jnp.arange(2)).reshape(-1)
-    pick = jax.nn.one_hot(idx, 2 * L, dtype=state.chol.dtype).T
-    block = cho_solve(state.chol, pick)[idx]
     keep = (entry_mask(state.active, state.anchors)[labels] & used[:, None]).reshape(-1)
-    return jnp.where(keep[:, None] & keep[None, :], symmetrize(block), 0.0)
+    white = solve_lower(state.chol, jax.nn.one_hot(idx, 2 * L, dtype=state.chol.dtype).T)  # Y^-1 = L^-T L^-1
+    return jnp.where(keep[:, None] & keep[None, :], white.T @ white, 0.0)
 
 
 def _block_diagonal(blocks: Float[Array, "K a b"]) -> Float[Array, "Ka Kb"]:
@@ -355,10 +356,9 @@ def _first_pose(scan: _Scan):
     """The pose in the frame the scan fixes (its slots 0, 1 are f1, f2): z_rob converted, with the
     covariance of z_rob from the recast; (mean (3,), cov (3, 3))."""
     z_rob = jnp.stack([scan.z_new[0, 0], scan.z_new[0, 1], scan.z_new[1, 0]])
-    origin, axis = jnp.zeros(2, z_rob.dtype), jnp.array([1.0, 0.0], z_rob.dtype)
-    jac = jax.jacfwd(robot_from_recast)(z_rob, origin, axis)
-    pick = jnp.array([0, 1, 2])
-    return robot_from_recast(z_rob, origin, axis), symmetrize(jac @ scan.cov[pick][:, pick] @ jac.T)
+    jac = jnp.zeros((3, 3), z_rob.dtype).at[:2, :2].set(polar_jacobian(z_rob[:2])).at[2, 2].set(1.0)
+    pose = jnp.concatenate([polar_to_point(z_rob[:2]), z_rob[2:]])  # robot_from_recast with f1 at the origin, f2 on +x
+    return pose, symmetrize(jac @ scan.cov[:3, :3] @ jac.T)
 
 
 def _localise(params, state: DSLAMState, control, scan: _Scan, first, config: DSLAMConfig):
@@ -478,8 +478,8 @@ def information_sparsity(state: DSLAMState) -> InformationSparsity:
 def relative_map_cov(state: DSLAMState) -> Float[Array, "2L 2L"]:
     """The covariance Y^-1 (2L, 2L) of the relative map's entries (zero where not estimated)."""
     keep = entry_mask(state.active, state.anchors).reshape(-1)
-    full = cho_solve(state.chol, jnp.eye(keep.shape[0], dtype=state.chol.dtype))
-    return jnp.where(keep[:, None] & keep[None, :], symmetrize(full), 0.0)
+    white = solve_lower(state.chol, jnp.eye(keep.shape[0], dtype=state.chol.dtype))  # Y^-1 = L^-T L^-1
+    return jnp.where(keep[:, None] & keep[None, :], white.T @ white, 0.0)
 
 
 def absolute_map(state: DSLAMState, config: DSLAMConfig, *, placed: bool = True, joint: bool = False) -> MapEstimate:

@@ -185,34 +185,34 @@ def scan_points(sensor: SensorModel, z: Float[ArrayLike, "K 2"]) -> Float[Array,
     return jax.vmap(lambda zk: sensor.inverse(origin, zk))(z)
 
 
-def _pair_terms(p1: Float[Array, " 2"], p2: Float[Array, " 2"], q: Float[Array, " 2"]) -> Float[Array, " 2"]:
-    """(alpha_q12 [rad], d_1q [m]) of point q relative to p1 and the direction p1 -> p2."""
-    v = q - p1
-    return jnp.stack([wrap_angle(_direction(v) - _direction(p2 - p1)), _length(v)])
-
-
-def _heading_term(p1: Float[Array, " 2"], p2: Float[Array, " 2"]) -> Float[Array, ""]:
-    """phi_r12: the robot-frame x-axis relative to the direction p1 -> p2."""
-    return wrap_angle(-_direction(p2 - p1))
+def _angle_gradient(v: Float[Array, "*batch 2"]) -> Float[Array, "*batch 2"]:
+    """d atan2(v_y, v_x) / d v (..., 2)."""
+    return jnp.stack([-v[..., 1], v[..., 0]], -1) / jnp.sum(v * v, axis=-1, keepdims=True)
 
 
 def _relative_terms(points: Float[Array, "K 2"], robot: bool) -> tuple[Float[Array, "K 2"], Float[Array, "K 2 K 2"]]:
     """(z (K, 2), dz / d points (K, 2, K, 2)): z_new of `recast` with `robot`, else of
-    `relative_measurements`. Slot j depends on points 0, 1 and j only, so the Jacobian is
-    assembled from per-slot derivatives of a function of three points."""
+    `relative_measurements`. Slot j depends on points 0, 1 and j only: with v = q_j - p1 and
+    w = p2 - p1, alpha = angle(v) - angle(w) and d = |v| have d alpha / d q = g(v), d alpha / d p1
+    = g(w) - g(v), d alpha / d p2 = -g(w), d d / d q = v / |v| = -d d / d p1, with g(v) =
+    (-v_y, v_x) / |v|^2 the gradient of the angle; phi = -angle(w) has g(w) and -g(w)."""
     k = points.shape[0]
     p1, p2 = points[0], points[1]
     own = jnp.arange(k) >= 1
     # slot 0: the robot, at the origin of the frame (without `robot`: p2, a finite placeholder)
-    q = jnp.where(own[:, None], points, 0.0 if robot else p2)
-    terms = jax.vmap(_pair_terms, (None, None, 0))(p1, p2, q)
-    d1, d2, dq = jax.vmap(jax.jacfwd(_pair_terms, argnums=(0, 1, 2)), (None, None, 0))(p1, p2, q)
+    v = jnp.where(own[:, None], points, 0.0 if robot else p2) - p1
+    w = p2 - p1
+    length = _length(v)
+    terms = jnp.stack([wrap_angle(_direction(v) - _direction(w)), length], -1)
+    g_v, g_w, u_v = _angle_gradient(v), _angle_gradient(w), v / length[:, None]
+    d1 = jnp.stack([g_w - g_v, -u_v], 1)
+    d2 = jnp.stack([jnp.broadcast_to(-g_w, (k, 2)), jnp.zeros((k, 2), points.dtype)], 1)
+    dq = jnp.stack([g_v, u_v], 1) * own[:, None, None]
     eye = jnp.eye(k, dtype=points.dtype)
-    jac = jnp.einsum("jab,l->jalb", d1, eye[0]) + jnp.einsum("jab,l->jalb", d2, eye[1]) + jnp.einsum("jab,jl->jalb", dq * own[:, None, None], eye)
+    jac = jnp.einsum("jab,l->jalb", d1, eye[0]) + jnp.einsum("jab,l->jalb", d2, eye[1]) + jnp.einsum("jab,jl->jalb", dq, eye)
     if robot:
-        h1, h2 = jax.grad(_heading_term, argnums=(0, 1))(p1, p2)
-        terms = terms.at[1, 0].set(_heading_term(p1, p2))
-        jac = jac.at[1, 0].set(jnp.einsum("b,l->lb", h1, eye[0]) + jnp.einsum("b,l->lb", h2, eye[1]))
+        terms = terms.at[1, 0].set(wrap_angle(-_direction(w)))
+        jac = jac.at[1, 0].set(jnp.outer(eye[0], g_w) - jnp.outer(eye[1], g_w))
     else:
         terms = terms.at[0].set(0.0).at[1, 0].set(0.0)
         jac = jac.at[0].set(0.0).at[1, 0].set(0.0)

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from jaxslam.sim import cluttered_bench, get_scenario, simulate, slots_needed
-from jaxslam.sim.scenarios import _read_csv, bench, huang_circle, webmap
+from jaxslam.sim.scenarios import _read_csv, bench, dslam_grid, huang_circle, webmap
 
 
 def test_bench_layout_matches_its_definition():
@@ -30,6 +30,28 @@ def test_huang_circle_and_webmap_set_ups():
     last_waypoint = _read_csv("webmap_waypoints.csv")[-1]
     assert np.linalg.norm(w.truth_pose[-1, :2] - last_waypoint) < 1.0
     assert w.max_obs == slots_needed(w)
+
+
+def test_dslam_grid_set_up():
+    """The D-SLAM paper's grid: 196 features 3 m apart, 0.2 rad/s turns, a 6 m, 180 deg sensor; one
+    lap that closes near its start and always sees at least two features (recastable scans)."""
+    s = dslam_grid()
+    assert s.landmarks.shape == (196, 2) and s.landmarks.max() == 39.0
+    assert set(np.round(np.diff(np.unique(s.landmarks[:, 0])), 12)) == {3.0}
+    assert s.sensor.max_range == 6.0 and s.sensor.fov_half_angle == pytest.approx(np.pi / 2)
+    assert set(np.round(s.controls[:, 1], 12)) == {0.0, 0.2} and np.all(s.controls[:, 0] == 2.0)
+    assert s.steps == 260 and np.linalg.norm(s.truth_pose[-1, :2] - s.initial_pose[:2]) < 1e-6
+    assert s.truth_pose[-1, 2] == pytest.approx(s.initial_pose[2] + 2 * np.pi)
+    inside = (s.truth_pose[:, :2] > 4.5 - 1e-9) & (s.truth_pose[:, :2] < 34.5)
+    assert inside.all()  # the lap keeps 4.5 m inside the outer rows
+    seen = np.linalg.norm(s.truth_pose[:, None, :2] - s.landmarks[None], axis=-1) <= 6.0
+    ahead = np.abs(np.angle(np.exp(1j * (np.arctan2(*(s.landmarks[None] - s.truth_pose[:, None, :2]).transpose(2, 0, 1)[::-1]) - s.truth_pose[:, 2:])))) <= np.pi / 2
+    count = (seen & ahead).sum(1)
+    assert count.min() >= 2 and s.max_obs == count.max() == slots_needed(s)
+    assert (seen & ahead).any(0).sum() == 136
+    assert dslam_grid(loops=2).steps == 520 and dslam_grid(rows=11).landmarks.shape == (121, 2)
+    with pytest.raises(ValueError, match="rows must be an integer of at least 11"):
+        dslam_grid(rows=10)
 
 
 def test_cluttered_bench_is_bench_with_missed_detections_and_clutter():
@@ -80,7 +102,7 @@ def test_observation_rate_detection_and_clutter():
 
 
 def test_bad_scenario_requests_are_clear_errors():
-    with pytest.raises(ValueError, match="unknown scenario 'nope'; known scenarios: bench, clutter_carpark, huang_circle, phdslam3, webmap, webmap_clutter"):
+    with pytest.raises(ValueError, match="unknown scenario 'nope'; known scenarios: bench, clutter_carpark, dslam_grid, huang_circle, phdslam3, webmap, webmap_clutter"):
         get_scenario("nope")
     with pytest.raises(ValueError, match="smaller than needed"):
         simulate(webmap(steps=200), 1, jax.random.PRNGKey(0), max_obs=2)

@@ -528,15 +528,9 @@ class DSLAM:
         return self.config.frame == "truth"
 
     def check(self, params: DSLAMParams, prior: Gaussian, controls: Float[Array, "T m"], observations: Observations) -> None:
-        motion = self.config.motion
-        check_filter_inputs(
-            state_dim=motion.dim,
-            control_dim=motion.control_dim,
-            covariances={"control_cov": (params.control_cov, motion.control_dim), "meas_cov": (params.meas_cov, 2)},
-            prior=prior,
-            controls=controls,
-            observations=observations,
-        )
+        m = self.config.motion.control_dim
+        noise = {"control_cov": (params.control_cov, m), "meas_cov": (params.meas_cov, 2)}
+        check_filter_inputs(state_dim=3, control_dim=m, covariances=noise, prior=prior, controls=controls, observations=observations)
         if np.shape(observations.z)[1] < 2:
             raise ValueError(f"D-SLAM recasts scans of at least two features: observations need K >= 2 slots, got {np.shape(observations.z)[1]}")
 

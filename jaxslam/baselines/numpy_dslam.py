@@ -16,7 +16,7 @@ Models: `Unicycle` and `Bicycle` motion (`numpy_ekf.motion_step`), `RangeBearing
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from jaxtyping import Bool, Float, Int
@@ -97,7 +97,9 @@ def _ci_cost(info1, info2, w, criterion):
     return np.trace(np.linalg.inv(m))
 
 
-def covariance_intersection(x1, p1, x2, p2, criterion="det", iterations=40):
+def covariance_intersection(
+    x1: Float[np.ndarray, " 3"], p1: Float[np.ndarray, "3 3"], x2: Float[np.ndarray, " 3"], p2: Float[np.ndarray, "3 3"], criterion: str = "det", iterations: int = 40
+) -> tuple[Float[np.ndarray, " 3"], Float[np.ndarray, "3 3"], float]:
     """(x (3,), P (3, 3), w) of covariance intersection, w by golden-section search on [0, 1]."""
     info1, info2 = np.linalg.inv(p1), np.linalg.inv(p2)
     lo, hi = 0.0, 1.0
@@ -256,7 +258,7 @@ def filter_runs(
     prior_cov: Float[np.ndarray, "3 3"],
     control_cov: Float[np.ndarray, "2 2"],
     meas_cov: Float[np.ndarray, "2 2"],
-    **config,
+    **config: Any,
 ) -> list[DSLAMRun]:
     """`dslam` on each run in turn: inputs with a leading run axis R, prior_means (R, 3); config: `dslam`'s keywords."""
     return [dslam(controls[i], z[i], valid[i], label[i], prior_means[i], prior_cov, control_cov, meas_cov, **config) for i in range(len(controls))]

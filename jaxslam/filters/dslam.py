@@ -63,11 +63,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import ClassVar, NamedTuple
+from typing import Callable, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import DTypeLike
 from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 
 from jaxslam.baselines import numpy_dslam
@@ -229,7 +230,7 @@ def ci_cost(info1: Float[Array, "3 3"], info2: Float[Array, "3 3"], weight: Floa
 GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
 
 
-def golden_section(cost, iterations: int, dtype) -> Float[Array, ""]:
+def golden_section(cost: Callable[[Float[Array, ""]], Float[Array, ""]], iterations: int, dtype: DTypeLike) -> Float[Array, ""]:
     """The minimiser in [0, 1] of a unimodal scalar function `cost`, by `iterations` golden-section
     steps (the bracket shrinks by GOLDEN each step): the midpoint of the final bracket, or an end
     of [0, 1] where that costs less (the optimum of CI often is an end: one estimate alone)."""

@@ -293,3 +293,32 @@ def is_full_rank(cov: Float[ArrayLike, "*batch n n"], rcond: float | None = None
     diag = jnp.prod(jnp.diagonal(cov, axis1=-2, axis2=-1), axis=-1)
     det = jnp.prod(pivots * pivots, axis=-1)
     return jnp.nan_to_num(det, nan=-1.0) > rcond * jnp.maximum(diag, jnp.finfo(cov.dtype).tiny)
+
+
+# -- iterative solve --------------------------------------------------------------
+
+
+def conjugate_gradient(a: Float[ArrayLike, "n n"], b: Float[ArrayLike, " n"], x0: Float[ArrayLike, " n"], iterations: int) -> Float[Array, " n"]:
+    """`iterations` steps of Jacobi-preconditioned conjugate gradients on A x = b from x0.
+
+    a (n, n) symmetric positive definite with a positive diagonal, b (n,),
+    x0 (n,) the starting point -> x (n,). Exact (in exact arithmetic) after n
+    steps; a converged iterate stays where it is (no division by zero).
+    """
+    a, b, x0 = jnp.asarray(a), jnp.asarray(b), jnp.asarray(x0)
+    _check_square("a", a)
+    scale = 1.0 / jnp.diagonal(a)
+    r = b - a @ x0
+    z = scale * r
+    safe = lambda num, den: jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0)  # noqa: E731
+
+    def body(_, carry):
+        x, r, p, rz = carry
+        ap = a @ p
+        alpha = safe(rz, p @ ap)
+        x, r = x + alpha * p, r - alpha * ap
+        z = scale * r
+        rz_next = r @ z
+        return x, r, z + safe(rz_next, rz) * p, rz_next
+
+    return lax.fori_loop(0, iterations, body, (x0, r, z, r @ z))[0]

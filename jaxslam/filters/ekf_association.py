@@ -177,7 +177,27 @@ def associate(
 
     cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given (the
     prediction). Paired -> landmark slot, NEW -> next free slot, rejected or
-    no room -> -1. Nearest neighbour needs only each landmark's own
+    no room -> -1 (`assignment`, then `labels_from_assignment`).
+    """
+    assoc, truncated = assignment(params, mean, cov, active, obs, sensor, d, num_landmarks, acfg, vehicle_rows)
+    return labels_from_assignment(assoc, active) + (truncated,)
+
+
+def assignment(
+    params: PyTree,
+    mean: Float[Array, " n"],
+    cov: Float[Array, "n n"],
+    active: Bool[Array, " L"],
+    obs: Observations,
+    sensor: SensorModel,
+    d: int,
+    num_landmarks: int,
+    acfg: AssociationConfig,
+    vehicle_rows: Float[Array, "D n"] | None = None,
+) -> tuple[Int[Array, " K"], Bool[Array, ""]]:
+    """The assignment (K,) of the scan `obs` to the map (a slot, NEW or REJECT), and truncated ().
+
+    Inputs as `associate`. Nearest neighbour needs only each landmark's own
     innovation covariance (O(L)); JCBB the cross-covariances of its
     candidates (`AssociationConfig.jcbb_candidates`). `truncated` is True
     when JCBB's search was cut short or it had too many candidates.
@@ -207,11 +227,11 @@ def associate(
         # NEW versus REJECT from the distances to every landmark, not only the candidates
         assoc = jnp.where(res.assoc >= 0, index[jnp.maximum(res.assoc, 0)], unpaired_labels(d2, obs.valid, acfg.gate_new))
         truncated = res.truncated | too_many
-    return _labels_from_assignment(assoc, active) + (truncated,)
+    return assoc, truncated
 
 
-def _labels_from_assignment(assoc, active):
-    """Map NN/JCBB output to slots: NEW observations take free slots in order."""
+def labels_from_assignment(assoc: Int[Array, " K"], active: Bool[Array, " L"]) -> tuple[Int[Array, " K"], Int[Array, ""]]:
+    """Map NN/JCBB output (K,) to slots: NEW observations take free slots in order; (labels (K,), overflow ())."""
     is_new = assoc == NEW
     free = jnp.nonzero(~active, size=active.shape[0], fill_value=active.shape[0])[0]  # free slots, ascending
     rank = jnp.cumsum(is_new) - 1

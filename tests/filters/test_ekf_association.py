@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from jaxslam.association import NEW, REJECT
-from jaxslam.filters.ekf_association import AssociationConfig, _labels_from_assignment, landmark_bookkeeping, map_predictions
+from jaxslam.filters.ekf_association import AssociationConfig, labels_from_assignment, landmark_bookkeeping, map_predictions
 from jaxslam.models import RangeBearing
 
 
@@ -30,7 +30,7 @@ def test_map_predictions_equal_dense_jacobian_products():
 
 def test_new_observations_take_free_slots_in_order_and_overflow_is_counted():
     active = jnp.array([True, False, True, False])
-    labels, overflow = _labels_from_assignment(jnp.array([2, NEW, REJECT, NEW, NEW, 0]), active)
+    labels, overflow = labels_from_assignment(jnp.array([2, NEW, REJECT, NEW, NEW, 0]), active)
     np.testing.assert_array_equal(labels, [2, 1, -1, 3, -1, 0])
     assert int(overflow) == 1
 

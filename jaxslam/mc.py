@@ -57,7 +57,9 @@ class StudyResult(NamedTuple):
     true) whether each true landmark was observed in the run, true_count_seen
     (R, T) how many had been by each step; filters that estimate the number
     of landmarks (RB-PHD-SLAM) add landmark_count (R, T); EKF-SLAM with an
-    innovation gate adds observations_gated (R,) observations it left out.
+    innovation gate adds observations_gated (R,) observations it left out;
+    information filters add info_nonzeros and info_entries (R, T), the fill-in
+    of their information matrix (`jaxslam.types.InformationSparsity`).
     """
 
     pose_mean: np.ndarray
@@ -86,6 +88,8 @@ class StudyResult(NamedTuple):
     true_count_seen: np.ndarray | None = None
     landmark_count: np.ndarray | None = None
     observations_gated: np.ndarray | None = None
+    info_nonzeros: np.ndarray | None = None
+    info_entries: np.ndarray | None = None
 
 
 def scenario_source(scenario: Scenario, key: PRNGKeyArray, max_obs: int | None = None) -> RunSource:

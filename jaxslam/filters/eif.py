@@ -95,7 +95,8 @@ class EIFConfig:
     neighbour / JCBB; its landmark management must be off); candidates: with
     association, the landmarks whose marginal covariances are recovered for
     gating, those nearest the scan's observations (all when L <= candidates;
-    a landmark outside them cannot be paired); mean_recovery: "cholesky" or
+    a landmark outside them cannot be paired, so keep it at least the K
+    observation slots); mean_recovery: "cholesky" or
     "cg"; cg_iterations: the conjugate-gradient steps of "cg"; prior_floor:
     added to the prior pose covariance's diagonal [m^2, rad^2] (module docstring).
     """
@@ -204,14 +205,21 @@ def _slot_entries(config: EIFConfig, label: Int[Array, " K"]) -> Int[Array, "K p
 
 
 def _candidates(mean: Float[Array, " n"], active: Bool[Array, " L"], obs: Observations, config: EIFConfig) -> Int[Array, " M"]:
-    """The M = min(candidates, L) map slots nearest (in the world frame) to a valid observation of the scan."""
+    """The M = min(candidates, L) map slots nearest to the scan's valid observations (in the world frame).
+
+    A landmark ranks by its best place in an observation's list of nearest
+    landmarks (then by distance), so that with M >= K every observation's
+    nearest landmark is a candidate.
+    """
     d, L = config.motion.dim, config.num_landmarks
     if config.candidates >= L:
         return jnp.arange(L)
     seen = jax.vmap(config.sensor.inverse, (None, 0))(mean[:d], obs.z)  # (K, 2)
     d2 = jnp.sum((seen[:, None] - mean[d:].reshape(L, 2)[None]) ** 2, axis=-1)
     d2 = jnp.where(obs.valid[:, None] & active[None], d2, jnp.inf)
-    return jax.lax.top_k(-jnp.min(d2, axis=0), config.candidates)[1]
+    place = jnp.argsort(jnp.argsort(d2, axis=1), axis=1)  # (K, L): 0 for each observation's nearest
+    score = jnp.where(jnp.isfinite(d2), place + d2 / (1.0 + jnp.max(jnp.where(jnp.isfinite(d2), d2, 0.0))), jnp.inf)
+    return jax.lax.top_k(-jnp.min(score, axis=0), config.candidates)[1]
 
 
 def _associate(params: EIFParams, state: EIFState, obs: Observations, config: EIFConfig):

@@ -65,6 +65,7 @@ FILTER_VARIANTS = {
     "fej": [{}],
     "ideal": [{}],
     "iekf": [{}, {"joseph": True}],
+    "eif": [{}, {"association": "nn"}, {"association": "jcbb", "candidates": 4}, {"mean_recovery": "cg"}],
     "fastslam1": [{"particles": PARTICLES}, {"particles": PARTICLES, "association": "ml"}],
     "fastslam2": [{"particles": PARTICLES}, {"particles": PARTICLES, "association": "ml"}],
     "mhfastslam": [{"particles": PARTICLES}],

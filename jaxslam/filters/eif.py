@@ -36,8 +36,12 @@ One step (the EKF's cycle, `jaxslam.filters.ekf`, in information form):
    inverse model m = g(x_r, z) at the updated pose is a pseudo-observation
    m - Gx x_r = g(x^_r, z) - Gx x^_r with noise Gz R Gz^T, whose information
    enters as in 3. (the inverse of the EKF's augmented covariance).
-NIS and likelihood: S^-1 = R^-1 - R^-1 H P+ H^T R^-1 on the observed rows
-(P+ the updated covariance there, from the solves); log det S = -log det S^-1.
+NIS and likelihood: nu^T S^-1 nu with S^-1 = R^-1 - R^-1 H P+ H^T R^-1 on the
+observed rows (P+ the updated covariance there, from the solves), and
+log det S = log det R + log det Y+ - log det Y- (the determinant lemma), with
+log det Y carried through the step: the prediction subtracts 2 log |det F|
+and log det (I + W^T Y~_rr W), the update's factor gives log det Y+, a new
+landmark adds log det (Gz R Gz^T)^-1.
 The fill-in (`InformationSparsity`): entries of Y above 1e-9 of its largest
 diagonal entry on the active rows, after the step.
 
@@ -71,13 +75,13 @@ from jaxslam.filters.base import BenchSetup, Built, Family, Option
 from jaxslam.filters.ekf import EKFParams, landmark_marginals
 from jaxslam.filters.ekf_association import AssociationConfig, assignment, labels_from_assignment
 from jaxslam.filters.ekf_initialise import write_rows
-from jaxslam.filters.ekf_update import block_diagonal, small_gram, small_matmul, small_matmul_t
+from jaxslam.filters.ekf_update import small_gram, small_matmul, small_matmul_t
 from jaxslam.linalg import cho_solve, cholesky, conjugate_gradient, inverse_2x2, log_det_chol, solve_lower, symmetrize
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 from jaxslam.sim import bench_scenario
 from jaxslam.types import AssociationDecisions, Gaussian, InformationSparsity, MapEstimate, NormalisedInnovation, Observations, StepOutput, Truth
-from jaxslam.validation import check_covariance, check_filter_inputs, is_concrete
+from jaxslam.validation import check_covariance, is_concrete
 
 MEAN_RECOVERY = ("cholesky", "cg")
 SPARSITY_THRESHOLD = 1e-9
@@ -128,13 +132,15 @@ class EIFConfig:
 
 class EIFState(NamedTuple):
     """info_vector (n,) y, info_matrix (n, n) Y, mean (n,) the recovered mean,
-    active (L,) bool, overflow () int32 (observations that found no slot)."""
+    active (L,) bool, overflow () int32 (observations that found no slot),
+    log_det () log det Y on the active rows."""
 
     info_vector: jax.Array
     info_matrix: jax.Array
     mean: jax.Array
     active: jax.Array
     overflow: jax.Array
+    log_det: jax.Array
 
 
 class EIFOutput(NamedTuple):
@@ -160,10 +166,10 @@ def init(params: EIFParams, prior: Gaussian, config: EIFConfig) -> EIFState:
     d, n = config.motion.dim, config.motion.dim + 2 * config.num_landmarks
     dtype = jnp.result_type(prior.mean, prior.cov, float)
     eye = jnp.eye(d, dtype=dtype)
-    pose_info = symmetrize(cho_solve(cholesky(jnp.asarray(prior.cov, dtype) + config.prior_floor * eye), eye))
+    factor = cholesky(jnp.asarray(prior.cov, dtype) + config.prior_floor * eye)
     mean = jnp.zeros(n, dtype).at[:d].set(prior.mean)
-    info = jnp.zeros((n, n), dtype).at[:d, :d].set(pose_info)
-    return EIFState(info @ mean, info, mean, jnp.zeros(config.num_landmarks, bool), jnp.zeros((), jnp.int32))
+    info = jnp.zeros((n, n), dtype).at[:d, :d].set(symmetrize(cho_solve(factor, eye)))
+    return EIFState(info @ mean, info, mean, jnp.zeros(config.num_landmarks, bool), jnp.zeros((), jnp.int32), -log_det_chol(factor))
 
 
 def _padded(info: Float[Array, "n n"], active: Bool[Array, " L"], d: int) -> Float[Array, "n n"]:
@@ -177,7 +183,8 @@ def predict(params: EIFParams, state: EIFState, control: Float[ArrayLike, " m"],
     d, motion = config.motion.dim, config.motion
     x = state.mean[:d]
     f, g = motion.jacobians(x, control, config.dt)
-    phi = cho_solve(cholesky(f.T @ f), f.T)  # F^-1
+    gram = cholesky(f.T @ f)
+    phi = cho_solve(gram, f.T)  # F^-1
     rows = small_matmul(phi.T, state.info_matrix[:d])  # F^-T [Y_rr Y_rm]
     rows = rows.at[:, :d].set(symmetrize(small_matmul(rows[:, :d], phi)))
     w = g @ cholesky(params.control_cov)  # G Q G^T = W W^T
@@ -185,7 +192,8 @@ def predict(params: EIFParams, state: EIFState, control: Float[ArrayLike, " m"],
     v = solve_lower(inner, small_matmul(w.T, rows))  # (m, n): Y~[:, r] W inner^-T, transposed
     info = write_rows(state.info_matrix, slice(0, d), rows) - small_gram(v, v)
     mean = state.mean.at[:d].set(motion(x, control, config.dt))
-    return state._replace(info_vector=info @ mean, info_matrix=info, mean=mean)
+    log_det = state.log_det - log_det_chol(gram) - log_det_chol(inner)
+    return state._replace(info_vector=info @ mean, info_matrix=info, mean=mean, log_det=log_det)
 
 
 def _add_information(info, vector, jac, noise_info, target, index):
@@ -237,35 +245,31 @@ def _associate(params: EIFParams, state: EIFState, obs: Observations, config: EI
 
 
 def _recover(info, vector, active, x0, touched, config: EIFConfig):
-    """(mean (n,), covariance on the rows `touched` (t, t), pose covariance (D, D)) of Y, y
+    """(mean (n,), covariance on the rows `touched` (t, t), log det Y) of Y, y
     (module docstring, 4.); x0 (n,) the warm start of "cg"."""
     d, n = config.motion.dim, vector.shape[0]
     padded = _padded(info, active, d)
+    factor = cholesky(padded)
     columns = (jnp.arange(n)[:, None] == touched[None, :]).astype(info.dtype)
     if config.mean_recovery == "cholesky":
-        solved = cho_solve(cholesky(padded), jnp.concatenate([vector[:, None], columns], axis=1))
+        solved = cho_solve(factor, jnp.concatenate([vector[:, None], columns], axis=1))
         mean, cov = solved[:, 0], solved[:, 1:]
     else:
         mean = conjugate_gradient(padded, vector, x0, config.cg_iterations)
-        cov = cho_solve(cholesky(padded), columns)
-    cov = symmetrize(cov[touched])
-    return mean, cov, cov[:d, :d]
+        cov = cho_solve(factor, columns)
+    return mean, symmetrize(cov[touched]), log_det_chol(factor)
 
 
-def _update_statistics(lin, noise_info, cov_touched, d: int):
-    """(NIS, log det S) of the batch from the updated covariance on the touched rows (t, t)."""
-    k = lin.hx.shape[0]
-    h = jnp.concatenate([lin.hx.reshape(2 * k, d), block_diagonal(lin.hm)], axis=1)  # (2K, t)
-    rinv = block_diagonal(noise_info)
-    a = rinv @ h
-    s_inv = symmetrize(rinv - a @ cov_touched @ a.T)
-    nu = lin.nu.reshape(-1)
-    return nu @ s_inv @ nu, -log_det_chol(cholesky(s_inv))
+def _innovation_nis(lin, noise_info, cov_touched):
+    """nu^T S^-1 nu of the batch, S^-1 = R^-1 - R^-1 H P+ H^T R^-1, from the updated covariance on the touched rows (t, t)."""
+    white = jnp.einsum("kab,kb->ka", noise_info, lin.nu)  # R^-1 nu
+    b = jnp.concatenate([jnp.einsum("kad,ka->d", lin.hx, white), jnp.einsum("kab,ka->kb", lin.hm, white).reshape(-1)])  # H^T R^-1 nu on T
+    return jnp.sum(white * lin.nu) - b @ cov_touched @ b
 
 
 def _new_landmarks(params: EIFParams, info, vector, mean, active, obs: Observations, config: EIFConfig):
     """Add the landmarks observed for the first time (labels unique per scan) from the updated
-    mean (n,) (module docstring, 5.); returns (info, vector, mean, active)."""
+    mean (n,) (module docstring, 5.); returns (info, vector, mean, active, change of log det Y)."""
     d, n, L = config.motion.dim, mean.shape[0], config.num_landmarks
     k = obs.z.shape[0]
     new = obs.valid & (obs.label >= 0) & (obs.label < L) & ~active[jnp.clip(obs.label, 0, L - 1)]
@@ -277,10 +281,11 @@ def _new_landmarks(params: EIFParams, info, vector, mean, active, obs: Observati
     w = new.astype(mean.dtype)
     jac = jnp.concatenate([-gx, jnp.broadcast_to(eye, (k, 2, 2))], axis=2) * w[:, None, None]
     target = (m_new - jnp.einsum("kad,d->ka", gx, x)) * w[:, None]
-    info, vector = _add_information(info, vector, jac, inverse_2x2(noise)[0], target, _slot_entries(config, obs.label))
+    noise_info, det = inverse_2x2(noise)
+    info, vector = _add_information(info, vector, jac, noise_info, target, _slot_entries(config, obs.label))
     index = jnp.where(new[:, None], ekf._landmark_index(config, obs.label), n + jnp.arange(2 * k).reshape(k, 2)).reshape(-1)
     mean = mean.at[index].set(m_new.reshape(-1), mode="drop", unique_indices=True)
-    return info, vector, mean, active.at[jnp.where(new, obs.label, L)].set(True, mode="drop")
+    return info, vector, mean, active.at[jnp.where(new, obs.label, L)].set(True, mode="drop"), -jnp.sum(jnp.log(det))
 
 
 def information_sparsity(info: Float[Array, "n n"], active: Bool[Array, " L"], d: int) -> InformationSparsity:
@@ -307,16 +312,16 @@ def step(
     lin = ekf._linearise(params, state.mean, state.active, obs, config)
     jac = jnp.concatenate([lin.hx, lin.hm], axis=2)  # (K, 2, D + 2)
     entries = _slot_entries(config, obs.label)
-    noise_info = inverse_2x2(lin.r)[0]
+    noise_info, noise_det = inverse_2x2(lin.r)
     target = lin.nu + jnp.einsum("kap,kp->ka", jac, state.mean[entries])
     info, vector = _add_information(state.info_matrix, state.info_vector, jac, noise_info, target, entries)
     touched = jnp.concatenate([jnp.arange(d), lin.index])
-    mean, cov_touched, pose_cov = _recover(info, vector, state.active, state.mean, touched, config)
-    nis, log_det = _update_statistics(lin, noise_info, cov_touched, d)
-    info, vector, mean, active = _new_landmarks(params, info, vector, mean, state.active, obs, config)
-    state = EIFState(vector, info, mean, active, state.overflow + overflow)
-    nis, dof, loglik = ekf._update_statistics(nis, log_det, lin.w)
-    core = StepOutput(mean[:d], pose_cov, loglik, overflow)
+    mean, cov_touched, log_det = _recover(info, vector, state.active, state.mean, touched, config)
+    log_det_s = jnp.sum(jnp.log(noise_det)) + log_det - state.log_det
+    nis, dof, loglik = ekf._update_statistics(_innovation_nis(lin, noise_info, cov_touched), log_det_s, lin.w)
+    info, vector, mean, active, added = _new_landmarks(params, info, vector, mean, state.active, obs, config)
+    state = EIFState(vector, info, mean, active, state.overflow + overflow, log_det + added)
+    core = StepOutput(mean[:d], cov_touched[:d, :d], loglik, overflow)
     return state, EIFOutput(core, NormalisedInnovation(nis, dof), information_sparsity(info, active, d), association)
 
 
@@ -345,15 +350,7 @@ class EIF:
         return self.config.association is None
 
     def check(self, params: EIFParams, prior: Gaussian, controls: Float[Array, "T m"], observations: Observations) -> None:
-        motion = self.config.motion
-        check_filter_inputs(
-            state_dim=motion.dim,
-            control_dim=motion.control_dim,
-            covariances={"control_cov": (params.control_cov, motion.control_dim), "meas_cov": (params.meas_cov, 2)},
-            prior=prior,
-            controls=controls,
-            observations=observations,
-        )
+        ekf.check_inputs(self.config.motion, params, prior, controls, observations)
         if is_concrete(params.control_cov):
             check_covariance("control_cov (the information-form prediction needs it positive definite)", params.control_cov)
         if is_concrete(prior.cov) and self.config.prior_floor == 0:

@@ -98,7 +98,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from jaxslam.baselines import numpy_ekf
 from jaxslam.filters.base import BenchSetup, Built, Family, Option
 from jaxslam.filters.base import check_truth as check_truth_arrays
-from jaxslam.filters.ekf_association import AssociationConfig, associate, landmark_bookkeeping, own_innovation_covariances
+from jaxslam.filters.ekf_association import AssociationConfig, assignment, labels_from_assignment, landmark_bookkeeping, own_innovation_covariances
 from jaxslam.filters.ekf_initialise import write_new_rows, write_new_rows_reverse, write_rows
 from jaxslam.filters.ekf_update import small_matmul as _small_matmul
 from jaxslam.filters.ekf_update import small_matmul_t as _small_matmul_t
@@ -535,7 +535,8 @@ def _associate(params: EKFParams, state: EKFState, mean, vehicle_rows, obs: Obse
     """The scan with its labels replaced by the assignment against the prediction
     (mean (n,), vehicle rows (D, n)); returns (obs, created (K,), overflow (), truncated ())."""
     d, L = config.motion.dim, config.num_landmarks
-    labels, overflow, truncated = associate(params, mean, state.cov, state.active, obs, config.sensor, d, L, config.association, vehicle_rows)
+    assoc, truncated = assignment(params, mean, state.cov, state.active, obs, config.sensor, d, L, config.association, vehicle_rows)
+    labels, overflow = labels_from_assignment(assoc, state.active)
     created = obs.valid & (labels >= 0) & ~state.active[jnp.clip(labels, 0, L - 1)]
     return obs._replace(label=labels), created, overflow, truncated
 
@@ -618,6 +619,19 @@ def final_map(state: EKFState, config: EKFConfig) -> MapEstimate:
     return MapEstimate(state.mean[d:].reshape(L, 2), landmark_marginals(state.cov, d, L), state.active, state.cov[d:, d:])
 
 
+def check_inputs(motion: MotionModel, params: EKFParams, prior: Gaussian, controls: Float[ArrayLike, "T m"], observations: Observations) -> None:
+    """ValueError for inputs of the shapes (always) or values (when concrete) that a Gaussian
+    filter of `motion` with noise `params` cannot take (`jaxslam.validation.check_filter_inputs`)."""
+    check_filter_inputs(
+        state_dim=motion.dim,
+        control_dim=motion.control_dim,
+        covariances={"control_cov": (params.control_cov, motion.control_dim), "meas_cov": (params.meas_cov, 2)},
+        prior=prior,
+        controls=controls,
+        observations=observations,
+    )
+
+
 @dataclasses.dataclass(frozen=True)
 class EKF:
     """EKF-SLAM with its config bound: the `jaxslam.filters.base.Filter` of this module.
@@ -648,15 +662,7 @@ class EKF:
         return self.config.derivative == "any"
 
     def check(self, params: EKFParams, prior: Gaussian, controls: Float[Array, "T m"], observations: Observations) -> None:
-        motion = self.config.motion
-        check_filter_inputs(
-            state_dim=motion.dim,
-            control_dim=motion.control_dim,
-            covariances={"control_cov": (params.control_cov, motion.control_dim), "meas_cov": (params.meas_cov, 2)},
-            prior=prior,
-            controls=controls,
-            observations=observations,
-        )
+        check_inputs(self.config.motion, params, prior, controls, observations)
 
     def init(self, params: EKFParams, prior: Gaussian, key: PRNGKeyArray | None = None) -> EKFState:
         return init(params, prior, self.config)

@@ -161,28 +161,6 @@ def _jcbb_candidates(d2, gate_accept: float, size: int):
     return index, jnp.sum(closest < gate_accept) > size
 
 
-def associate(
-    params: PyTree,
-    mean: Float[Array, " n"],
-    cov: Float[Array, "n n"],
-    active: Bool[Array, " L"],
-    obs: Observations,
-    sensor: SensorModel,
-    d: int,
-    num_landmarks: int,
-    acfg: AssociationConfig,
-    vehicle_rows: Float[Array, "D n"] | None = None,
-) -> tuple[Int[Array, " K"], Int[Array, ""], Bool[Array, ""]]:
-    """Labels (K,) for the scan `obs` (labels ignored), and (overflow (), truncated ()).
-
-    cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given (the
-    prediction). Paired -> landmark slot, NEW -> next free slot, rejected or
-    no room -> -1 (`assignment`, then `labels_from_assignment`).
-    """
-    assoc, truncated = assignment(params, mean, cov, active, obs, sensor, d, num_landmarks, acfg, vehicle_rows)
-    return labels_from_assignment(assoc, active) + (truncated,)
-
-
 def assignment(
     params: PyTree,
     mean: Float[Array, " n"],
@@ -195,9 +173,11 @@ def assignment(
     acfg: AssociationConfig,
     vehicle_rows: Float[Array, "D n"] | None = None,
 ) -> tuple[Int[Array, " K"], Bool[Array, ""]]:
-    """The assignment (K,) of the scan `obs` to the map (a slot, NEW or REJECT), and truncated ().
+    """The assignment (K,) of the scan `obs` (labels ignored) to the map (a slot, NEW or REJECT), and truncated ().
 
-    Inputs as `associate`. Nearest neighbour needs only each landmark's own
+    cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given (the
+    prediction); `labels_from_assignment` turns the assignment into labels
+    (paired -> landmark slot, NEW -> next free slot, rejected or no room -> -1). Nearest neighbour needs only each landmark's own
     innovation covariance (O(L)); JCBB the cross-covariances of its
     candidates (`AssociationConfig.jcbb_candidates`). `truncated` is True
     when JCBB's search was cut short or it had too many candidates.

@@ -126,8 +126,13 @@ def filter_runs(
     prior_cov: Float[np.ndarray, "3 3"],
     control_cov: Float[np.ndarray, "2 2"],
     meas_cov: Float[np.ndarray, "2 2"],
-    **settings,
+    *,
+    motion: MotionModel,
+    sensor: SensorModel,
+    num_landmarks: int,
+    dt: float,
+    prior_floor: float = 1e-6,
 ) -> list[EIFRun]:
-    """`eif_slam` on each run in turn: inputs with a leading run axis R, prior_means (R, 3);
-    settings: the keywords of `eif_slam` (motion, sensor, num_landmarks, dt, prior_floor)."""
+    """`eif_slam` on each run in turn: inputs with a leading run axis R, prior_means (R, 3)."""
+    settings = dict(motion=motion, sensor=sensor, num_landmarks=num_landmarks, dt=dt, prior_floor=prior_floor)
     return [eif_slam(controls[i], z[i], valid[i], label[i], prior_means[i], prior_cov, control_cov, meas_cov, **settings) for i in range(len(controls))]

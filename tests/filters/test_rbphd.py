@@ -358,9 +358,11 @@ def test_single_feature_weight_of_an_empty_map_is_the_empty_map_weight_and_no_sc
     filtered = filtered_state(SINGLE)
     no_scan = scans[0]._replace(valid=jnp.zeros(6, bool))
     after, out = step_jit(SMALL_PARAMS, filtered, control, no_scan, jax.random.PRNGKey(5), config=SINGLE)
-    kept = lambda s: (s.particles.phd, s.particles.scan_pose, s.last_z, s.last_valid, s.log_weights)  # noqa: E731
+    kept = lambda s: (s.particles.phd, s.particles.scan_pose, s.last_z, s.last_valid)  # noqa: E731
     for got, want in zip(jax.tree.leaves(kept(after)), jax.tree.leaves(kept(filtered))):
         np.testing.assert_array_equal(got, want)
+    # the weights are renormalised (log w - logsumexp log w, about 1e-16 from zero): equal to rounding
+    np.testing.assert_allclose(after.log_weights, filtered.log_weights, rtol=0, atol=1e-14)
     assert abs(float(out.core.log_likelihood)) < 1e-12 and not bool(out.particles.resampled)
 
 

@@ -58,8 +58,8 @@ class StudyResult(NamedTuple):
     (R, T) how many had been by each step; filters that estimate the number
     of landmarks (RB-PHD-SLAM) add landmark_count (R, T); EKF-SLAM with an
     innovation gate adds observations_gated (R,) observations it left out;
-    information filters (`jaxslam.types.InformationSparsity`) add info_nonzeros and
-    info_entries (R, T): the information matrix's non-zero and total entries per step.
+    information filters add info_nonzeros and info_entries (R, T), the fill-in
+    of their information matrix (`jaxslam.types.InformationSparsity`).
     """
 
     pose_mean: np.ndarray

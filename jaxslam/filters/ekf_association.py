@@ -161,7 +161,7 @@ def _jcbb_candidates(d2, gate_accept: float, size: int):
     return index, jnp.sum(closest < gate_accept) > size
 
 
-def associate(
+def assignment(
     params: PyTree,
     mean: Float[Array, " n"],
     cov: Float[Array, "n n"],
@@ -172,12 +172,12 @@ def associate(
     num_landmarks: int,
     acfg: AssociationConfig,
     vehicle_rows: Float[Array, "D n"] | None = None,
-) -> tuple[Int[Array, " K"], Int[Array, ""], Bool[Array, ""]]:
-    """Labels (K,) for the scan `obs` (labels ignored), and (overflow (), truncated ()).
+) -> tuple[Int[Array, " K"], Bool[Array, ""]]:
+    """The assignment (K,) of the scan `obs` (labels ignored) to the map (a slot, NEW or REJECT), and truncated ().
 
     cov (n, n) whose vehicle rows are `vehicle_rows` (D, n) when given (the
-    prediction). Paired -> landmark slot, NEW -> next free slot, rejected or
-    no room -> -1. Nearest neighbour needs only each landmark's own
+    prediction); `labels_from_assignment` turns the assignment into labels
+    (paired -> landmark slot, NEW -> next free slot, rejected or no room -> -1). Nearest neighbour needs only each landmark's own
     innovation covariance (O(L)); JCBB the cross-covariances of its
     candidates (`AssociationConfig.jcbb_candidates`). `truncated` is True
     when JCBB's search was cut short or it had too many candidates.
@@ -207,11 +207,11 @@ def associate(
         # NEW versus REJECT from the distances to every landmark, not only the candidates
         assoc = jnp.where(res.assoc >= 0, index[jnp.maximum(res.assoc, 0)], unpaired_labels(d2, obs.valid, acfg.gate_new))
         truncated = res.truncated | too_many
-    return _labels_from_assignment(assoc, active) + (truncated,)
+    return assoc, truncated
 
 
-def _labels_from_assignment(assoc, active):
-    """Map NN/JCBB output to slots: NEW observations take free slots in order."""
+def labels_from_assignment(assoc: Int[Array, " K"], active: Bool[Array, " L"]) -> tuple[Int[Array, " K"], Int[Array, ""]]:
+    """Map NN/JCBB output (K,) to slots: NEW observations take free slots in order; (labels (K,), overflow ())."""
     is_new = assoc == NEW
     free = jnp.nonzero(~active, size=active.shape[0], fill_value=active.shape[0])[0]  # free slots, ascending
     rank = jnp.cumsum(is_new) - 1

@@ -70,7 +70,7 @@ FILTER_VARIANTS = {
     "fastslam2": [{"particles": PARTICLES}, {"particles": PARTICLES, "association": "ml"}],
     "mhfastslam": [{"particles": PARTICLES}],
     "rbphd": [{"particles": PARTICLES, "weighting": w} for w in WEIGHTINGS],
-    "dslam": [{}, {"ci_criterion": "trace"}],
+    "dslam": [{}, {"ci_criterion": "trace"}, {"coordinates": "polar"}],
 }
 CASES = [(name, options) for name, variants in FILTER_VARIANTS.items() for options in variants]
 

@@ -8,7 +8,8 @@ the relative map's information matrix and vector in dense NumPy arrays grown in 
 Jacobians of the recast and of the map measurement model written out analytically, the map
 covariance by `np.linalg.inv` of the information matrix on its estimated entries, the mean by
 `np.linalg.solve`, and the covariance-intersection weight by the same golden-section search.
-Outputs are in the map frame (the JAX filter's frame="map").
+Outputs are in the map frame (the JAX filter's frame="map"); the map's coordinates are
+Cartesian or polar (the JAX filter's `coordinates`).
 
 Models: `Unicycle` and `Bicycle` motion (`numpy_ekf.motion_step`), `RangeBearing` sensor.
 """
@@ -84,6 +85,19 @@ def _polar_jacobian(rel):
     return np.array([[-rel[1] * s, c], [rel[1] * c, s]])
 
 
+def _point(coords, coordinates):
+    """The common-frame point of a feature's coordinates (Cartesian, or polar (alpha_i12, d_1i))."""
+    return _polar(coords) if coordinates == "polar" else np.array(coords, float)
+
+
+def _coordinates(point, coordinates):
+    return np.array([math.atan2(point[1], point[0]), math.hypot(*point)]) if coordinates == "polar" else np.array(point, float)
+
+
+def _point_jacobian(coords, coordinates):
+    return _polar_jacobian(coords) if coordinates == "polar" else np.eye(2)
+
+
 def _robot_from_recast(z_rob, p1, p2):
     beta = math.atan2(p2[1] - p1[1], p2[0] - p1[0])
     a = beta + z_rob[0]
@@ -140,8 +154,10 @@ def dslam(
     ci_criterion: str = "det",
     localisation_iterations: int = 2,
     ci_iterations: int = 40,
+    coordinates: str = "cartesian",
 ) -> DSLAMRun:
-    """D-SLAM on one run: controls (T, 2), scans z (T, K, 2), valid, label (T, K); L = num_landmarks."""
+    """D-SLAM on one run: controls (T, 2), scans z (T, K, 2), valid, label (T, K); L = num_landmarks;
+    coordinates: the map's, "cartesian" (x_i, y_i) or "polar" (alpha_i12, d_1i) in the common frame."""
     if not isinstance(sensor, RangeBearing):
         raise ValueError(f"the NumPy reference has no {type(sensor).__name__} sensor (range-bearing only)")
     L = num_landmarks
@@ -149,17 +165,18 @@ def dslam(
     rel = np.zeros((L, 2))
     active = np.zeros(L, bool)
     anchors = None
-    map_cov = np.zeros((2 * L, 2 * L))  # covariance of the relative map's entries
+    map_cov = np.zeros((2 * L, 2 * L))  # covariance of the map's entries
+    second = 1 if coordinates == "polar" else 0  # f2's estimated entry: d_12 (polar) or x (Cartesian)
     x, p = np.array(prior_mean, float), np.array(prior_cov, float)
     steps = len(controls)
     pose_mean, pose_cov = np.zeros((steps, 3)), np.zeros((steps, 3, 3))
 
     def estimated(i):
-        """The estimated entry indices of feature i (f1 has none, f2 only its distance)."""
+        """The estimated entry indices of feature i (f1 has none, f2 only its distance from f1)."""
         if anchors is not None and i == anchors[0]:
             return []
         if anchors is not None and i == anchors[1]:
-            return [2 * i + 1]
+            return [2 * i + second]
         return [2 * i, 2 * i + 1]
 
     for t in range(steps):
@@ -190,7 +207,7 @@ def dslam(
         elif anchors is not None and len(old) >= 2:
             # estimate 1: the pose from the mapped features' measurements and the previous map
             mapped = [labels[i] for i in range(len(old))]
-            pts = [_polar(rel[i]) for i in mapped]
+            pts = [_point(rel[i], coordinates) for i in mapped]
             cols = [2 * i + c for i in mapped for c in (0, 1)]
             pm = map_cov[np.ix_(cols, cols)]
             pose = _robot_from_recast(z_rob, pts[0], pts[1])
@@ -199,7 +216,7 @@ def dslam(
                 hx, hs, res = np.zeros((2 * n, 3)), np.zeros((2 * n, 2 * n)), np.zeros(2 * n)
                 for i, lm in enumerate(mapped):
                     zhat, hx[2 * i : 2 * i + 2], hm = observe(sensor, pose, pts[i])
-                    hs[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = hm @ _polar_jacobian(rel[lm])
+                    hs[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = hm @ _point_jacobian(rel[lm], coordinates)
                     res[2 * i : 2 * i + 2] = z[t, old[i]] - zhat
                     res[2 * i + 1] = wrap_angle(res[2 * i + 1])
                 s = np.kron(np.eye(n), meas_cov) + hs @ pm @ hs.T
@@ -213,22 +230,22 @@ def dslam(
         if mapping:
             if first:
                 anchors = (labels[0], labels[1])
-                rel[labels[1]] = 0.0, z_new[1, 1]
+                rel[labels[1]] = _coordinates(np.array([z_new[1, 1], 0.0]), coordinates)
                 active[labels[0]] = active[labels[1]] = True
-            pts = [_polar(rel[i]) for i in labels[:2]]
+            pts = [_point(rel[i], coordinates) for i in labels[:2]]
             beta = math.atan2(pts[1][1] - pts[0][1], pts[1][0] - pts[0][0])
             for j in range(2, len(order)):
                 if not active[labels[j]]:
                     placed = pts[0] + z_new[j, 1] * np.array([math.cos(beta + z_new[j, 0]), math.sin(beta + z_new[j, 0])])
-                    rel[labels[j]] = math.atan2(placed[1], placed[0]), math.hypot(*placed)
+                    rel[labels[j]] = _coordinates(placed, coordinates)
                     active[labels[j]] = True
             # the EIF update with z_map: rows d_12 and (alpha_j12, d_1j), j >= 2
             m = len(order)
             rows = [3] + list(range(4, 2 * m))
-            zhat, dz = _recast(np.array([_polar(rel[i]) for i in labels]), robot=False)
+            zhat, dz = _recast(np.array([_point(rel[i], coordinates) for i in labels]), robot=False)
             dpolar = np.zeros((2 * m, 2 * m))
             for i, lm in enumerate(labels):
-                dpolar[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = _polar_jacobian(rel[lm])
+                dpolar[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = _point_jacobian(rel[lm], coordinates)
             entries = [e for lm in labels for e in estimated(lm)]
             local = [2 * i + c for i, lm in enumerate(labels) for c in (0, 1) if 2 * lm + c in entries]
             h = (dz @ dpolar)[np.ix_(rows, local)]

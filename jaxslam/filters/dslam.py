@@ -2,21 +2,37 @@
 G. Dissanayake, "D-SLAM: decoupled localization and mapping").
 
 The map is estimated without the robot: a static extended information filter (EIF) on the
-relative map of Eq. 7 (the polar coordinates of every feature in the common frame, origin at
-f1, x-axis toward f2; `jaxslam.filters.dslam_geometry`), updated with the part z_map of each
-recast scan that does not depend on the robot pose (Eqs. 3-6, 8-10). With no prediction step
+features in the common frame (origin at f1, x-axis toward f2; `jaxslam.filters.dslam_geometry`),
+updated with the part z_map of each recast scan that does not depend on the robot pose
+(Eqs. 3-6, 8-10). With no prediction step
 its information matrix is exactly sparse: the entries of two features are linked only when
 some scan observed both (its non-zero pattern is the co-observation graph). The robot pose
 relative to the map frame is estimated on the side (Eqs. 11-14) and never feeds the mapping.
 
+Map coordinates (`coordinates` option). The paper's state (Eq. 7) is the relative map, every
+feature's polar coordinates (alpha_i12 [rad], d_1i [m]) about f1 ("polar"). The default,
+"cartesian", estimates the same features by their Cartesian coordinates (x_i, y_i) [m] in the
+same frame: the measurements z_map, their covariances, the update (Eq. 10) and the exact
+sparsity of Y are unchanged, only H_map's parametrisation differs. The reason is consistency:
+polar coordinates about f1 are strongly curved near f1, and the loop closes there (the robot
+returns to where it saw f1 and f2 first). At the closure, features a few metres from f1 are
+corrected by a distance comparable to their distance from f1, and the information of the past
+scans, linearised once at their own time (Eq. 10 never relinearises it), is far from
+quadratic in polar coordinates over such a correction. On `dslam_grid` (10 runs) the polar
+filter's map NEES per dof is 2.3 on average (up to 7.5), the Cartesian one's 1.03, while the
+batch maximum a posteriori map from the same z_map is 0.95 in either coordinates (EKF-SLAM 0.93).
+An iterated update of the closing scan does not help in polar coordinates (NEES 20-160): it
+fits the scan more closely against the same badly linearised past.
+
 State over a fixed capacity of L features (label i = map slot i, known association; labels
 beyond the capacity are counted in `overflow`): information matrix Y (2L, 2L) and vector y (2L,)
-over the relative map's entries in row-major order (feature i: 2i = alpha_i12 [rad], 2i + 1 =
-d_1i [m]), the recovered mean rel (L, 2), the Cholesky factor of Y on its active entries (the
-others carry an identity), `active` (L,), the labels of f1 and f2 (`anchors`, -1 until the
-frame exists), the robot pose (3,) and covariance (3, 3) in the map frame, and `frame` (3,), the
-pose of the map frame in the output frame (below). The entries fixed by the frame (f1's two,
-f2's angle) are never active, so n features give 2n - 3 estimated quantities.
+over the map's entries in row-major order (feature i: 2i = x_i [m] or alpha_i12 [rad], 2i + 1
+= y_i [m] or d_1i [m]), the recovered mean rel (L, 2), the Cholesky factor of Y on its active
+entries (the others carry an identity), `active` (L,), the labels of f1 and f2 (`anchors`, -1
+until the frame exists), the robot pose (3,) and covariance (3, 3) in the map frame, and
+`frame` (3,), the pose of the map frame in the output frame (below). The entries fixed by the
+frame (f1's two; f2's y, or its angle) are never active, so n features give 2n - 3 estimated
+quantities.
 
 One step, with the scan's usable observations ordered with the mapped features first (in slot
 order), then the new ones (in slot order):
@@ -74,11 +90,15 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 from jaxslam.baselines import numpy_dslam
 from jaxslam.filters.base import BenchSetup, Built, Family, Option
 from jaxslam.filters.dslam_geometry import (
+    COORDINATES,
+    check_coordinates,
     check_sensor,
+    coordinates_jacobian,
+    coordinates_to_point,
     frame_of,
     map_rows,
     placeholder_points,
-    point_to_polar,
+    point_to_coordinates,
     points_from_frame,
     polar_jacobian,
     polar_to_point,
@@ -87,6 +107,7 @@ from jaxslam.filters.dslam_geometry import (
     relative_jacobian,
     relative_measurements,
     robot_from_recast,
+    second_entry,
 )
 from jaxslam.linalg import adjugate_3x3, cho_solve, cholesky, inverse_3x3, solve_lower, symmetrize, wrap_angle
 from jaxslam.models.motion import MotionModel
@@ -113,7 +134,9 @@ class DSLAMConfig:
     "map" (module docstring); landmark_outputs: return every feature's absolute mean and
     marginal covariance at every step (a solve with 2L right-hand sides per step);
     localisation_iterations: Gauss-Newton passes of the pose from the scan and the map;
-    ci_iterations: golden-section steps of the CI weight (the bracket shrinks by 0.618 a step).
+    ci_iterations: golden-section steps of the CI weight (the bracket shrinks by 0.618 a step);
+    coordinates: the map's, "cartesian" (x_i, y_i) or "polar" (alpha_i12, d_1i, Eq. 7) in the
+    common frame (module docstring: the polar map is overconfident after loop closures near f1).
     """
 
     motion: MotionModel
@@ -125,6 +148,7 @@ class DSLAMConfig:
     landmark_outputs: bool = False
     localisation_iterations: int = 2
     ci_iterations: int = 40
+    coordinates: str = "cartesian"
 
     def __post_init__(self):
         if self.motion.dim != 3:
@@ -140,6 +164,7 @@ class DSLAMConfig:
             raise ValueError(f"frame must be one of {', '.join(map(repr, FRAMES))}, got {self.frame!r}")
         check_int("localisation_iterations", self.localisation_iterations)
         check_int("ci_iterations", self.ci_iterations)
+        check_coordinates(self.coordinates)
 
 
 class DSLAMParams(NamedTuple):
@@ -150,8 +175,8 @@ class DSLAMParams(NamedTuple):
 
 
 class DSLAMState(NamedTuple):
-    """info_matrix (2L, 2L), info_vector (2L,), rel (L, 2) the relative map's mean (rows (alpha_i12,
-    d_1i)), chol (2L, 2L) the Cholesky factor of Y on its active entries (identity elsewhere),
+    """info_matrix (2L, 2L), info_vector (2L,), rel (L, 2) the map's mean in its coordinates (rows
+    (x_i, y_i), or (alpha_i12, d_1i) with coordinates="polar"), chol (2L, 2L) the Cholesky factor of Y on its active entries (identity elsewhere),
     active (L,) bool, anchors (2,) int32 the labels of f1, f2 (-1 before the frame exists),
     pose_mean (3,), pose_cov (3, 3) in the map frame, frame (3,) the map frame's pose in the
     output frame, overflow () int32 observations whose label does not fit the capacity."""
@@ -183,13 +208,16 @@ class DSLAMOutput(NamedTuple):
     landmarks: LandmarkMarginals | None = None
 
 
-def entry_mask(active: Bool[ArrayLike, " L"], anchors: Int[ArrayLike, " 2"]) -> Bool[Array, "L 2"]:
-    """The estimated entries (L, 2) of the relative map: those of active features, less the three the
-    frame fixes (both of f1 = anchors[0], the angle of f2 = anchors[1])."""
+def entry_mask(active: Bool[ArrayLike, " L"], anchors: Int[ArrayLike, " 2"], coordinates: str = "cartesian") -> Bool[Array, "L 2"]:
+    """The estimated entries (L, 2) of the map: those of active features, less the three the
+    frame fixes (both of f1 = anchors[0]; of f2 = anchors[1] its y, or its angle in polar
+    `coordinates`)."""
     active, anchors = jnp.asarray(active, bool), jnp.asarray(anchors)
     ids = jnp.arange(active.shape[0])
     not_first = ids != anchors[0]
-    return jnp.stack([active & not_first & (ids != anchors[1]), active & not_first], -1)
+    fixed = jnp.stack([ids == anchors[1], jnp.zeros_like(ids, bool)], -1)
+    fixed = fixed if second_entry(coordinates) == 1 else fixed[:, ::-1]
+    return active[:, None] & not_first[:, None] & ~fixed
 
 
 def init(params: DSLAMParams, prior: Gaussian, config: DSLAMConfig) -> DSLAMState:
@@ -304,12 +332,12 @@ def _predict(params: DSLAMParams, state: DSLAMState, control, config: DSLAMConfi
     return mean, symmetrize(f @ state.pose_cov @ f.T + g @ params.control_cov @ g.T)
 
 
-def _map_block(state: DSLAMState, labels: Int[Array, " K"], used: Bool[Array, " K"], L: int) -> Float[Array, "2K 2K"]:
+def _map_block(state: DSLAMState, labels: Int[Array, " K"], used: Bool[Array, " K"], L: int, coordinates: str) -> Float[Array, "2K 2K"]:
     """The covariance (2K, 2K) of the relative-map entries of the features `labels` (K,) from the
     state's Cholesky factor (a solve with 2K right-hand sides); zero for the slots not `used` and
     for the entries the frame fixes."""
     idx = (2 * labels[:, None] + jnp.arange(2)).reshape(-1)
-    keep = (entry_mask(state.active, state.anchors)[labels] & used[:, None]).reshape(-1)
+    keep = (entry_mask(state.active, state.anchors, coordinates)[labels] & used[:, None]).reshape(-1)
     white = solve_lower(state.chol, jax.nn.one_hot(idx, 2 * L, dtype=state.chol.dtype).T)  # Y^-1 = L^-T L^-1
     return jnp.where(keep[:, None] & keep[None, :], white.T @ white, 0.0)
 
@@ -328,13 +356,13 @@ def _observed_pose(params: DSLAMParams, state: DSLAMState, scan: _Scan, config: 
     sensor, L, K = config.sensor, config.num_landmarks, scan.z.shape[0]
     dtype = state.pose_mean.dtype
     rel = state.rel[scan.labels]
-    points = polar_to_point(rel)
-    map_cov = _map_block(state, scan.labels, scan.old, L)
+    points = coordinates_to_point(rel, config.coordinates)
+    map_cov = _map_block(state, scan.labels, scan.old, L, config.coordinates)
     z_rob = jnp.stack([scan.z_new[0, 0], scan.z_new[0, 1], scan.z_new[1, 0]])
     pose = robot_from_recast(z_rob, points[0], points[1])
     rows = jnp.repeat(scan.old, 2)
     noise = jnp.kron(jnp.eye(K, dtype=dtype), params.meas_cov)
-    spread = _block_diagonal(polar_jacobian(rel))
+    spread = _block_diagonal(coordinates_jacobian(rel, config.coordinates))
     eye3 = jnp.eye(3, dtype=dtype)
 
     def gauss_newton(_, carry):
@@ -379,31 +407,32 @@ def _localise(params, state: DSLAMState, control, scan: _Scan, first, config: DS
     return mean, cov
 
 
-def _new_features(state: DSLAMState, scan: _Scan, first, mapping, L: int):
+def _new_features(state: DSLAMState, scan: _Scan, first, mapping, L: int, coordinates: str):
     """The frame (anchors) and the features the scan initialises: (rel (L, 2), active (L,), anchors (2,))."""
     anchors = jnp.where(first, scan.labels[:2], state.anchors)
-    rel = jnp.where(first, state.rel.at[scan.labels[1]].set(jnp.stack([0.0, scan.z_new[1, 1]]).astype(state.rel.dtype)), state.rel)
-    points = polar_to_point(rel[scan.labels])
+    second = point_to_coordinates(jnp.stack([scan.z_new[1, 1], 0.0]).astype(state.rel.dtype), coordinates)  # f2 at (d_12, 0)
+    rel = jnp.where(first, state.rel.at[scan.labels[1]].set(second), state.rel)
+    points = coordinates_to_point(rel[scan.labels], coordinates)
     beta = jnp.arctan2(points[1, 1] - points[0, 1], points[1, 0] - points[0, 0])
     angle = beta + scan.z_new[:, 0]
     placed = points[0] + scan.z_new[:, 1:2] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
     new = mapping & scan.valid & ~scan.old & (jnp.arange(scan.valid.shape[0]) >= 2)
-    rel = rel.at[jnp.where(new, scan.labels, L)].set(point_to_polar(placed), mode="drop")
+    rel = rel.at[jnp.where(new, scan.labels, L)].set(point_to_coordinates(placed, coordinates), mode="drop")
     active = state.active.at[jnp.where(mapping & scan.valid, scan.labels, L)].set(True, mode="drop")
     return rel, active, anchors
 
 
-def _map_update(params, state: DSLAMState, scan: _Scan, rel, active, anchors, mapping, L: int):
+def _map_update(params, state: DSLAMState, scan: _Scan, rel, active, anchors, mapping, L: int, coordinates: str):
     """The EIF update with z_map (Eq. 10) and the mean recovery: (Y, y, chol, rel)."""
     K = scan.z.shape[0]
     dtype = rel.dtype
     rows = (map_rows(scan.valid) & mapping).reshape(-1)
-    estimated = entry_mask(active, anchors)
+    estimated = entry_mask(active, anchors, coordinates)
     cols = (estimated[scan.labels] & scan.valid[:, None]).reshape(-1)
     slots = rel[scan.labels]
 
-    points = placeholder_points(polar_to_point(slots), scan.valid)
-    jac = relative_jacobian(points) @ _block_diagonal(polar_jacobian(slots))
+    points = placeholder_points(coordinates_to_point(slots, coordinates), scan.valid)
+    jac = relative_jacobian(points) @ _block_diagonal(coordinates_jacobian(slots, coordinates))
     h = jnp.where(rows[:, None] & cols[None, :], jac, 0.0)
     predicted = relative_measurements(points).reshape(-1)
     residual = (scan.z_new.reshape(-1) - predicted).reshape(K, 2)
@@ -444,8 +473,8 @@ def step(
     first = ~framed & (jnp.sum(scan.valid) >= 2)
     mapping = first | (framed & (jnp.sum(scan.old) >= 2))
     pose_mean, pose_cov = _localise(params, state, control, scan, first, config)
-    rel, active, anchors = _new_features(state, scan, first, mapping, L)
-    info_matrix, info_vector, chol, rel = _map_update(params, state, scan, rel, active, anchors, mapping, L)
+    rel, active, anchors = _new_features(state, scan, first, mapping, L, config.coordinates)
+    info_matrix, info_vector, chol, rel = _map_update(params, state, scan, rel, active, anchors, mapping, L, config.coordinates)
     frame = state.frame
     if config.frame == "truth":
         true = jnp.asarray(landmarks, frame.dtype)
@@ -461,13 +490,14 @@ def _output(state: DSLAMState, overflow, config: DSLAMConfig) -> DSLAMOutput:
     if config.landmark_outputs:
         m = absolute_map(state, config)
         landmarks = LandmarkMarginals(m.means, m.covs, m.active)
-    return DSLAMOutput(core, information_sparsity(state), landmarks)
+    return DSLAMOutput(core, information_sparsity(state, config.coordinates), landmarks)
 
 
-def information_sparsity(state: DSLAMState) -> InformationSparsity:
+def information_sparsity(state: DSLAMState, coordinates: str = "cartesian") -> InformationSparsity:
     """The non-zeros of Y over its estimated rows and columns (magnitude above SPARSITY_THRESHOLD of
-    its largest diagonal entry) and the count of those entries, (2n - 3)^2."""
-    keep = entry_mask(state.active, state.anchors).reshape(-1)
+    its largest diagonal entry) and the count of those entries, (2n - 3)^2; `coordinates` those of
+    the state (DSLAMConfig.coordinates)."""
+    keep = entry_mask(state.active, state.anchors, coordinates).reshape(-1)
     both = keep[:, None] & keep[None, :]
     y = jnp.where(both, state.info_matrix, 0.0)
     scale = jnp.max(jnp.diagonal(y))
@@ -476,9 +506,10 @@ def information_sparsity(state: DSLAMState) -> InformationSparsity:
     return InformationSparsity(nonzeros.astype(jnp.int32), (dim * dim).astype(jnp.int32))
 
 
-def relative_map_cov(state: DSLAMState) -> Float[Array, "2L 2L"]:
-    """The covariance Y^-1 (2L, 2L) of the relative map's entries (zero where not estimated)."""
-    keep = entry_mask(state.active, state.anchors).reshape(-1)
+def relative_map_cov(state: DSLAMState, coordinates: str = "cartesian") -> Float[Array, "2L 2L"]:
+    """The covariance Y^-1 (2L, 2L) of the map's entries (zero where not estimated); `coordinates`
+    those of the state (DSLAMConfig.coordinates)."""
+    keep = entry_mask(state.active, state.anchors, coordinates).reshape(-1)
     white = solve_lower(state.chol, jnp.eye(keep.shape[0], dtype=state.chol.dtype))  # Y^-1 = L^-T L^-1
     return jnp.where(keep[:, None] & keep[None, :], white.T @ white, 0.0)
 
@@ -489,12 +520,12 @@ def absolute_map(state: DSLAMState, config: DSLAMConfig, *, placed: bool = True,
     coordinates at the mean. placed: in the output frame (config.frame; module docstring);
     otherwise in the common frame (f1 at the origin, f2 on +x)."""
     L = config.num_landmarks
-    cov = relative_map_cov(state)
+    cov = relative_map_cov(state, config.coordinates)
     frame = state.frame if placed else jnp.zeros(3, state.frame.dtype)
     c, s = jnp.cos(frame[2]), jnp.sin(frame[2])
     rotation = jnp.array([[c, -s], [s, c]])
-    jac = rotation @ polar_jacobian(state.rel)
-    means = points_from_frame(frame, polar_to_point(state.rel))
+    jac = rotation @ coordinates_jacobian(state.rel, config.coordinates)
+    means = points_from_frame(frame, coordinates_to_point(state.rel, config.coordinates))
     blocks = jnp.einsum("iaib->iab", cov.reshape(L, 2, L, 2))
     covs = symmetrize(jac @ blocks @ jnp.swapaxes(jac, -1, -2))
     joint_cov = None
@@ -564,17 +595,23 @@ def make(
     slots: int | None = None,
     ci_criterion: str = "det",
     frame: str = "truth",
+    coordinates: str = "cartesian",
 ) -> Built:
     """D-SLAM and its params; the options are those of `OPTIONS`; `slots` is not needed."""
     del slots
     if name != "dslam":
         raise ValueError(f"unknown D-SLAM variant {name!r}; known: dslam")
-    config = DSLAMConfig(motion, sensor, num_landmarks, float(dt), ci_criterion=ci_criterion, frame=frame)
+    config = DSLAMConfig(motion, sensor, num_landmarks, float(dt), ci_criterion=ci_criterion, frame=frame, coordinates=coordinates)
     return Built(build(config, name), DSLAMParams(jnp.asarray(control_cov), jnp.asarray(meas_cov)))
 
 
 OPTIONS = (
     Option("ci_criterion", str, "det", "dslam: what covariance intersection minimises over its weight, det (the default) or trace of the fused covariance", choices=CI_CRITERIA),
+    Option(
+        "coordinates", str, "cartesian",
+        "dslam: the map's coordinates in the common frame, cartesian (x, y; the default) or polar (alpha_i12, d_1i: the relative map of the paper's Eq. 7, overconfident at loop closures near f1)",
+        choices=COORDINATES,
+    ),  # fmt: skip
     Option("frame", str, "truth", "dslam: output frame, truth (the map frame placed at its true pose: needs the truth; the default) or map (f1 at the origin, f2 on +x)", choices=FRAMES),
 )
 
@@ -587,7 +624,7 @@ def _numpy_reference(filt: DSLAM, params: DSLAMParams, data, initial_cov, runs: 
         data.controls[:runs], data.z[:runs], data.valid[:runs], data.label[:runs], data.initial_pose[:runs], initial_cov,
         np.asarray(params.control_cov, np.float64), np.asarray(params.meas_cov, np.float64),
         motion=c.motion, sensor=c.sensor, num_landmarks=c.num_landmarks, dt=c.dt, ci_criterion=c.ci_criterion,
-        localisation_iterations=c.localisation_iterations, ci_iterations=c.ci_iterations,
+        localisation_iterations=c.localisation_iterations, ci_iterations=c.ci_iterations, coordinates=c.coordinates,
     )  # fmt: skip
 
 

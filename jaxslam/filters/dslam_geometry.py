@@ -7,7 +7,8 @@ The common frame has its origin at feature f1 and its x-axis toward feature f2,
 the first two features the robot observes. A feature's relative coordinates
 are its polar coordinates in that frame, (alpha_i12 [rad], d_1i [m]): the
 angle at f1 from the direction f1 -> f2 and the distance from f1. Over a
-fixed capacity of L features the relative map is an (L, 2) array, row i =
+fixed capacity of L features the relative map is an (L, 2) array (D-SLAM's map estimates either
+these or the Cartesian coordinates in the same frame: `COORDINATES`), row i =
 (alpha_i12, d_1i) of the feature labelled i. Three of its entries are fixed by
 the frame and are not estimated: both entries of f1 (the origin) and the angle
 of f2 (0), which leaves the 2n - 3 quantities of Eq. 7 for n features
@@ -81,6 +82,41 @@ def point_to_polar(p: Float[ArrayLike, "*batch 2"]) -> Float[Array, "*batch 2"]:
     zero = jnp.all(p == 0, axis=-1)
     safe = jnp.where(zero[..., None], jnp.ones_like(p), p)
     return jnp.where(zero[..., None], 0.0, jnp.stack([_direction(safe), _length(safe)], -1))
+
+
+COORDINATES = ("cartesian", "polar")
+"""The coordinates of a feature in the common frame that the map's EIF estimates: "cartesian"
+(x_i, y_i) [m], or "polar" (alpha_i12 [rad], d_1i [m]), the relative map of Eq. 7."""
+
+
+def check_coordinates(coordinates: str) -> None:
+    """ValueError unless `coordinates` is one of COORDINATES."""
+    if coordinates not in COORDINATES:
+        raise ValueError(f"coordinates must be one of {', '.join(map(repr, COORDINATES))}, got {coordinates!r}")
+
+
+def coordinates_to_point(coords: Float[ArrayLike, "*batch 2"], coordinates: str) -> Float[Array, "*batch 2"]:
+    """Points (..., 2) [m] in the common frame of feature coordinates (..., 2) of the kind `coordinates`."""
+    return polar_to_point(coords) if coordinates == "polar" else jnp.asarray(coords)
+
+
+def point_to_coordinates(p: Float[ArrayLike, "*batch 2"], coordinates: str) -> Float[Array, "*batch 2"]:
+    """Feature coordinates (..., 2) of the kind `coordinates` of points p (..., 2) [m] in the common frame."""
+    return point_to_polar(p) if coordinates == "polar" else jnp.asarray(p)
+
+
+def coordinates_jacobian(coords: Float[ArrayLike, "*batch 2"], coordinates: str) -> Float[Array, "*batch 2 2"]:
+    """d point / d coordinates (..., 2, 2) of `coordinates_to_point` at coords (..., 2)."""
+    coords = jnp.asarray(coords)
+    if coordinates == "polar":
+        return polar_jacobian(coords)
+    return jnp.broadcast_to(jnp.eye(2, dtype=coords.dtype), coords.shape + (2,))
+
+
+def second_entry(coordinates: str) -> int:
+    """The estimated entry of f2 (on the +x axis): its distance d_12 (entry 1) in polar
+    coordinates, its x (entry 0) in Cartesian ones; the other is fixed at 0."""
+    return 1 if coordinates == "polar" else 0
 
 
 def frame_of(p1: Float[ArrayLike, " 2"], p2: Float[ArrayLike, " 2"]) -> Float[Array, " 3"]:

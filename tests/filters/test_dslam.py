@@ -285,6 +285,30 @@ def test_equals_the_numpy_reference(study):
         np.testing.assert_allclose(np.asarray(state.info_vector), ref.info_vector, atol=1e-8 * np.abs(ref.info_vector).max())
 
 
+def test_polar_coordinates_equal_the_numpy_reference_and_the_cartesian_map(study):
+    """The paper's relative map (Eq. 7, coordinates="polar") equals the NumPy reference in polar
+    coordinates, its information matrix has the same pattern with f2's distance (not its x)
+    estimated, and on this short run without a loop its map agrees with the Cartesian filter's."""
+    s, data, config, params, final, out = study
+    r = 0
+    polar = dslam.build(dataclasses.replace(config, coordinates="polar"))
+    state, _ = jax.jit(lambda x0, c, obs: run(polar, params, Gaussian(x0, jnp.asarray(s.initial_cov)), c, obs))(
+        jnp.asarray(data.initial_pose[r]), jnp.asarray(data.controls[r]), _observations(data, r)
+    )
+    ref = numpy_dslam.dslam(
+        data.controls[r], data.z[r], data.valid[r], data.label[r], data.initial_pose[r], s.initial_cov, s.control_cov, s.meas_cov,
+        motion=s.motion, sensor=s.sensor, num_landmarks=len(s.landmarks), dt=s.dt, coordinates="polar",
+    )  # fmt: skip
+    np.testing.assert_allclose(np.asarray(state.rel), ref.rel, atol=1e-9)
+    y = np.asarray(state.info_matrix)
+    np.testing.assert_allclose(y, ref.info_matrix, atol=1e-8 * np.abs(y).max())
+    estimated = np.asarray(dslam.entry_mask(state.active, state.anchors, "polar"))
+    assert not estimated[0].any() and estimated[1].tolist() == [False, True] and estimated[2:].all()
+    assert np.asarray(dslam.entry_mask(state.active, state.anchors))[1].tolist() == [True, False]
+    cartesian = dslam.absolute_map(_run(final, r), config, placed=False)
+    np.testing.assert_allclose(np.asarray(dslam.absolute_map(state, polar.config, placed=False).means), np.asarray(cartesian.means), atol=0.05)
+
+
 def test_is_consistent_against_the_truth_in_the_map_frame(study):
     """Pose NEES in the map frame and the map's NEES in the common frame (2n - 3 dof), averaged
     over the runs, stay below their upper chi-square bounds: D-SLAM discards information, it

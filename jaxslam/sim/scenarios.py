@@ -15,11 +15,15 @@ from importlib import resources
 import numpy as np
 from jaxtyping import ArrayLike, Float
 
-from jaxslam.linalg import wrap_angle
 from jaxslam.models.motion import Bicycle, Unicycle
 from jaxslam.models.sensors import RangeBearing
 from jaxslam.sim.builders import clutter_slots, integrate, slots_needed
 from jaxslam.types import Scenario
+
+
+def _wrap(a: float) -> float:
+    """`jaxslam.linalg.wrap_angle` of one Python float, in float64 (no array dispatch per step)."""
+    return a - 2.0 * math.pi * math.ceil((a - math.pi) / (2.0 * math.pi))
 
 
 def follow_waypoints(
@@ -53,7 +57,7 @@ def follow_waypoints(
                 if loop == loops:
                     break
                 i, loop = 0, loop + 1
-        delta = float(wrap_angle(math.atan2(wp[i, 1] - x[1], wp[i, 0] - x[0]) - x[2] - g))
+        delta = _wrap(math.atan2(wp[i, 1] - x[1], wp[i, 0] - x[0]) - x[2] - g)
         delta = float(np.clip(delta, -max_steer_rate * dt, max_steer_rate * dt))
         g = float(np.clip(g + delta, -max_steer, max_steer))
         a = x[2] + g

@@ -84,8 +84,9 @@ def test_written_vjp_and_jvp_equal_those_of_the_dense_update(seed):
 
 def test_slots_that_do_not_update_get_zero_finite_gradients():
     cov, vehicle_rows, hx, hm, nu, r, index = build(*free_arrays(2))
-    cts = tuple(jnp.ones(np.shape(o)) for o in touched_update(cov, vehicle_rows, hx, hm, nu, r, index))
-    grads = jax.vjp(lambda *a: touched_update(*a, index), cov, vehicle_rows, hx, hm, nu, r)[1](cts)
+    arrays = (cov, vehicle_rows, hx, hm, nu, r)
+    cts = tuple(jnp.ones(o.shape) for o in jax.eval_shape(touched_update, *arrays, index))
+    grads = jax.jit(lambda cts, *a: jax.vjp(lambda *a: touched_update(*a, index), *a)[1](cts))(cts, *arrays)
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in grads)
     g_hx, g_hm, g_nu, g_r = grads[2:]
     off = UPDATING == 0

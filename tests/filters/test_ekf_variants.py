@@ -70,10 +70,12 @@ def test_iterated_update_reaches_the_map_estimate_of_one_update():
         nu = jax.vmap(sensor.residual)(z, jax.vmap(sensor.h, (None, 0))(x[:3], x[3:].reshape(2, 2)))
         return dx @ jnp.linalg.solve(state.cov, dx) + jnp.sum(jnp.linalg.solve(params.meas_cov, nu.T).T * nu)
 
-    means = [ekf.update(params, state, obs, dataclasses.replace(config, iterations=i))[0].mean for i in (1, 2, 40)]
-    grads = [float(jnp.abs(jax.grad(cost)(m)).max()) for m in means]
+    update = jax.jit(ekf.update, static_argnums=3)
+    means = [update(params, state, obs, dataclasses.replace(config, iterations=i))[0].mean for i in (1, 2, 40)]
+    grads = [float(jnp.abs(g).max()) for g in jax.jit(jax.vmap(jax.grad(cost)))(jnp.stack(means))]
+    costs = jax.jit(jax.vmap(cost))(jnp.stack(means))
     assert grads[2] < 1e-6 < 1e-2 < grads[0]
-    assert cost(means[2]) < cost(means[1]) < cost(means[0])
+    assert costs[2] < costs[1] < costs[0]
 
 
 def test_fej_keeps_first_estimates_and_uses_them():
@@ -177,7 +179,7 @@ def test_variant_gradients_are_finite():
             _, out = run(ekf.build(cfg), p, Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4), controls[:5], jax.tree.map(lambda a: a[:5], obs))
             return jnp.sum(out.core.log_likelihood)
 
-        g = jax.grad(loglik)(jnp.log(jnp.diag(params.control_cov)))
+        g = jax.jit(jax.grad(loglik))(jnp.log(jnp.diag(params.control_cov)))
         assert np.all(np.isfinite(g)) and np.any(g != 0)
 
 

@@ -391,7 +391,8 @@ def test_gradients_match_finite_differences_and_stop_gradient_keeps_values(versi
     assert first >= 2 and out.particles.resampled.any()
     before = (jnp.arange(T) <= first).astype(float)
     values, grad_before = value_and_vjp(x, before)
-    np.testing.assert_array_equal(values, out.core.log_likelihood)
+    # the same values (XLA rounds a differently compiled program alike only to the last bit)
+    np.testing.assert_allclose(values, out.core.log_likelihood, rtol=1e-14, atol=0)
     h = 1e-3
     partial_sum = lambda x: float(before @ increments(x, plain).core.log_likelihood)  # noqa: E731
     fd = [(partial_sum(x.at[i].set(h)) - partial_sum(x.at[i].set(-h))) / (2 * h) for i in range(2)]

@@ -88,11 +88,12 @@ def test_gated_nll_is_differentiable():
     bad = _corrupt(obs, 10, 0, [2.0, 0.0])
     gated = _with_gate(config, 50.0)
 
+    @jax.jit
     def loss(scale):
         p = ekf.EKFParams(params.control_cov, params.meas_cov * scale)
         return -jnp.sum(run(ekf.build(gated), p, PRIOR, controls, bad)[1].core.log_likelihood)
 
-    g = jax.grad(loss)(1.0)
+    g = jax.jit(jax.grad(loss))(1.0)
     eps = 1e-6
     fd = (loss(1.0 + eps) - loss(1.0 - eps)) / (2 * eps)
     assert np.isfinite(g) and abs(g - fd) < 1e-5 * max(1.0, abs(fd))

@@ -260,6 +260,8 @@ EMPTY = dataclasses.replace(SMALL, weighting="empty_map")
 step_jit = jax.jit(rb.step, static_argnames="config")
 correct_one = jax.jit(rb.correct, static_argnames="config")
 birth_jit = jax.jit(gmphd.birth_mixture, static_argnums=0)
+landmark_jacobian = jax.jit(jax.jacfwd(SMALL_SENSOR.h, argnums=1))
+sensor_h, sensor_residual, sensor_in_view = jax.jit(SMALL_SENSOR.h), jax.jit(SMALL_SENSOR.residual), jax.jit(SMALL_SENSOR.in_view)
 
 
 @functools.partial(jax.jit, static_argnames="config")
@@ -324,11 +326,11 @@ def test_vmap_over_particles_equals_a_loop_and_weights_follow_the_strategies():
         predicted = gmphd.concatenate(jax.tree.map(lambda a: a[i], p.phd), born)
         updated = update_jit(SMALL_SENSOR, poses[i], predicted, obs.z, obs.valid, SMALL_PARAMS.meas_cov, SMALL_PARAMS.detection_prob, kappa).mixture
         m = np.asarray(updated.means[int(np.argmax(updated.weights))])
-        pd = 0.9 * bool(SMALL_SENSOR.in_view(poses[i], jnp.asarray(m)))
+        pd = 0.9 * bool(sensor_in_view(poses[i], jnp.asarray(m)))
         r = np.asarray(SMALL_PARAMS.meas_cov)
         g = 0.0
         for z in np.asarray(obs.z)[np.asarray(obs.valid)]:
-            nu = np.asarray(SMALL_SENSOR.residual(jnp.asarray(z), SMALL_SENSOR.h(poses[i], jnp.asarray(m))))
+            nu = np.asarray(sensor_residual(jnp.asarray(z), sensor_h(poses[i], jnp.asarray(m))))
             g += math.exp(-0.5 * nu @ np.linalg.solve(r, nu)) / (2 * math.pi * math.sqrt(np.linalg.det(r)))
         log_set = n_z * math.log(kappa) - rate + math.log(1 - pd + pd * g / kappa)
         ratio = math.log(density(predicted, m) / density(updated, m))
@@ -338,12 +340,12 @@ def test_vmap_over_particles_equals_a_loop_and_weights_follow_the_strategies():
         w, mu, cov = (np.asarray(a) for a in predicted)
         expected, per_z = 0.0, np.full(n_z, kappa)
         for j in np.flatnonzero(w > 0):
-            pd_j = 0.9 * bool(SMALL_SENSOR.in_view(poses[i], jnp.asarray(mu[j])))
+            pd_j = 0.9 * bool(sensor_in_view(poses[i], jnp.asarray(mu[j])))
             expected += pd_j * w[j]
-            h_m = np.asarray(jax.jacfwd(SMALL_SENSOR.h, argnums=1)(poses[i], jnp.asarray(mu[j])))
+            h_m = np.asarray(landmark_jacobian(poses[i], jnp.asarray(mu[j])))
             s_j = h_m @ cov[j] @ h_m.T + r
             for k, z in enumerate(np.asarray(obs.z)[np.asarray(obs.valid)]):
-                nu = np.asarray(SMALL_SENSOR.residual(jnp.asarray(z), SMALL_SENSOR.h(poses[i], jnp.asarray(mu[j]))))
+                nu = np.asarray(sensor_residual(jnp.asarray(z), sensor_h(poses[i], jnp.asarray(mu[j]))))
                 per_z[k] += pd_j * w[j] * math.exp(-0.5 * nu @ np.linalg.solve(s_j, nu)) / (2 * math.pi * math.sqrt(np.linalg.det(s_j)))
         np.testing.assert_allclose(cluster.log_weight[i], -rate - expected + np.sum(np.log(per_z)), rtol=1e-9)
 

@@ -7,9 +7,10 @@ jax.config.update("jax_enable_x64", True)
 # The tests check what the compiled programs compute, not how fast they run, and on CPU most
 # of their time is XLA compiling programs: the test session, and the programs it starts,
 # compile without the backend's optimisation (LLVM) and with XLA's classic loop emitters
-# instead of the newer fusion emitters, which together take a fifth of the compile time of
-# the defaults. Set before the first program starts the backend; JAX_DISABLE_MOST_OPTIMIZATIONS=0
-# and an XLA_FLAGS naming xla_cpu_use_fusion_emitters put the defaults back.
+# instead of the newer fusion emitters, which together take about a tenth of the compile
+# time of the defaults on the filters' programs. Set before the first program starts the
+# backend; JAX_DISABLE_MOST_OPTIMIZATIONS=0 and an XLA_FLAGS naming
+# xla_cpu_use_fusion_emitters put the defaults back.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 jax.config.update("jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] not in ("0", "false", "False"))
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):

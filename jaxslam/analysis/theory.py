@@ -105,7 +105,7 @@ def fisher_information(
         return jnp.concatenate(parts)
 
     x = jnp.asarray(np.concatenate([poses.ravel(), landmarks.ravel()]))
-    jac = np.asarray(jax.jacfwd(constraints)(x), dtype=float)
+    jac = np.asarray(jax.jit(jax.jacfwd(constraints))(x), dtype=float)  # one program, not one per operation
     blocks = [w_odo] * (n_p - 1) + [w_meas] * sight.shape[0]
     if anchor_cov is not None:
         blocks.insert(0, _information("anchor_cov", anchor_cov, 3))

@@ -164,7 +164,7 @@ SHARDED = textwrap.dedent(
 
 def test_sharded_runs_equal_the_single_device_run(tmp_path):
     out = tmp_path / "sharded.npz"
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip(), JAX_PLATFORMS="cpu")
     code = SHARDED.replace("OUT", repr(str(out)))
     subprocess.run([sys.executable, "-c", code], check=True, env=env, cwd=os.path.dirname(os.path.dirname(__file__)), timeout=300)
     scenario = get_scenario("bench", steps=40, num_landmarks=8)

@@ -4,10 +4,14 @@ jaxlib's batched LAPACK kernels split their batch over XLA's CPU intra-op
 thread pool and block until it is done; two of them running at once in one
 program can take every pool thread and deadlock (a study that hangs for
 ever). This guard lowers every program the library runs (each registered
-filter in the Monte-Carlo chunk program, which vmaps its `run`; the tuning
-objectives with their gradients; the analysis scans and metrics that run
-under jit; the simulator) and reads the custom-call targets of the lowered
-module: deterministic, no timing involved.
+filter variant's `run`, and the Monte-Carlo chunk program, which vmaps a
+filter's `run` and adds the metrics; the tuning objectives with their
+gradients; the analysis scans and metrics that run under jit; the simulator)
+and reads the custom-call targets of the lowered module: deterministic, no
+timing involved. A LAPACK call comes from a linear-algebra primitive in the
+traced program, batched or not (an unbatched `jnp.linalg.cholesky` lowers to
+`lapack_dpotrf` too), so each variant is checked at its `run` and the
+vmapped chunk program once per kind of filter.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import pytest
 from jaxslam import mc
 from jaxslam.analysis import map_nees, nees, pose_nees
 from jaxslam.filters import ekf, ekf_linearisation
+from jaxslam.filters.base import run
 from jaxslam.filters.registry import FILTERS, make_filter
 from jaxslam.filters.rbphd import WEIGHTINGS
 from jaxslam.linalg import cho_solve, cholesky, inverse_2x2, inverse_lower_2x2, is_full_rank, log_det_chol, safe_inverse_2x2, whiten_2x2
@@ -31,7 +36,7 @@ from jaxslam.sim.simulate import _simulate_batch
 from jaxslam.tuning import OBJECTIVES, noise_parameterisation
 from jaxslam.tuning.fit import value_and_grad_forward
 from jaxslam.tuning.objectives import make_batch
-from jaxslam.types import Gaussian, Observations
+from jaxslam.types import Gaussian, Observations, Truth
 
 SOLVER_TARGET = re.compile(r"lapack|blas|potrf|getrf|geqrf|trsm|syevd|gesdd|gesvd|cusolver|hipsolver", re.IGNORECASE)
 RUNS, STEPS, PARTICLES = 2, 4, 3
@@ -49,9 +54,9 @@ def assert_no_solver_calls(lowered, what: str) -> None:
 
 
 def test_the_guard_sees_a_lapack_call():
-    """The check is not vacuous: jnp.linalg.cholesky under vmap lowers to lapack potrf on CPU."""
-    lowered = jax.jit(jax.vmap(jnp.linalg.cholesky)).lower(jnp.eye(3)[None].repeat(4, 0))
-    assert any(SOLVER_TARGET.search(t) for t in custom_call_targets(lowered))
+    """The check is not vacuous: jnp.linalg.cholesky, under vmap or not, lowers to lapack potrf on CPU."""
+    for lowered in (jax.jit(jax.vmap(jnp.linalg.cholesky)).lower(jnp.eye(3)[None].repeat(4, 0)), jax.jit(jnp.linalg.cholesky).lower(jnp.eye(3))):
+        assert any(SOLVER_TARGET.search(t) for t in custom_call_targets(lowered))
 
 
 @pytest.fixture(scope="module")
@@ -84,34 +89,53 @@ def _built(s, name, options):
     return make_filter(name, s.motion, s.sensor, capacity, s.dt, s.control_cov, s.meas_cov, slots=observation_slots(s), **options)
 
 
+def _observations(data, index=None):
+    """The simulated observations, of every run or of run `index`."""
+    pick = (lambda a: a) if index is None else (lambda a: a[index])  # noqa: E731
+    return Observations(jnp.asarray(pick(data.z)), jnp.asarray(pick(data.valid)), jnp.asarray(pick(data.label), dtype=jnp.int32))
+
+
 @pytest.mark.parametrize("name, options", CASES, ids=[f"{n}-{'-'.join(f'{k}={v}' for k, v in o.items() if k != 'particles') or 'default'}" for n, o in CASES])
+def test_filter_run_has_no_lapack_call(bench, name, options):
+    """One run of each filter variant: its `init` and the scan of its `step`."""
+    s, data = bench
+    filt, params = _built(s, name, options)
+    truth = Truth(jnp.asarray(data.truth_pose[0]), jnp.asarray(data.landmarks[0])) if filt.needs_truth else None
+    key = jax.random.PRNGKey(1) if filt.uses_key else None
+    prior = Gaussian(jnp.asarray(data.initial_pose[0]), jnp.asarray(s.initial_cov))
+    lowered = jax.jit(run, static_argnums=0).lower(filt, params, prior, jnp.asarray(data.controls[0]), _observations(data, 0), key, truth)
+    assert_no_solver_calls(lowered, f"the run of {name} {options}")
+
+
+@pytest.mark.parametrize("name, options", [("ekf", {}), ("fastslam2", {"particles": PARTICLES}), ("rbphd", {"particles": PARTICLES})])
 def test_monte_carlo_chunk_program_has_no_lapack_call(bench, name, options):
     """The chunk program: the filter's `run` vmapped over runs, with the pose and map NEES."""
     s, data = bench
     filt, params = _built(s, name, options)
-    obs = Observations(jnp.asarray(data.z), jnp.asarray(data.valid), jnp.asarray(data.label, dtype=jnp.int32))
     keys = jax.random.split(jax.random.PRNGKey(1), RUNS)
     lowered = mc._filter_runs.lower(
-        filt, False, params, jnp.asarray(s.initial_cov), jnp.asarray(data.initial_pose), jnp.asarray(data.controls), obs, keys, jnp.asarray(data.truth_pose), jnp.asarray(data.landmarks), True
+        filt, False, params, jnp.asarray(s.initial_cov), jnp.asarray(data.initial_pose), jnp.asarray(data.controls), _observations(data), keys, jnp.asarray(data.truth_pose), jnp.asarray(data.landmarks), True
     )
     assert_no_solver_calls(lowered, f"the chunk program of {name} {options}")
 
 
-@pytest.mark.parametrize("name, options, objective, mode", [
-    *[("ekf", {}, objective, "reverse") for objective in OBJECTIVES],
-    ("ekf", {"joseph": True}, "nll", "reverse"),
-    ("ekf", {"derivative": "any"}, "nll", "forward"),
-    ("fastslam2", {"particles": PARTICLES, "stop_gradient": True}, "nll", "reverse"),
+@pytest.mark.parametrize("name, options, objectives, mode", [
+    ("ekf", {}, tuple(OBJECTIVES), "reverse"),
+    ("ekf", {"joseph": True}, ("nll",), "reverse"),
+    ("ekf", {"derivative": "any"}, ("nll",), "forward"),
+    ("fastslam2", {"particles": PARTICLES, "stop_gradient": True}, ("nll",), "reverse"),
 ])
-def test_tuning_objective_and_gradient_have_no_lapack_call(bench, name, options, objective, mode):
+def test_tuning_objective_and_gradient_have_no_lapack_call(bench, name, options, objectives, mode):
+    """The value and gradient of the objectives (their sum: one program with every objective's
+    forward and backward pass)."""
     s, data = bench
     filt, params = _built(s, name, options)
     parameterisation = noise_parameterisation()
     free, frozen = parameterisation.unconstrain(s.noise())
-    loss = lambda free, batch: OBJECTIVES[objective](filt, params, parameterisation.constrain(free, frozen), batch, s.initial_cov)  # noqa: E731
+    loss = lambda free, batch: sum(OBJECTIVES[o](filt, params, parameterisation.constrain(free, frozen), batch, s.initial_cov) for o in objectives)  # noqa: E731
     value_and_grad = value_and_grad_forward if mode == "forward" else jax.value_and_grad
     lowered = jax.jit(value_and_grad(loss)).lower(free, make_batch(data, np.arange(RUNS), jax.random.PRNGKey(2)))
-    assert_no_solver_calls(lowered, f"value and gradient of {objective} for {name} {options} ({mode} mode)")
+    assert_no_solver_calls(lowered, f"value and gradient of {'+'.join(objectives)} for {name} {options} ({mode} mode)")
 
 
 def test_analysis_programs_have_no_lapack_call(bench):
@@ -210,7 +234,7 @@ def test_a_float32_singular_covariance_is_not_full_rank():
 
 @pytest.mark.parametrize("n", [3, 7])
 def test_kernel_gradients_equal_lapack_gradients(n):
-    """Reverse and forward mode through the kernels equal those of jnp.linalg (eager, one matrix)."""
+    """Reverse and forward mode through the kernels equal those of jnp.linalg (one matrix)."""
     a = jnp.asarray(_spd(n, 1)[0])
     b = jnp.asarray(np.random.default_rng(1).normal(size=(n, 2)))
     ours = lambda a: jnp.sum(jnp.sin(cholesky(a))) + jnp.sum(cho_solve(cholesky(a), b) ** 2) + log_det_chol(cholesky(a))  # noqa: E731
@@ -219,6 +243,7 @@ def test_kernel_gradients_equal_lapack_gradients(n):
         a = 0.5 * (a + a.T)
         return jnp.sum(jnp.sin(jnp.linalg.cholesky(a))) + jnp.sum(jnp.linalg.solve(a, b) ** 2) + jnp.linalg.slogdet(a)[1]
 
-    np.testing.assert_allclose(jax.grad(ours)(a), jax.grad(reference)(a), rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(jax.jit(jax.grad(ours))(a), jax.jit(jax.grad(reference))(a), rtol=1e-9, atol=1e-11)
     t = jnp.asarray(np.random.default_rng(2).normal(size=(n, n)))
-    np.testing.assert_allclose(jax.jvp(ours, (a,), (t,))[1], jax.jvp(reference, (a,), (t,))[1], rtol=1e-9)
+    tangent = lambda f: jax.jit(lambda a, t: jax.jvp(f, (a,), (t,))[1])  # noqa: E731
+    np.testing.assert_allclose(tangent(ours)(a, t), tangent(reference)(a, t), rtol=1e-9)

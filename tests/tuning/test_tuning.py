@@ -45,14 +45,16 @@ def test_objective_values_match_the_filter_outputs(problem):
     natural = {k: jnp.asarray(v) for k, v in s.noise().items()}
     from jaxslam.tuning.objectives import filter_outputs
 
-    out = filter_outputs(*built, natural, batch, s.initial_cov)
-    nll = get_objective("nll")(*built, natural, batch, s.initial_cov)
-    np.testing.assert_allclose(nll, -np.mean(np.sum(np.asarray(out.core.log_likelihood), -1)), rtol=1e-12)
-    nis = get_objective("nis")(*built, natural, batch, s.initial_cov)
-    np.testing.assert_allclose(nis, np.log(np.sum(out.innovation.nis) / np.sum(out.innovation.nis_dof)) ** 2, rtol=1e-12)
+    # the filter outputs and every objective, in one compiled program
+    out, objectives = jax.jit(lambda natural: (
+        filter_outputs(*built, natural, batch, s.initial_cov),
+        {name: get_objective(name)(*built, natural, batch, s.initial_cov) for name in ("nll", "nis", "nees", "rmse")},
+    ))(natural)
+    np.testing.assert_allclose(objectives["nll"], -np.mean(np.sum(np.asarray(out.core.log_likelihood), -1)), rtol=1e-12)
+    np.testing.assert_allclose(objectives["nis"], np.log(np.sum(out.innovation.nis) / np.sum(out.innovation.nis_dof)) ** 2, rtol=1e-12)
     # the true noise is calibrated: NIS ratio near 1, NEES objective small, RMSE of decimetres
-    assert float(nis) < 0.05 and float(get_objective("nees")(*built, natural, batch, s.initial_cov)) < 0.2
-    assert 0.0 < float(get_objective("rmse")(*built, natural, batch, s.initial_cov)) < 0.5
+    assert float(objectives["nis"]) < 0.05 and float(objectives["nees"]) < 0.2
+    assert 0.0 < float(objectives["rmse"]) < 0.5
     with pytest.raises(ValueError, match="unknown objective"):
         get_objective("mse")
 
@@ -80,8 +82,9 @@ def test_fit_recovers_the_measurement_noise_and_is_deterministic(problem):
     assert res.params["sigma_r"] == pytest.approx(0.1, rel=0.15)
     assert res.params["sigma_b"] == pytest.approx(np.deg2rad(1.0), rel=0.15)
     assert res.history[-1] < res.history[0]
-    again = fit(lambda q, b: obj(q, b), noise_parameterisation(("sigma_r", "sigma_b")), init, data, **kw)
-    assert again.params == res.params
+    # the same numbers again: a shorter fit twice, and its losses are the first of the long one's
+    short = [fit(lambda q, b: obj(q, b), noise_parameterisation(("sigma_r", "sigma_b")), init, data, **dict(kw, steps=5)) for _ in range(2)]
+    assert short[0].params == short[1].params and list(short[0].history) == list(res.history[:5])
 
 
 def test_tune_command_writes_tuned_json(tmp_path):

@@ -1,7 +1,6 @@
 import os
 
 import jax
-import pytest
 
 jax.config.update("jax_enable_x64", True)
 # The tests check what the compiled programs compute, not how fast they run, and on CPU most

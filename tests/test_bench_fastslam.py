@@ -9,9 +9,9 @@ from particle_draws import run_draws
 from jaxslam.baselines import numpy_fastslam
 from jaxslam.bench import BENCH_KEYS, add_bench_arguments, bench, format_table, run_bench_command
 from jaxslam.filters import fastslam
-from jaxslam.filters.base import run
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian, Observations
+from compiled import run_jit
 
 STEPS, PARTICLES, LANDMARKS = 40, 12, 8
 PRIOR_COV = np.diag([0.02, 0.02, 0.002])
@@ -26,7 +26,7 @@ def test_reference_matches_the_jax_filter_given_the_same_draws(version):
     params = fastslam.make_params(scenario.control_cov, scenario.meas_cov, config)
     key = jax.random.key(7)
     obs = Observations(data.z[0], data.valid[0], data.label[0])
-    _, out = run(fastslam.build(config), params, Gaussian(data.initial_pose[0], PRIOR_COV), data.controls[0], obs, key)
+    _, out = run_jit(fastslam.build(config), params, Gaussian(data.initial_pose[0], PRIOR_COV), data.controls[0], obs, key)
     assert 0 < int(np.sum(out.particles.resampled)) < STEPS  # both branches of adaptive resampling are exercised
     mean, cov = numpy_fastslam.fastslam(
         data.controls[0], data.z[0], data.valid[0], data.label[0], data.initial_pose[0], PRIOR_COV, scenario.control_cov, scenario.meas_cov,

@@ -14,10 +14,10 @@ from jaxslam.baselines import numpy_rbphd
 from jaxslam.bench import BENCH_KEYS, add_bench_arguments, bench, format_table, run_bench_command
 from jaxslam.cli import main
 from jaxslam.filters import rbphd
-from jaxslam.filters.base import run
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim import cluttered_bench, simulate
 from jaxslam.types import Gaussian, Observations
+from compiled import run_jit
 
 STEPS, PARTICLES, CAPACITY = 15, 4, 40
 PD, RATE, BIRTH = 0.95, 2.0, 0.1
@@ -25,7 +25,6 @@ PD, RATE, BIRTH = 0.95, 2.0, 0.1
 
 SCENARIO = cluttered_bench(STEPS)
 CONFIG = rbphd.RBPHDConfig(SCENARIO.motion, SCENARIO.sensor, SCENARIO.dt, num_particles=PARTICLES, capacity=CAPACITY, slots=SCENARIO.max_obs)
-run_jit = jax.jit(run, static_argnums=0)
 
 
 @functools.lru_cache(maxsize=None)

@@ -15,6 +15,7 @@ from jaxslam.filters.base import run
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian, Observations
+from compiled import run_jit
 
 
 def _built(s):
@@ -44,7 +45,7 @@ def test_runner_is_chunk_independent_and_equals_single_runs():
     np.testing.assert_allclose(a.pose_mean, b.pose_mean, atol=1e-12)
     np.testing.assert_allclose(a.nees_pose, b.nees_pose, atol=1e-9)
     data = simulate(s, 5, jax.random.PRNGKey(1))
-    _, out = run(filt, params, Gaussian(jnp.asarray(data.initial_pose[3]), jnp.asarray(s.initial_cov)), jnp.asarray(data.controls[3]), Observations(*(jnp.asarray(x[3]) for x in (data.z, data.valid, data.label))))
+    _, out = run_jit(filt, params, Gaussian(jnp.asarray(data.initial_pose[3]), jnp.asarray(s.initial_cov)), jnp.asarray(data.controls[3]), Observations(*(jnp.asarray(x[3]) for x in (data.z, data.valid, data.label))))
     np.testing.assert_allclose(a.pose_mean[3], out.core.pose_mean, atol=1e-12)
 
 

@@ -7,11 +7,11 @@ import pytest
 
 from jaxslam.analysis import bounds, theory
 from jaxslam.filters import ekf, ekf_linearisation
-from jaxslam.filters.base import run
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.sim.builders import integrate
 from jaxslam.types import Gaussian, Observations, Scenario, Truth
+from compiled import run_jit
 
 R = np.diag([0.1**2, math.radians(1.0) ** 2])
 P0 = np.diag([1.0, 1.0, 0.03])
@@ -167,7 +167,7 @@ def _filter(s, jacobians, seed=0, truth=True):
     params = ekf.EKFParams(jnp.asarray(s.control_cov), jnp.asarray(s.meas_cov))
     obs = Observations(*(jnp.asarray(a[0]) for a in (data.z, data.valid, data.label)))
     given = Truth(jnp.asarray(s.truth_pose), jnp.asarray(s.landmarks)) if truth else None
-    return run(ekf.build(config), params, Gaussian(jnp.asarray(POSE_A), jnp.asarray(s.initial_cov)), jnp.asarray(data.controls[0]), obs, truth=given)
+    return run_jit(ekf.build(config), params, Gaussian(jnp.asarray(POSE_A), jnp.asarray(s.initial_cov)), jnp.asarray(data.controls[0]), obs, truth=given)
 
 
 @pytest.mark.parametrize("p_phi", [0.03, 0.001])

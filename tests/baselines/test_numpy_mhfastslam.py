@@ -11,10 +11,10 @@ from particle_draws import run_draws
 from jaxslam.baselines import numpy_mhfastslam
 from jaxslam.bench import BENCH_KEYS, bench, format_table
 from jaxslam.filters import mh_fastslam as mh
-from jaxslam.filters.base import run
 from jaxslam.models.sensors import clutter_intensity
 from jaxslam.sim import cluttered_bench
 from jaxslam.types import Gaussian, Observations
+from compiled import run_jit
 
 STEPS, PARTICLES, HYPOTHESES, CAPACITY = 14, 4, 16, 8
 EMPTY_SCAN = 5  # a scan with every detection missed
@@ -68,7 +68,7 @@ def both_filters():
     controls, obs = scene()
     key = jax.random.key(11)
     params = mh.make_params(CONTROL_COV, SCENARIO.meas_cov, CONFIG)
-    final, out = jax.jit(run, static_argnums=0)(mh.build(CONFIG), params, Gaussian(np.zeros(3), PRIOR_COV), controls, obs, key)
+    final, out = run_jit(mh.build(CONFIG), params, Gaussian(np.zeros(3), PRIOR_COV), controls, obs, key)
     ref = numpy_mhfastslam.mh_fastslam(controls, obs.z, obs.valid, np.zeros(3), PRIOR_COV, CONTROL_COV, SCENARIO.meas_cov, *run_draws(key, STEPS, PARTICLES), **OPTIONS)
     return final, out, ref
 

@@ -8,9 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxslam.filters.base import run
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian
+from compiled import run_jit
 
 EXPERIMENTS = pathlib.Path(__file__).resolve().parents[2] / "experiments"
 
@@ -57,6 +57,6 @@ def test_a_short_run_is_finite_and_psd(study, name):
     assert len(next(iter(result["covariances"].values()))["min_eigenvalue_series"]) == 10
     if name == "ekf":  # the segments carry the state as the filter's own run does
         prior = Gaussian(jnp.asarray(data.initial_pose[0]), jnp.asarray(scenario.initial_cov))
-        _, out = jax.jit(run, static_argnums=0)(config.filter, config.params, prior, data.controls[0], obs, key)
+        _, out = run_jit(config.filter, config.params, prior, data.controls[0], obs, key)
         error = np.linalg.norm(np.asarray(out.core.pose_mean[-1, :2]) - data.truth_pose[0, -1, :2])
         assert result["final_position_error_m"] == pytest.approx(error, rel=1e-9)

@@ -14,6 +14,7 @@ from jaxslam.filters.base import Filter, run
 from jaxslam.filters.registry import FILTERS, make_filter
 from jaxslam.sim import bench_scenario, observation_slots, simulate
 from jaxslam.types import Gaussian, MapEstimate, Observations, StepOutput, Truth
+from compiled import run_jit
 
 
 class ToyOutput(NamedTuple):
@@ -75,7 +76,7 @@ def test_run_is_a_loop_over_step_with_the_keys_split_once():
 def test_jit_equals_eager():
     filt, (prior, controls, obs), key = RandomWalk(), toy_inputs(), jax.random.PRNGKey(4)
     eager = run(filt, 0.5, prior, controls, obs, key)[1].core.pose_mean
-    jitted = jax.jit(run, static_argnums=0)(filt, 0.5, prior, controls, obs, key)[1].core.pose_mean
+    jitted = run_jit(filt, 0.5, prior, controls, obs, key)[1].core.pose_mean
     np.testing.assert_allclose(jitted, eager, rtol=1e-12)
 
 

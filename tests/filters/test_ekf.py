@@ -7,6 +7,7 @@ from jaxslam.filters import ekf
 from jaxslam.filters.base import run
 from jaxslam.models import RandomWalk, RangeBearing, RelativePosition, Unicycle
 from jaxslam.types import Gaussian, Observations
+from compiled import run_jit
 
 
 def linear_problem(seed=0, steps=30, num_landmarks=4, slots=3):
@@ -73,7 +74,7 @@ def test_ekf_on_linear_model_equals_kalman_filter(joseph):
     p0 = np.diag([0.1, 0.2, 0.05])
     config = ekf.EKFConfig(RandomWalk(), RelativePosition(frame="world"), num_landmarks=4, dt=1.0, joseph=joseph)
     params = ekf.EKFParams(jnp.array(q), jnp.array(r))
-    final, out = run(ekf.build(config), params, Gaussian(jnp.zeros(3), jnp.array(p0)), jnp.array(controls), obs)
+    final, out = run_jit(ekf.build(config), params, Gaussian(jnp.zeros(3), jnp.array(p0)), jnp.array(controls), obs)
     want_means, want_cov = kalman_reference(controls, obs, q, r, 4, p0)
     np.testing.assert_allclose(out.core.pose_mean, want_means[:, :3], atol=1e-9)
     np.testing.assert_allclose(final.mean, want_means[-1], atol=1e-9)
@@ -107,17 +108,16 @@ def test_jit_equals_eager_and_vmap_equals_loop():
     prior = Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4)
     with jax.disable_jit():
         eager_final, eager_out = run(filt, params, prior, controls[:8], jax.tree.map(lambda a: a[:8], obs))
-    jit_run = jax.jit(run, static_argnums=0)
-    final, out = jit_run(filt, params, prior, controls[:8], jax.tree.map(lambda a: a[:8], obs))
+    final, out = run_jit(filt, params, prior, controls[:8], jax.tree.map(lambda a: a[:8], obs))
     np.testing.assert_allclose(final.cov, eager_final.cov, atol=1e-12)
     np.testing.assert_allclose(out.core.pose_mean, eager_out.core.pose_mean, atol=1e-12)
 
     runs = [nonlinear_problem(seed=s)[2:] for s in range(3)]
     batch_u = jnp.stack([u for u, _ in runs])
     batch_obs = jax.tree.map(lambda *a: jnp.stack(a), *[o for _, o in runs])
-    vm_final, vm_out = jax.vmap(lambda u, o: jit_run(filt, params, prior, u, o))(batch_u, batch_obs)
+    vm_final, vm_out = jax.vmap(lambda u, o: run_jit(filt, params, prior, u, o))(batch_u, batch_obs)
     for i, (u, o) in enumerate(runs):
-        f, out_i = jit_run(filt, params, prior, u, o)
+        f, out_i = run_jit(filt, params, prior, u, o)
         np.testing.assert_allclose(vm_out.core.pose_mean[i], out_i.core.pose_mean, atol=1e-12)
         np.testing.assert_allclose(vm_final.cov[i], f.cov, atol=1e-12)
 
@@ -125,7 +125,7 @@ def test_jit_equals_eager_and_vmap_equals_loop():
 def test_outputs_overflow_and_landmark_state():
     config, params, controls, obs = nonlinear_problem()
     prior = Gaussian(jnp.zeros(3), jnp.zeros((3, 3)))
-    final, out = run(ekf.build(config), params, prior, controls, obs)
+    final, out = run_jit(ekf.build(config), params, prior, controls, obs)
     assert int(final.overflow) == 0
     assert out.landmarks.means.shape == (40, 6, 2) and out.landmarks.covs.shape == (40, 6, 2, 2)
     np.testing.assert_array_equal(out.innovation.nis_dof[0], 0.0)  # first scan only initialises
@@ -135,6 +135,6 @@ def test_outputs_overflow_and_landmark_state():
     assert eig.min() > -1e-12
     # landmarks beyond the capacity are counted, never silently dropped
     small = ekf.EKFConfig(config.motion, config.sensor, num_landmarks=3, dt=config.dt, landmark_outputs=False)
-    final_small, out_small = run(ekf.build(small), params, prior, controls, obs)
+    final_small, out_small = run_jit(ekf.build(small), params, prior, controls, obs)
     assert int(final_small.overflow) == int(np.sum(np.asarray(obs.label) >= 3))
     assert out_small.landmarks is None

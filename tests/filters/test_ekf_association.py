@@ -59,10 +59,10 @@ import jax  # noqa: E402
 from jaxslam import mc  # noqa: E402
 from jaxslam.analysis import association_accuracy  # noqa: E402
 from jaxslam.filters import ekf  # noqa: E402
-from jaxslam.filters.base import run  # noqa: E402
 from jaxslam.filters.registry import make_filter  # noqa: E402
 from jaxslam.sim import get_scenario, simulate  # noqa: E402
 from jaxslam.types import Gaussian, Observations  # noqa: E402
+from compiled import run_jit  # noqa: E402
 
 
 def _bench_run(steps=150, **scenario_changes):
@@ -88,7 +88,7 @@ def test_clean_data_and_generous_gates_recover_the_true_labels(method):
     capacity = 2 * len(scenario.landmarks)
     acfg = AssociationConfig(method=method, gate_accept=30.0, gate_new=200.0, jcbb_confidence=1 - 1e-9)
     filt, params = make_filter("ekf", scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, association=acfg)
-    _, out = jax.jit(run, static_argnums=0)(filt, params, Gaussian(jnp.asarray(data.initial_pose[0]), jnp.zeros((3, 3))), jnp.asarray(data.controls[0]), obs, None)
+    _, out = run_jit(filt, params, Gaussian(jnp.asarray(data.initial_pose[0]), jnp.zeros((3, 3))), jnp.asarray(data.controls[0]), obs, None)
     labels, created, valid, truth = (np.asarray(a) for a in (out.association.labels, out.association.created, data.valid[0], data.label[0]))
     creator = _creators(labels, created, truth, valid)
     assert len(creator) == len(set(creator.values())) == len(np.unique(truth[valid]))  # one slot per true landmark
@@ -105,9 +105,8 @@ def test_unknown_association_with_right_labels_equals_known_association():
     prior = Gaussian(jnp.asarray(data.initial_pose[0]), jnp.zeros((3, 3)))
     known = make_filter("ekf", scenario.motion, scenario.sensor, L, scenario.dt, scenario.control_cov, scenario.meas_cov)
     nn = make_filter("ekf", scenario.motion, scenario.sensor, L, scenario.dt, scenario.control_cov, scenario.meas_cov, association=AssociationConfig(gate_accept=30.0, gate_new=200.0))
-    jit_run = jax.jit(run, static_argnums=0)
-    _, out_known = jit_run(*known, prior, jnp.asarray(data.controls[0]), obs, None)
-    _, out_nn = jit_run(*nn, prior, jnp.asarray(data.controls[0]), obs, None)
+    _, out_known = run_jit(*known, prior, jnp.asarray(data.controls[0]), obs, None)
+    _, out_nn = run_jit(*nn, prior, jnp.asarray(data.controls[0]), obs, None)
     np.testing.assert_allclose(out_nn.core.pose_mean, out_known.core.pose_mean, atol=1e-9)
     np.testing.assert_allclose(out_nn.core.pose_cov, out_known.core.pose_cov, atol=1e-9)
     np.testing.assert_allclose(out_nn.innovation.nis, out_known.innovation.nis, atol=1e-7)
@@ -146,7 +145,7 @@ def test_landmarks_not_reobserved_are_deleted_and_their_slots_freed():
     config = ekf.EKFConfig(scenario.motion, scenario.sensor, 2 * L, scenario.dt, association=acfg)
     params = ekf.EKFParams(jnp.asarray(scenario.control_cov), jnp.asarray(scenario.meas_cov))
     prior = Gaussian(jnp.asarray(data.initial_pose[0]), jnp.zeros((3, 3)))
-    _, out = jax.jit(run, static_argnums=0)(ekf.build(config), params, prior, jnp.asarray(data.controls[0]), obs)
+    _, out = run_jit(ekf.build(config), params, prior, jnp.asarray(data.controls[0]), obs)
     created = np.asarray(out.association.created)
     ghost = int(np.asarray(out.association.labels)[10, slot])
     assert created[10, slot] and ghost >= 0
@@ -211,7 +210,7 @@ def test_jcbb_on_its_candidates_equals_jcbb_on_every_landmark():
     for candidates in (capacity, 6):
         acfg = AssociationConfig(method="jcbb", jcbb_candidates=candidates)
         filt, params = make_filter("ekf", scenario.motion, scenario.sensor, capacity, scenario.dt, scenario.control_cov, scenario.meas_cov, association=acfg)
-        outs.append(jax.jit(run, static_argnums=0)(filt, params, prior, jnp.asarray(data.controls[0]), obs, None)[1])
+        outs.append(run_jit(filt, params, prior, jnp.asarray(data.controls[0]), obs, None)[1])
     every, few = outs
     assert not bool(np.any(every.association.truncated)) and not bool(np.any(few.association.truncated))
     np.testing.assert_array_equal(few.association.labels, every.association.labels)

@@ -13,6 +13,7 @@ from jaxslam.filters.base import run
 from jaxslam.filters.registry import make_filter
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.types import Gaussian
+from compiled import run_jit
 
 PRIOR = Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4)
 
@@ -32,8 +33,8 @@ def _drop(obs, step, slot):
 
 def test_a_wide_gate_changes_nothing():
     config, params, controls, obs = nonlinear_problem()
-    _, plain = run(ekf.build(config), params, PRIOR, controls, obs)
-    _, gated = run(ekf.build(_with_gate(config, 1e12)), params, PRIOR, controls, obs)
+    _, plain = run_jit(ekf.build(config), params, PRIOR, controls, obs)
+    _, gated = run_jit(ekf.build(_with_gate(config, 1e12)), params, PRIOR, controls, obs)
     np.testing.assert_array_equal(gated.gating.gated, 0)
     np.testing.assert_allclose(gated.core.pose_mean, plain.core.pose_mean, atol=1e-13)
     np.testing.assert_allclose(gated.core.pose_cov, plain.core.pose_cov, atol=1e-13)
@@ -43,14 +44,14 @@ def test_a_wide_gate_changes_nothing():
 def test_the_gate_leaves_out_a_misread_observation_as_if_it_were_absent():
     config, params, controls, obs = nonlinear_problem()
     bad = _corrupt(obs, 20, 1, [3.0, 0.5])  # 3 m and 29 deg off: a misread label
-    final, out = run(ekf.build(_with_gate(config, 100.0)), params, PRIOR, controls, bad)
-    want_final, want = run(ekf.build(config), params, PRIOR, controls, _drop(obs, 20, 1))
+    final, out = run_jit(ekf.build(_with_gate(config, 100.0)), params, PRIOR, controls, bad)
+    want_final, want = run_jit(ekf.build(config), params, PRIOR, controls, _drop(obs, 20, 1))
     assert int(out.gating.gated[20]) == 1 and int(out.gating.gated.sum()) == 1
     np.testing.assert_allclose(out.core.pose_mean, want.core.pose_mean, atol=1e-12)
     np.testing.assert_allclose(final.cov, want_final.cov, atol=1e-12)
     np.testing.assert_allclose(out.innovation.nis_dof, want.innovation.nis_dof)
     # without the gate the outlier pulls the estimate away
-    _, ungated = run(ekf.build(config), params, PRIOR, controls, bad)
+    _, ungated = run_jit(ekf.build(config), params, PRIOR, controls, bad)
     assert np.max(np.abs(ungated.core.pose_mean[20:, :2] - want.core.pose_mean[20:, :2])) > 0.05
 
 

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from jaxslam.filters import ekf, ekf_linearisation
-from jaxslam.filters.base import run
 from jaxslam.models import RangeBearing, Unicycle
 from jaxslam.sim import simulate
 from jaxslam.sim.builders import integrate
 from jaxslam.types import Gaussian, Scenario
+from compiled import run_jit
 
 P0 = np.diag([1.0, 1.0, 0.03])
 LANDMARKS = np.array([[10.0, 10.0], [25.0, 5.0]])
@@ -68,7 +68,7 @@ def test_covariance_runs_without_schedule_equal_the_generic_run():
     out = ekf_linearisation.covariance_runs(params, prior, controls, observations, config)
     for r in range(2):
         obs = jax.tree.map(lambda a: a[r], observations)
-        final, want = run(ekf.build(config), params, prior, controls[r], obs)
+        final, want = run_jit(ekf.build(config), params, prior, controls[r], obs)
         np.testing.assert_allclose(out.pose_cov[r], want.core.pose_cov, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(out.landmark_covs[r], want.landmarks.covs, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(out.mean[r, -1], final.mean, rtol=1e-12, atol=1e-12)

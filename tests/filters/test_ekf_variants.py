@@ -13,6 +13,7 @@ from jaxslam.filters.registry import make_filter
 from jaxslam.models import RandomWalk, RangeBearing, RelativePosition, Unicycle
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian, Observations, Truth
+from compiled import run_jit
 
 J = np.array([[0.0, -1.0], [1.0, 0.0]])
 
@@ -36,7 +37,7 @@ def test_variants_equal_the_kalman_filter_on_a_linear_model(variant):
     params = ekf.EKFParams(jnp.array(q), jnp.array(r))
     # truth does not matter for a linear model: any poses and landmarks
     truth = Truth(jnp.ones((30, 3)), jnp.ones((4, 2))) if variant.get("jacobians") == "ideal" else None
-    final, out = run(ekf.build(config), params, Gaussian(jnp.zeros(3), jnp.array(p0)), jnp.array(controls), obs, truth=truth)
+    final, out = run_jit(ekf.build(config), params, Gaussian(jnp.zeros(3), jnp.array(p0)), jnp.array(controls), obs, truth=truth)
     want_means, want_cov = kalman_reference(controls, obs, q, r, 4, p0)
     np.testing.assert_allclose(out.core.pose_mean, want_means[:, :3], atol=1e-9)
     np.testing.assert_allclose(final.mean, want_means[-1], atol=1e-9)
@@ -46,8 +47,8 @@ def test_variants_equal_the_kalman_filter_on_a_linear_model(variant):
 def test_one_iteration_is_the_standard_update():
     config, params, controls, obs = nonlinear_problem()
     prior = Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4)
-    _, a = run(ekf.build(config), params, prior, controls, obs)
-    _, b = run(ekf.build(dataclasses.replace(config, iterations=1, jacobians="ekf")), params, prior, controls, obs)
+    _, a = run_jit(ekf.build(config), params, prior, controls, obs)
+    _, b = run_jit(ekf.build(dataclasses.replace(config, iterations=1, jacobians="ekf")), params, prior, controls, obs)
     np.testing.assert_array_equal(a.core.pose_mean, b.core.pose_mean)
 
 
@@ -115,7 +116,7 @@ def test_ideal_uses_the_truth_and_needs_it():
     poses, lms = _nonlinear_truth()
     prior = Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4)
     filt = ekf.build(config, "ideal")
-    final, out = run(filt, params, prior, controls, obs, truth=Truth(poses, lms))
+    final, out = run_jit(filt, params, prior, controls, obs, truth=Truth(poses, lms))
     assert np.all(np.isfinite(out.core.pose_mean)) and np.linalg.eigvalsh(np.asarray(final.cov)).min() > -1e-12
     state = ekf.init(params, prior, config)
     f, _ = ekf.motion_jacobians(state, controls[0], config, truth_pose=poses[0])
@@ -157,14 +158,13 @@ def test_variants_jit_and_vmap(variant):
     prior = Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4)
     cut = jax.tree.map(lambda a: a[:steps], obs)
     eager_final, eager_out = run(filt, params, prior, controls[:steps], cut, truth=truth)
-    jit_run = jax.jit(run, static_argnums=0)
-    final, out = jit_run(filt, params, prior, controls[:steps], cut, truth=truth)
+    final, out = run_jit(filt, params, prior, controls[:steps], cut, truth=truth)
     np.testing.assert_allclose(final.cov, eager_final.cov, atol=1e-12)
     np.testing.assert_allclose(out.core.pose_mean, eager_out.core.pose_mean, atol=1e-12)
     batch_u = jnp.stack([controls[:steps] * (1 + 0.01 * i) for i in range(3)])
-    vm_final, vm_out = jax.vmap(lambda u: jit_run(filt, params, prior, u, cut, truth=truth))(batch_u)
+    vm_final, vm_out = jax.vmap(lambda u: run_jit(filt, params, prior, u, cut, truth=truth))(batch_u)
     for i in range(3):
-        f, o = jit_run(filt, params, prior, batch_u[i], cut, truth=truth)
+        f, o = run_jit(filt, params, prior, batch_u[i], cut, truth=truth)
         np.testing.assert_allclose(vm_out.core.pose_mean[i], o.core.pose_mean, atol=1e-12)
         np.testing.assert_allclose(vm_final.cov[i], f.cov, atol=1e-12)
 

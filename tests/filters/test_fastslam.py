@@ -17,9 +17,9 @@ from jaxslam.mc import data_source, run_monte_carlo
 from jaxslam.models import RandomWalk, RangeBearing
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian, Observations
+from compiled import run_jit
 
 T, N = 60, 200  # the common run length and particle count (one compilation per configuration)
-run_jit = jax.jit(run, static_argnums=0)
 step_jit = jax.jit(fs.step, static_argnames="config")
 particle_step_jit = jax.jit(fs.particle_step, static_argnames="config")
 

@@ -13,15 +13,14 @@ from jax.scipy.special import logsumexp
 from jaxslam.association.gating import chi2_gate
 from jaxslam.filters import fastslam as fs
 from jaxslam.filters import mh_fastslam as mh
-from jaxslam.filters.base import run
 from jaxslam.filters.registry import make_filter
 from jaxslam.mc import data_source, run_monte_carlo
 from jaxslam.models import RandomWalk, RangeBearing, RelativePosition
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian, Observations
+from compiled import run_jit
 
 T = 60
-run_jit = jax.jit(run, static_argnums=0)
 step_jit = jax.jit(mh.step, static_argnames="config")
 hypotheses_jit = jax.jit(mh.hypotheses, static_argnames="config")
 

@@ -90,7 +90,7 @@ def test_stored_runs_are_reused_across_chunk_sizes_and_run_counts(tmp_path, monk
     s = get_scenario("bench", steps=10, num_landmarks=4)
     built = _built(s)
     source = mc.scenario_source(s, jax.random.PRNGKey(2))
-    fresh = mc.run_monte_carlo(*built, source, 7, initial_cov=s.initial_cov, chunk=7, progress=False)
+    fresh = mc.run_monte_carlo(*built, source, 7, initial_cov=s.initial_cov, chunk=4, progress=False)
     filtered = _count_filtered(monkeypatch)
     study = functools.partial(mc.run_monte_carlo, *built, source, initial_cov=s.initial_cov, out_dir=str(tmp_path), fingerprint={"study": 1}, progress=False)
     study(3, chunk=2)

@@ -16,7 +16,7 @@ import numpy as np
 from jaxtyping import ArrayLike, Float
 
 from jaxslam.models.motion import Bicycle, Unicycle
-from jaxslam.models.sensors import RangeBearing
+from jaxslam.models.sensors import RangeBearing, RelativePosition
 from jaxslam.sim.builders import clutter_slots, integrate, slots_needed
 from jaxslam.types import Scenario
 
@@ -307,3 +307,107 @@ def dslam_grid(rows: int = 14, loops: int = 1) -> Scenario:
         truncate_nearest=False,
     )
     return dataclasses.replace(scenario, max_obs=slots_needed(scenario))
+
+
+def random_motion_in_box(
+    width: float, height: float, steps: int, dt: float, *, speeds: tuple[float, float], max_turn_rate: float, segment: tuple[float, float], margin: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Controls (T, 2) = (v [m/s], w [rad/s]) of a robot moving at random inside the box
+    [0, width] x [0, height] [m], and its start pose (3,): the centre, heading 0.
+
+    Euler unicycle (x' = x + v dt cos th, th' = th + w dt). The motion is a sequence of segments,
+    each lasting a duration uniform in `segment` [s] with a speed uniform in `speeds` [m/s] and a
+    turn rate uniform in +-max_turn_rate [rad/s] (NumPy generator `seed`); where the next position
+    would come within `margin` [m] of a wall, the robot instead turns toward the box's centre at
+    max_turn_rate with the lower speed until it heads away from the walls again.
+    """
+    rng = np.random.default_rng(seed)
+    x = np.array([0.5 * width, 0.5 * height, 0.0])
+    centre = x[:2].copy()
+    controls, left, v, w = [], 0.0, 0.0, 0.0
+    for _ in range(steps):
+        if left <= 0.0:
+            left, v, w = rng.uniform(*segment), rng.uniform(*speeds), rng.uniform(-max_turn_rate, max_turn_rate)
+        u = (v, w)
+        ahead = x[:2] + v * dt * np.array([math.cos(x[2]), math.sin(x[2])])
+        if not (margin <= ahead[0] <= width - margin and margin <= ahead[1] <= height - margin):
+            toward = _wrap(math.atan2(centre[1] - x[1], centre[0] - x[0]) - x[2])
+            u = (speeds[0] if abs(toward) < 0.5 * math.pi else 0.0, math.copysign(max_turn_rate, toward))
+        x = x + np.array([u[0] * dt * math.cos(x[2]), u[0] * dt * math.sin(x[2]), u[1] * dt])
+        controls.append(u)
+        left -= dt
+    return np.array(controls), np.array([0.5 * width, 0.5 * height, 0.0])
+
+
+def _dualmap_scenario(name: str, landmarks: np.ndarray, width: float, height: float, steps: int, seed: int, detection_prob: float) -> Scenario:
+    """The set-up the dual-map scenarios share (their docstrings give the numbers)."""
+    dt = 0.1
+    controls, x0 = random_motion_in_box(width, height, steps, dt, speeds=(0.1, 0.3), max_turn_rate=0.5, segment=(1.0, 4.0), margin=0.5, seed=seed)
+    motion = Unicycle(exact=False)
+    truth = integrate(motion, x0, controls, dt)
+    if not (np.all(truth[:, :2] >= 0.0) and np.all(truth[:, :2] <= [width, height])):
+        raise ValueError(f"the random motion of {name} left its {width} x {height} m area")
+    return Scenario(
+        name=name,
+        motion=motion,
+        sensor=RelativePosition(frame="robot"),
+        landmarks=landmarks,
+        controls=controls,
+        truth_pose=truth,
+        initial_pose=x0,
+        initial_cov=np.zeros((3, 3)),
+        dt=dt,
+        sigma_v=0.01,
+        sigma_w=5e-3,
+        sigma_r=0.15,
+        sigma_b=0.15,
+        max_obs=len(landmarks),
+        truncate_nearest=False,
+        detection_prob=detection_prob,
+    )
+
+
+def dualmap_square(steps: int = 1000, seed: int = 0) -> Scenario:
+    """`dualmap_square`: the simulation of Fig. 1 of A. Mourikis and S. Roumeliotis, the
+    analytic upper bounds on SLAM covariance (the dual-map filter against EKF-SLAM).
+
+    From the paper: a robot moving at random in a square area of side 4 m observes four landmarks
+    placed at random in the area, with direct relative-position measurements; Fig. 1 shows the
+    first 100 s. Chosen here (the paper gives no other number for Fig. 1): the landmarks uniform in
+    [0, 4] x [0, 4] m (NumPy generator `seed`), redrawn until every two are at least 1 m apart; the
+    motion of `random_motion_in_box` from the centre (2, 2) m, heading 0: segments of 1-4 s at
+    0.1-0.3 m/s turning at up to 0.5 rad/s, 0.5 m clear of the walls (generator `seed` + 1); Euler
+    unicycle, the model of the paper's Eqs. 1-3; dt = 0.1 s, 1000 steps (100 s), a scan at every
+    step; the noise of the paper's experiment (`dualmap_pioneer`): sigma_v = 0.01 m/s,
+    sigma_w = 5e-3 rad/s, robot-frame relative positions with sigma_r = sigma_b = 0.15 m on x and
+    y (R = 0.0225 I m^2); every landmark seen at every step (unlimited range, 360 deg; K = 4);
+    initial pose known exactly.
+    """
+    rng = np.random.default_rng(seed)
+    while True:
+        landmarks = rng.uniform(0.0, 4.0, (4, 2))
+        gaps = np.linalg.norm(landmarks[:, None] - landmarks[None], axis=-1)[np.triu_indices(4, 1)]
+        if gaps.min() >= 1.0:
+            break
+    return _dualmap_scenario("dualmap_square", landmarks, 4.0, 4.0, steps, seed + 1, 1.0)
+
+
+def dualmap_pioneer(steps: int = 3000, seed: int = 0) -> Scenario:
+    """`dualmap_pioneer`: the Pioneer 3 experiment of A. Mourikis and S. Roumeliotis (Sec. V,
+    Figs. 2-3), in simulation.
+
+    From the paper: the robot moves at random in an area of about 10 m x 4 m whose four corners,
+    detected in the laser scans (360 deg), are the landmarks; translational velocity measurements
+    with sigma_v = 0.01 m/s, rotational ones with sigma_w = 5e-3 rad/s; each robot-to-landmark
+    measurement has a standard deviation of at most about 0.15 m, R <= 0.0225 I m^2; the
+    landmarks were detected in 94 % of the scans. Here: the landmarks at the corners (0, 0),
+    (10, 0), (10, 4), (0, 4) m; robot-frame relative positions with sigma_r = sigma_b = 0.15 m on
+    x and y (R = 0.0225 I m^2, the paper's bound itself); each landmark detected with probability
+    0.94 at every scan, unlimited range, 360 deg (K = 4). Chosen (not in the paper): the motion of
+    `random_motion_in_box` from the centre (5, 2) m, heading 0: segments of 1-4 s at 0.1-0.3 m/s
+    turning at up to 0.5 rad/s, 0.5 m clear of the walls (NumPy generator `seed`); Euler unicycle
+    (the paper's Eqs. 1-3); dt = 0.1 s (odometry at 10 Hz, a scan at every step), 3000 steps
+    (300 s); initial pose known exactly.
+    """
+    landmarks = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 4.0], [0.0, 4.0]])
+    return _dualmap_scenario("dualmap_pioneer", landmarks, 10.0, 4.0, steps, seed, 0.94)

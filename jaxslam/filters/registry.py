@@ -15,12 +15,12 @@ from typing import Any
 
 from jaxtyping import ArrayLike, Float
 
-from jaxslam.filters import dslam, eif, ekf, fastslam, mh_fastslam, rbphd
+from jaxslam.filters import dslam, dualmap, eif, ekf, fastslam, mh_fastslam, rbphd, relmap
 from jaxslam.filters.base import Built, Family, Option
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 
-FAMILIES: tuple[Family, ...] = (ekf.FAMILY, eif.FAMILY, fastslam.FAMILY, mh_fastslam.FAMILY, rbphd.FAMILY, dslam.FAMILY)
+FAMILIES: tuple[Family, ...] = (ekf.FAMILY, eif.FAMILY, fastslam.FAMILY, mh_fastslam.FAMILY, rbphd.FAMILY, dslam.FAMILY, relmap.FAMILY, dualmap.FAMILY)
 FILTERS: dict[str, Family] = {name: family for family in FAMILIES for name in family.names}
 """Every filter name, with the family that builds it."""
 

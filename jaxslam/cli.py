@@ -1,4 +1,4 @@
-"""The `jaxslam` command: demo, simulate, run, consistency, tune, bench.
+"""The `jaxslam` command: demo, simulate, run, consistency, tune, bench, bounds.
 
 Every command prints a short summary and the files it wrote; studies write
 `summary.json` (strict JSON), `estimates.npz` and PNG figures into --out,
@@ -317,6 +317,79 @@ def cmd_bench(args: argparse.Namespace) -> None:
     run_bench_command(args)
 
 
+BOUND_INPUTS = {
+    "sigma_v": ("--sigma-v", "m/s", "translational velocity std of the odometry"),
+    "sigma_w": ("--sigma-w", "rad/s", "rotational velocity std of the odometry"),
+    "dt": ("--dt", "s", "odometry and scan period"),
+    "max_range": ("--max-range", "m", "largest robot-landmark distance"),
+    "meas_var": ("--meas-var", "m^2", "bound r on the relative-position noise, R <= r I"),
+    "min_separation": ("--min-separation", "m", "smallest distance between two landmarks"),
+}
+"""The real-valued inputs of `jaxslam bounds`: flag, unit, meaning (and --landmarks N)."""
+
+
+def _bound_inputs(args: argparse.Namespace) -> dict:
+    """The inputs of `design_bounds`: --scenario's numbers, overridden by the options given; one-line ValueErrors."""
+    from jaxslam.analysis.dualmap_bounds import scenario_inputs
+    from jaxslam.sim import get_scenario
+
+    values = scenario_inputs(get_scenario(args.scenario)) if args.scenario else {}
+    if args.landmarks is not None:
+        if args.landmarks < 2:
+            raise ValueError(f"--landmarks must be an integer of at least 2, got {args.landmarks}")
+        if values.get("landmarks", args.landmarks) != args.landmarks:
+            values.pop("landmark_positions")  # another count than the scenario's: its smallest separation stands for the geometry
+        values["landmarks"] = args.landmarks
+    for name, (flag, unit, _) in BOUND_INPUTS.items():
+        value = getattr(args, name)
+        if value is not None:
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{flag} must be a positive number [{unit}], got {value}")
+            values[name] = value
+    missing = [flag for name, (flag, _, _) in (("landmarks", ("--landmarks", "", "")), *BOUND_INPUTS.items()) if name not in values and name != "min_separation"]
+    if missing:
+        raise ValueError(f"give {', '.join(missing)} (or --scenario NAME)")
+    if "min_separation" not in values and "landmark_positions" not in values:
+        raise ValueError("give --min-separation (the smallest distance between two landmarks [m]) or --scenario NAME: the orientation bound needs the landmark geometry")
+    return values
+
+
+def cmd_bounds(args: argparse.Namespace) -> None:
+    import json
+
+    from jaxslam import plotting
+    from jaxslam.analysis.dualmap_bounds import design_bounds
+
+    if args.plot is not None:
+        _check_output(args.plot, "file", args.force)
+    values = _bound_inputs(args)
+    result = {**design_bounds(**values), "scenario": args.scenario}
+    if args.json:
+        print(json.dumps(result))
+    else:
+        form = "Eq. 37, the landmarks' distances" if result["orientation_form"] == "landmark_distances" else "Eq. 38, the smallest separation"
+        rows = [("landmarks N", f"{result['landmarks']}" + (f" (scenario {args.scenario})" if args.scenario else ""))]
+        rows += [(f"{meaning} [{unit}]", f"{result[name]:.6g}") for name, (_, unit, meaning) in BOUND_INPUTS.items() if result[name] is not None]
+        rows += [
+            ("process noise bound q [m^2]", f"{result['q_m2']:.6g}  (Eq. 20)"),
+            ("map std bound [m]", f"{result['map_std_bound_m']:.6g}  (sqrt of the trace of a landmark's covariance, Eqs. 25-26)"),
+            ("orientation std bound [rad]", f"{result['orientation_std_bound_rad']:.6g}  ({math.degrees(result['orientation_std_bound_rad']):.4g} deg; {form})"),
+            ("position std bound [m]", f"{result['position_std_bound_m']:.6g}  (sqrt of the trace of the position covariance, Eq. 39)"),
+        ]
+        width = max(len(k) for k, _ in rows)
+        for k, v in rows:
+            print(f"  {k:<{width}}  {v}")
+    if args.plot is not None:
+        counts = np.arange(2, max(40, result["landmarks"]) + 1)
+        separation = values.get("min_separation")
+        if separation is None:  # a scenario's count changed: its positions are gone, its separation is kept
+            raise ValueError("--plot needs --min-separation or --scenario")
+        curves = [design_bounds(**{**values, "landmark_positions": None, "landmarks": int(n), "min_separation": separation}) for n in counts]
+        pick = lambda key: np.array([c[key] for c in curves])  # noqa: E731
+        plotting.plot_bounds_against_landmarks(args.plot, counts, pick("map_std_bound_m"), pick("orientation_std_bound_rad"), pick("position_std_bound_m"), chosen=result["landmarks"])
+        print(f"wrote {args.plot}")
+
+
 PRECISIONS = ("f64", "f32")
 """Values of --dtype: float64 or float32 throughout."""
 
@@ -389,6 +462,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: shown)")
     _add_dtype_option(p)
     p.set_defaults(func=cmd_tune, out_kind="directory")
+
+    p = sub.add_parser("bounds", help="guaranteed SLAM accuracy without a compass: closed-form bounds on the map and pose covariance")
+    p.add_argument("--landmarks", type=int, default=None, help="number of landmarks N, at least 2 (required unless --scenario gives it)")
+    for name, (flag, unit, meaning) in BOUND_INPUTS.items():
+        extra = "; or --scenario" if name == "min_separation" else ""
+        p.add_argument(flag, dest=name, type=float, default=None, help=f"{meaning} [{unit}] (required unless --scenario gives it{extra}; default: the scenario's)")
+    p.add_argument("--scenario", default=None, help=f"take every number from this scenario, {scenarios}; options given override them (default: none)")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the inputs and the bounds (default: a table)")
+    p.add_argument("--plot", default=None, help="also write a PNG of the bounds against N (2-40) to this file, refused if it exists unless --force (default: none)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --plot file (default: refuse)")
+    p.set_defaults(func=cmd_bounds, dtype=None)
 
     try:
         from jaxslam.bench import add_bench_arguments

@@ -23,6 +23,7 @@ __all__ = [
     "plot_consistency",
     "plot_anees_comparison",
     "plot_rmse",
+    "plot_bounds_against_landmarks",
 ]
 
 _LOG_RANGE = 100.0
@@ -301,4 +302,31 @@ def plot_tuning(
     ax_par.set_ylabel("value (natural units)")
     if names:
         ax_par.legend(loc="best", fontsize="small")
+    return _save(fig, path, dpi)
+
+
+def plot_bounds_against_landmarks(
+    path: str,
+    counts: Float[np.ndarray, " n"],
+    map_std: Float[np.ndarray, " n"],
+    orientation_std: Float[np.ndarray, " n"],
+    position_std: Float[np.ndarray, " n"],
+    chosen: int | None = None,
+    dpi: int = 120,
+) -> str:
+    """The guaranteed accuracy of SLAM against the number of landmarks (`jaxslam.analysis.dualmap_bounds`):
+    map and position std bounds [m] (top), orientation std bound [deg] (bottom), over counts (n,); `chosen`
+    marks one count."""
+    fig, (ax_m, ax_o) = _figure((6.5, 5.5), nrows=2)
+    ax_m.plot(counts, map_std, "C0.-", lw=1.0, label="map (sqrt trace, a landmark)")
+    ax_m.plot(counts, position_std, "C1.-", lw=1.0, label="robot position (sqrt trace)")
+    ax_o.plot(counts, np.degrees(orientation_std), "C2.-", lw=1.0, label="robot orientation")
+    for ax in (ax_m, ax_o):
+        if chosen is not None:
+            ax.axvline(chosen, color="k", ls=":", lw=1.0, label=f"N = {chosen}")
+        ax.legend(loc="best", fontsize="small")
+        ax.grid(True, alpha=0.3)
+    ax_m.set_ylabel("std bound [m]")
+    ax_o.set_ylabel("std bound [deg]")
+    ax_o.set_xlabel("landmarks N")
     return _save(fig, path, dpi)

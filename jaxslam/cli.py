@@ -361,7 +361,7 @@ def cmd_bounds(args: argparse.Namespace) -> None:
     from jaxslam.analysis.dualmap_bounds import design_bounds
 
     if args.plot is not None:
-        _check_output(args.plot, "file", args.force)
+        _check_output(args.plot, "file", args.force, flag="--plot")
     values = _bound_inputs(args)
     result = {**design_bounds(**values), "scenario": args.scenario}
     if args.json:
@@ -496,24 +496,24 @@ def _check_creatable(path: str) -> None:
         raise ValueError(f"cannot create {path}: {parent} is not writable")
 
 
-def _check_output(path: str, kind: str, force: bool = False) -> None:
-    """Refuse (ValueError) an --out that cannot take the command's output, before any work:
-    kind "directory" (results inside it; created if missing) or "file" (an existing
+def _check_output(path: str, kind: str, force: bool = False, flag: str = "--out") -> None:
+    """Refuse (ValueError) an --out (or the option `flag`) that cannot take the command's output, before
+    any work: kind "directory" (results inside it; created if missing) or "file" (an existing
     one is kept unless `force`)."""
     if not path:
-        raise ValueError("--out is empty")
+        raise ValueError(f"{flag} is empty")
     if kind == "directory":
         if os.path.isdir(path):
             if not os.access(path, os.W_OK | os.X_OK):
-                raise ValueError(f"--out {path}: the directory is not writable")
+                raise ValueError(f"{flag} {path}: the directory is not writable")
             return
         if os.path.exists(path):
-            raise ValueError(f"--out {path} is a file; give a directory (new or existing) for the results")
+            raise ValueError(f"{flag} {path} is a file; give a directory (new or existing) for the results")
     else:
         if os.path.isdir(path):
-            raise ValueError(f"--out {path} is a directory; give a file name, e.g. {os.path.join(path, 'data.npz')}")
+            raise ValueError(f"{flag} {path} is a directory; give a file name, e.g. {os.path.join(path, 'data.npz')}")
         if os.path.exists(path) and not force:
-            raise ValueError(f"--out {path} exists; give --force to overwrite it")
+            raise ValueError(f"{flag} {path} exists; give --force to overwrite it")
     _check_creatable(path)
 
 

@@ -125,3 +125,43 @@ def test_options_say_their_default():
         for option in parser._actions:
             if option.option_strings and option.dest != "help":
                 assert "default" in option.help or "required" in option.help, f"{name} {option.option_strings[0]}: {option.help}"
+
+
+BOUNDS = ["bounds", "--landmarks", "4", "--sigma-v", "0.01", "--sigma-w", "0.005", "--dt", "0.1", "--max-range", "10", "--meas-var", "0.0225", "--min-separation", "4"]
+
+
+def test_bounds_prints_the_guaranteed_accuracy(tmp_path, capsys):
+    """The table and --json give `design_bounds` of the options, or of a scenario's numbers; --plot writes
+    the bounds against N and keeps an existing file unless --force."""
+    from jaxslam.analysis.dualmap_bounds import design_bounds, scenario_inputs
+    from jaxslam.sim import get_scenario
+
+    assert main([*BOUNDS, "--json"]) == 0
+    printed = strict_loads(capsys.readouterr().out)
+    assert printed == {**design_bounds(4, 0.01, 0.005, 0.1, 10.0, 0.0225, min_separation=4.0), "scenario": None}
+    assert {"map_std_bound_m", "orientation_std_bound_rad", "position_std_bound_m", "landmarks", "meas_var"} <= set(printed)
+    assert main(["bounds", "--scenario", "dualmap_pioneer", "--json"]) == 0
+    expected = design_bounds(**scenario_inputs(get_scenario("dualmap_pioneer")))
+    assert strict_loads(capsys.readouterr().out) == pytest.approx({**expected, "scenario": "dualmap_pioneer"})
+    plot = tmp_path / "bounds.png"
+    assert main([*BOUNDS, "--plot", str(plot)]) == 0
+    table = capsys.readouterr().out
+    assert f"{printed['map_std_bound_m']:.6g}" in table and f"{printed['position_std_bound_m']:.6g}" in table and f"wrote {plot}" in table
+    assert plot.stat().st_size > 1000
+    assert main([*BOUNDS, "--plot", str(plot)]) == 2
+    assert capsys.readouterr().err == f"jaxslam bounds: error: --plot {plot} exists; give --force to overwrite it\n"
+
+
+def test_bounds_input_errors_are_one_line(capsys):
+    cases = {
+        ("bounds", "--landmarks", "4"): "give --sigma-v, --sigma-w, --dt, --max-range, --meas-var (or --scenario NAME)",
+        (*BOUNDS[:-2],): "give --min-separation (the smallest distance between two landmarks [m]) or --scenario NAME: the orientation bound needs the landmark geometry",
+        (*BOUNDS, "--sigma-w", "-0.1"): "--sigma-w must be a positive number [rad/s], got -0.1",
+        (*BOUNDS, "--landmarks", "1"): "--landmarks must be an integer of at least 2, got 1",
+        (*BOUNDS, "--min-separation", "25"): "min_separation (25.0 m) exceeds twice max_range (10.0 m): two landmarks within max_range of the robot are at most 2 max_range apart",
+        ("bounds", "--scenario", "nope"): "unknown scenario 'nope'",
+    }
+    for argv, message in cases.items():
+        assert main(list(argv)) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"jaxslam bounds: error: {message}") and err.count("\n") == 1, err

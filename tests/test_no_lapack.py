@@ -71,6 +71,8 @@ FILTER_VARIANTS = {
     "mhfastslam": [{"particles": PARTICLES}],
     "rbphd": [{"particles": PARTICLES, "weighting": w} for w in WEIGHTINGS],
     "dslam": [{}, {"ci_criterion": "trace"}, {"coordinates": "polar"}],
+    "relmap": [{}],
+    "dualmap": [{}],
 }
 CASES = [(name, options) for name, variants in FILTER_VARIANTS.items() for options in variants]
 

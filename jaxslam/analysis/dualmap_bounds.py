@@ -35,8 +35,6 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 from jaxtyping import ArrayLike, Float
 
@@ -258,6 +256,17 @@ def design_bounds(
     }
 
 
+def _in_view(sensor: RangeBearing | RelativePosition, poses: Float[np.ndarray, "T 3"], landmarks: Float[np.ndarray, "L 2"]) -> np.ndarray:
+    """(T, L) bool: landmark l within the sensor's range limits and field of view at pose t (its `in_view`, in NumPy)."""
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    offset = np.asarray(getattr(sensor, "offset", (0.0, 0.0)), float)
+    origin = poses[:, :2] + np.stack([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1]], axis=1)
+    d = landmarks[None] - origin[:, None]
+    ahead, left = c[:, None] * d[..., 0] + s[:, None] * d[..., 1], -s[:, None] * d[..., 0] + c[:, None] * d[..., 1]
+    distance = np.hypot(d[..., 0], d[..., 1])
+    return (distance >= sensor.min_range) & (distance <= sensor.max_range) & (np.abs(np.arctan2(left, ahead)) <= sensor.fov_half_angle)
+
+
 def scenario_inputs(scenario: Scenario) -> dict:
     """The arguments of `design_bounds` for a simulated scenario: its landmark count and positions, smallest
     landmark separation [m], odometry noise and step, max_range = the largest distance between its true
@@ -271,7 +280,7 @@ def scenario_inputs(scenario: Scenario) -> dict:
     landmarks = np.asarray(scenario.landmarks, float)
     if len(landmarks) < 2:
         raise ValueError(f"scenario {scenario.name!r} has fewer than two landmarks")
-    in_view = np.asarray(jax.vmap(lambda x: jax.vmap(lambda m: scenario.sensor.in_view(x, m))(jnp.asarray(landmarks)))(jnp.asarray(scenario.truth_pose)))
+    in_view = _in_view(scenario.sensor, np.asarray(scenario.truth_pose, float), landmarks)
     if not in_view.all():
         raise ValueError(f"the bounds assume every landmark in view at every step; in scenario {scenario.name!r} {100 * (1 - in_view.mean()):.1f} % of the landmark-step pairs are out of view")
     rho = float(np.linalg.norm(np.asarray(scenario.truth_pose)[:, None, :2] - landmarks[None], axis=-1).max())

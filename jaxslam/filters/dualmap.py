@@ -29,8 +29,9 @@ rank 3 (every map error the fit sees is a pose error, H_X dX = -H_th dx: the
 two maps are estimated as one rigid motion apart), so the weighted problem
 is singular; and in the EKF the 2N - 3 near-zero eigenvalues of W are
 linearisation artefacts (their Jacobians at different estimates) that W^-1
-takes for exact constraints: on `dualmap_square` the weighted fit's heading
-variance is 70-99.99 % below EKF-SLAM's. Since the residuals lie in the
+takes for exact constraints: over 300 steps of `dualmap_square` the weighted
+fit's heading variance (with 1e-12 m^2 added to W's diagonal) is 30-99.99 %
+below EKF-SLAM's, the unweighted fit's within 5 %. Since the residuals lie in the
 range of H_th, every weight gives the same fit in exact arithmetic, and
 A P A^T = H_th^+ W H_th^+T is then Eq. 32 (= P_xx for W = H_th P_xx H_th^T);
 so the fit here is unweighted, which is exact in closed form (2-D Procrustes:

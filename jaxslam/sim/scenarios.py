@@ -319,20 +319,26 @@ def random_motion_in_box(
     each lasting a duration uniform in `segment` [s] with a speed uniform in `speeds` [m/s] and a
     turn rate uniform in +-max_turn_rate [rad/s] (NumPy generator `seed`); where the next position
     would come within `margin` [m] of a wall, the robot instead turns toward the box's centre at
-    max_turn_rate with the lower speed until it heads away from the walls again.
+    max_turn_rate, moving on at the lower speed when it heads within 45 deg of the centre and that
+    keeps it `margin` clear, else turning in place; so it never comes within `margin` of a wall.
     """
     rng = np.random.default_rng(seed)
     x = np.array([0.5 * width, 0.5 * height, 0.0])
     centre = x[:2].copy()
+
+    def clear(u):
+        ahead = x[:2] + u[0] * dt * np.array([math.cos(x[2]), math.sin(x[2])])
+        return margin <= ahead[0] <= width - margin and margin <= ahead[1] <= height - margin
+
     controls, left, v, w = [], 0.0, 0.0, 0.0
     for _ in range(steps):
         if left <= 0.0:
             left, v, w = rng.uniform(*segment), rng.uniform(*speeds), rng.uniform(-max_turn_rate, max_turn_rate)
         u = (v, w)
-        ahead = x[:2] + v * dt * np.array([math.cos(x[2]), math.sin(x[2])])
-        if not (margin <= ahead[0] <= width - margin and margin <= ahead[1] <= height - margin):
+        if not clear(u):
             toward = _wrap(math.atan2(centre[1] - x[1], centre[0] - x[0]) - x[2])
-            u = (speeds[0] if abs(toward) < 0.5 * math.pi else 0.0, math.copysign(max_turn_rate, toward))
+            u = (speeds[0] if abs(toward) < 0.25 * math.pi else 0.0, math.copysign(max_turn_rate, toward))
+            u = u if clear(u) else (0.0, u[1])
         x = x + np.array([u[0] * dt * math.cos(x[2]), u[0] * dt * math.sin(x[2]), u[1] * dt])
         controls.append(u)
         left -= dt

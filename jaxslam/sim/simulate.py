@@ -22,7 +22,7 @@ import numpy as np
 from jaxtyping import PRNGKeyArray
 
 from jaxslam.linalg import wrap_angle
-from jaxslam.models.sensors import sample_clutter
+from jaxslam.models.sensors import RangeBearing, sample_clutter
 from jaxslam.sim.builders import clutter_slots, slots_needed
 from jaxslam.types import Scenario, SimData
 
@@ -48,7 +48,8 @@ def _simulate_run(key, scenario: Scenario, k_slots: int, c_slots: int):
     seen = seen & (jax.random.uniform(k_d, (t_steps, n_lm)) < scenario.detection_prob)
     z_noise = jax.random.normal(k_z, zs.shape) * jnp.sqrt(jnp.diag(jnp.asarray(scenario.meas_cov)))
     zs = zs + z_noise
-    zs = zs.at[..., 1].set(wrap_angle(zs[..., 1]))
+    if isinstance(sensor, RangeBearing):  # bearings in (-pi, pi]; other sensors' second entry is no angle
+        zs = zs.at[..., 1].set(wrap_angle(zs[..., 1]))
     labels = jnp.broadcast_to(jnp.arange(n_lm, dtype=jnp.int32), (t_steps, n_lm))
 
     if c_slots:

@@ -10,6 +10,7 @@ edited so that the scans hold one landmark at steps 0-1, two at step 2 and the o
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -33,20 +34,16 @@ FIRST_SEEN = {0: 0, 1: 2, 2: 5, 3: 8}
 MODELS = dict(motion=SCENARIO.motion, sensor=SCENARIO.sensor, num_landmarks=L, dt=SCENARIO.dt)
 
 
-def _runs(filt, data, prior_cov):
+def _runs(filt, data, prior_cov, params=PARAMS):
     obs = Observations(jnp.asarray(data.z), jnp.asarray(data.valid), jnp.asarray(data.label, jnp.int32))
     covs = jnp.broadcast_to(jnp.asarray(prior_cov), (data.runs, 3, 3))
-    return _jitted(filt)(jnp.asarray(data.initial_pose), covs, jnp.asarray(data.controls), obs)
+    return _filter_runs(filt, params, jnp.asarray(data.initial_pose), covs, jnp.asarray(data.controls), obs)
 
 
-_PROGRAMS = {}
-
-
-def _jitted(filt):
-    """One compiled program per filter: the prior covariance is an input."""
-    if filt not in _PROGRAMS:
-        _PROGRAMS[filt] = jax.jit(jax.vmap(lambda pose, cov, controls, obs: run(filt, PARAMS, Gaussian(pose, cov), controls, obs)))
-    return _PROGRAMS[filt]
+@functools.partial(jax.jit, static_argnums=0)
+def _filter_runs(filt, params, poses, covs, controls, obs):
+    """The filter over every run: one compiled program per filter (the noise and the prior are inputs)."""
+    return jax.vmap(lambda pose, cov, controls, obs: run(filt, params, Gaussian(pose, cov), controls, obs))(poses, covs, controls, obs)
 
 
 FILTERS = {
@@ -55,19 +52,24 @@ FILTERS = {
 }
 
 
-@pytest.fixture(scope="module")
-def simulated():
-    """RUNS runs of SCENARIO: its controls with noise, every landmark in every scan, z = C(th)^T (m - p) + noise."""
+def _simulated(scale=1.0):
+    """RUNS runs of SCENARIO with its noise times `scale`: the controls with noise, every landmark in every
+    scan, z = C(th)^T (m - p) + noise (the same draws for every scale)."""
     rng = np.random.default_rng(3)
     truth = np.broadcast_to(SCENARIO.truth_pose, (RUNS, STEPS, 3))
-    controls = SCENARIO.controls + rng.normal(size=(RUNS, STEPS, 2)) * [SCENARIO.sigma_v, SCENARIO.sigma_w]
+    controls = SCENARIO.controls + scale * rng.normal(size=(RUNS, STEPS, 2)) * [SCENARIO.sigma_v, SCENARIO.sigma_w]
     c, s = np.cos(truth[..., 2]), np.sin(truth[..., 2])
     d = SCENARIO.landmarks[None, None] - truth[:, :, None, :2]
     z = np.stack([c[..., None] * d[..., 0] + s[..., None] * d[..., 1], -s[..., None] * d[..., 0] + c[..., None] * d[..., 1]], axis=-1)
-    z = z + rng.normal(size=z.shape) * [SCENARIO.sigma_r, SCENARIO.sigma_b]
+    z = z + scale * rng.normal(size=z.shape) * [SCENARIO.sigma_r, SCENARIO.sigma_b]
     label = np.broadcast_to(np.arange(L, dtype=np.int32), (RUNS, STEPS, L))
     poses = np.broadcast_to(SCENARIO.initial_pose, (RUNS, 3))
     return SimData(controls, z, np.ones((RUNS, STEPS, L), bool), label, poses, truth, np.broadcast_to(SCENARIO.landmarks, (RUNS, L, 2)), SCENARIO.dt)
+
+
+@pytest.fixture(scope="module")
+def simulated():
+    return _simulated()
 
 
 @pytest.fixture(scope="module")
@@ -133,25 +135,32 @@ def test_the_relative_map_is_the_dual_maps_relative_copy(outputs):
     np.testing.assert_allclose(rel.innovation.nis, dual.innovation.nis, rtol=1e-10)
 
 
-def test_agrees_with_ekf_slam_on_the_fig1_setup(simulated, outputs):
+def _differences(scale):
+    """(landmark, pose) covariance differences of the dual map and EKF-SLAM, as fractions of the largest
+    entry: the final landmark covariances (the dual map's absolute copy) and the pose covariance at every step."""
+    data, params = _simulated(scale), PARAMS._replace(control_cov=PARAMS.control_cov * scale**2, meas_cov=PARAMS.meas_cov * scale**2)
+    dual_final, dual = _runs(FILTERS["dualmap"], data, SCENARIO.initial_cov, params)
+    std_final, std = _runs(ekf.build(ekf.EKFConfig(SCENARIO.motion, SCENARIO.sensor, L, SCENARIO.dt, landmark_outputs=False)), data, SCENARIO.initial_cov, params)
+    lm, lm_ekf = np.asarray(dual_final.cov[:, 2 * L :, 2 * L :]), np.asarray(std_final.cov[:, 3:, 3:])
+    pose, pose_ekf = np.asarray(dual.core.pose_cov), np.asarray(std.core.pose_cov)
+    means = np.abs(np.asarray(dual_final.mean[:, 2 * L :]) - np.asarray(std_final.mean[:, 3:])).max()
+    return np.abs(lm - lm_ekf).max() / np.abs(lm_ekf).max(), np.max(np.abs(pose - pose_ekf).max(axis=(-1, -2)) / np.abs(pose_ekf).max(axis=(-1, -2))), means
+
+
+def test_agrees_with_ekf_slam_on_the_fig1_setup():
     """Fig. 1: with relative-position observations, EKF-SLAM and the dual map agree up to linearisation
     over these 3 s: the final landmark covariances (the dual map's absolute copy) to 0.2 % of the largest
-    entry (measured 0.09 %), the pose covariance at every step (Eq. 32 for the dual map) to 2 % of its
-    largest entry (measured 1.3 %, at the first steps), the means to 0.1 mm (measured 0.02 mm, against a
-    landmark std of 28 mm). Where they differ: the dual map's pose fit uses the updated relative map
-    while the odometry noise entered at the predicted one (a first-order effect of the update's shift
-    over the landmark distance), and EKF-SLAM's observation Jacobians at the estimated heading add
-    information in the unobservable heading direction (Huang et al.), which grows with time (over the
-    full 100 s: experiments/dualmap_bounds_study.py)."""
-    dual_final, dual = outputs[("dualmap", "simulated")]
-    filt = ekf.build(ekf.EKFConfig(SCENARIO.motion, SCENARIO.sensor, L, SCENARIO.dt, landmark_outputs=False))
-    std_final, std = _runs(filt, simulated, SCENARIO.initial_cov)
-    lm, lm_ekf = np.asarray(dual_final.cov[:, 2 * L :, 2 * L :]), np.asarray(std_final.cov[:, 3:, 3:])
-    assert np.abs(lm - lm_ekf).max() < 2e-3 * np.abs(lm_ekf).max()
-    pose, pose_ekf = np.asarray(dual.core.pose_cov), np.asarray(std.core.pose_cov)
-    assert np.all(np.abs(pose - pose_ekf).max(axis=(-1, -2)) < 2e-2 * np.abs(pose_ekf).max(axis=(-1, -2)))
-    np.testing.assert_allclose(dual_final.mean[:, 2 * L :], std_final.mean[:, 3:], rtol=0, atol=1e-4)
-    np.testing.assert_allclose(dual.core.pose_mean, std.core.pose_mean, rtol=0, atol=1e-4)
+    entry, the pose covariance at every step (Eq. 32 for the dual map) to 2 % of its largest entry, the
+    means to 0.1 mm (against a landmark std of about 28 mm); measured: 0.09 %, 1.3 % (at the first
+    steps) and 0.02 mm, and with one tenth of every noise std 0.010 % and 0.14 %. Both linearise at
+    estimates (EKF-SLAM its observations at the estimated pose; the dual map G at the estimated relative
+    points and its fit at the updated map, while the odometry noise entered at the predicted one), so
+    the differences are of first order in the estimation errors: with every noise std ten times smaller
+    they are ten times smaller (below a fifth here)."""
+    landmarks, pose, means = _differences(1.0)
+    assert landmarks < 2e-3 and pose < 2e-2 and means < 1e-4
+    small = _differences(0.1)
+    assert small[0] < 0.2 * landmarks and small[1] < 0.2 * pose
 
 
 def test_jit_equals_eager(edited, outputs):

@@ -110,3 +110,26 @@ def test_bad_scenario_requests_are_clear_errors():
         simulate(bench(steps=10), 0, jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="cannot run"):
         webmap(steps=10**7)
+
+
+def test_dualmap_set_ups_and_their_relative_positions():
+    """The bounds paper's set-ups: four landmarks at least 1 m apart in the 4 m square, or at the corners of
+    10 m x 4 m with P_D = 0.94; the robot 0.5 m clear of the walls at 0.1-0.3 m/s and at most 0.5 rad/s;
+    R = 0.0225 I. Simulated robot-frame relative positions are the points plus noise, their second entry
+    not wrapped like a bearing."""
+    square, pioneer = get_scenario("dualmap_square"), get_scenario("dualmap_pioneer")
+    gaps = np.linalg.norm(square.landmarks[:, None] - square.landmarks[None], axis=-1)[np.triu_indices(4, 1)]
+    assert square.landmarks.shape == (4, 2) and gaps.min() >= 1.0 and (0 <= square.landmarks).all() and (square.landmarks <= 4).all()
+    np.testing.assert_array_equal(pioneer.landmarks, [[0, 0], [10, 0], [10, 4], [0, 4]])
+    for s, size in ((square, (4.0, 4.0)), (pioneer, (10.0, 4.0))):
+        assert (s.truth_pose[:, :2] >= 0.5 - 1e-9).all() and (s.truth_pose[:, :2] <= np.array(size) - 0.5 + 1e-9).all()
+        assert s.controls[:, 0].max() <= 0.3 and np.abs(s.controls[:, 1]).max() <= 0.5 and s.dt == 0.1
+        np.testing.assert_allclose(s.meas_cov, 0.0225 * np.eye(2))
+    assert (square.steps, pioneer.steps, square.detection_prob, pioneer.detection_prob) == (1000, 3000, 1.0, 0.94)
+    s = get_scenario("dualmap_pioneer", steps=20)
+    data = simulate(s, 2, jax.random.PRNGKey(0))
+    c, sn = np.cos(s.truth_pose[:, 2]), np.sin(s.truth_pose[:, 2])
+    d = s.landmarks[np.clip(data.label, 0, 3)] - s.truth_pose[None, :, None, :2]
+    points = np.stack([c[:, None] * d[..., 0] + sn[:, None] * d[..., 1], -sn[:, None] * d[..., 0] + c[:, None] * d[..., 1]], -1)
+    error = np.abs(data.z - points)[data.valid]
+    assert error.max() < 5 * 0.15 and np.abs(points[data.valid][:, 1]).max() > np.pi

@@ -188,18 +188,15 @@ def _write_block(cov: Array, rel: Array, ab: Array, rel_rel: Array, ab_rel: Arra
 
 
 def _start_maps(state: DualMapState, points: Array, noise: Array, seen: Array, label: Array, config: DualMapConfig) -> DualMapState:
-    """Both copies of every landmark of the first scan with two of them, placed at the dead-reckoned pose
-    (module docstring); the state unchanged when the maps have started or the scan has fewer than two."""
+    """Both copies of every landmark `seen` in the scan, placed at the dead-reckoned pose (module docstring)."""
     L = config.num_landmarks
-    start = ~state.anchored & (jnp.sum(seen) >= 2)
     rel, ab = _slot_entries(label, seen, L)
     placed, tx, c = _placement(state.pose, points)
     ab_ab = jnp.einsum("kai,ij,lbj->kalb", tx, state.pose_cov, tx) + jnp.eye(points.shape[0], dtype=c.dtype)[:, None, :, None] * (c @ noise @ c.T)[:, :, None, :]
     mean = state.mean.at[rel.reshape(-1)].set(points.reshape(-1), mode="drop", unique_indices=True).at[ab.reshape(-1)].set(placed.reshape(-1), mode="drop", unique_indices=True)
     cov = _write_block(state.cov, rel, ab, noise, c @ noise, ab_ab)
     active = state.active.at[jnp.where(seen, label, L)].set(True, mode="drop")
-    started = state._replace(mean=mean, cov=cov, active=active, anchored=jnp.ones((), bool))
-    return jax.tree.map(lambda a, b: jnp.where(start, a, b), started, state)
+    return state._replace(mean=mean, cov=cov, active=active, anchored=jnp.ones((), bool))
 
 
 def fit_pose(mean: Float[Array, " n"], cov: Float[Array, "n n"], active: Bool[Array, " L"]) -> PoseFit:
@@ -227,10 +224,9 @@ def _add_landmarks(state: DualMapState, fit: PoseFit, points: Array, noise: Arra
     L = config.num_landmarks
     rel, ab = _slot_entries(label, new, L)
     placed, tx, c = _placement(fit.pose, points)
-    into = jnp.einsum("kai,in->kan", tx, fit.gain)  # absolute copy error per state error (K, 2, 4L)
-    rows = jnp.einsum("kan,nm->kam", into, state.cov).reshape(-1, state.cov.shape[0])
+    rows = jnp.einsum("kai,in->kan", tx, fit.gain @ state.cov).reshape(-1, state.cov.shape[0])  # absolute copy error Tx A dX: its covariance rows
     cov = state.cov.at[ab.reshape(-1)].set(rows, mode="drop", unique_indices=True).at[:, ab.reshape(-1)].set(rows.T, mode="drop", unique_indices=True)
-    ab_ab = jnp.einsum("kan,lbn->kalb", rows.reshape(into.shape), into) + jnp.eye(points.shape[0], dtype=c.dtype)[:, None, :, None] * (c @ noise @ c.T)[:, :, None, :]
+    ab_ab = jnp.einsum("kai,ij,lbj->kalb", tx, fit.cov, tx) + jnp.eye(points.shape[0], dtype=c.dtype)[:, None, :, None] * (c @ noise @ c.T)[:, :, None, :]
     cov = _write_block(cov, rel, ab, noise, c @ noise, ab_ab)
     mean = state.mean.at[rel.reshape(-1)].set(points.reshape(-1), mode="drop", unique_indices=True).at[ab.reshape(-1)].set(placed.reshape(-1), mode="drop", unique_indices=True)
     return state._replace(mean=mean, cov=cov, active=state.active.at[jnp.where(new, label, L)].set(True, mode="drop"))
@@ -256,11 +252,13 @@ def step(
     updating = seen & state.active[jnp.clip(obs.label, 0, L - 1)]
     mean, cov, nis, dof, loglik = direct_update(state.mean, state.cov, 2 * jnp.clip(obs.label, 0, L - 1)[:, None] + jnp.arange(2), points, noise, updating)
     overflow = jnp.sum(obs.valid & (obs.label >= L)).astype(jnp.int32)
-    state = _start_maps(state._replace(mean=mean, cov=cov, overflow=state.overflow + overflow), points, noise, seen, obs.label, config)
+    state = state._replace(mean=mean, cov=cov, overflow=state.overflow + overflow)
+    start = ~state.anchored & (jnp.sum(seen) >= 2)  # the first scan with two landmarks
+    state = jax.lax.cond(start, lambda s: _start_maps(s, points, noise, seen, obs.label, config), lambda s: s, state)
     fit = fit_pose(state.mean, state.cov, state.active)
     new = seen & ~state.active[jnp.clip(obs.label, 0, L - 1)] & state.anchored
-    grown = _add_landmarks(state, fit, points, noise, new, obs.label, config)
-    state = jax.tree.map(lambda a, b: jnp.where(state.anchored, a, b), grown._replace(pose=fit.pose, pose_cov=fit.cov), state)
+    state = jax.lax.cond(jnp.any(new), lambda s: _add_landmarks(s, fit, points, noise, new, obs.label, config), lambda s: s, state)
+    state = state._replace(pose=jnp.where(state.anchored, fit.pose, state.pose), pose_cov=jnp.where(state.anchored, fit.cov, state.pose_cov))
     outputs = maps(state, config) if config.landmark_outputs else (None, None)
     return state, DualMapOutput(StepOutput(state.pose, state.pose_cov, loglik, overflow), NormalisedInnovation(nis, dof), *outputs)
 

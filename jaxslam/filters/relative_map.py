@@ -34,7 +34,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from jaxslam.linalg import cholesky, log_det_chol, solve_lower, symmetrize
+from jaxslam.filters.ekf_update import touched_update
+from jaxslam.linalg import symmetrize
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import RangeBearing, RelativePosition, SensorModel
 
@@ -95,9 +96,11 @@ def move_points(points: Float[Array, "M 2"], moved: Float[Array, " 3"], g: Float
 
 
 def rotate_leading_blocks(a: Float[Array, "n m"], count: int, c: Float[Array, "2 2"]) -> Float[Array, "n m"]:
-    """a (n, m) with its first `count` 2-row blocks multiplied by c (2, 2): (I_count kron c, I) a."""
-    head = jnp.einsum("ab,ibm->iam", c, a[: 2 * count].reshape(count, 2, -1)).reshape(2 * count, -1)
-    return jnp.concatenate([head, a[2 * count :]])
+    """a (n, m) with its first `count` 2-row blocks multiplied by c (2, 2): (I_count kron c, I) a (elementwise, one pass)."""
+    head = a[: 2 * count].reshape(count, 2, -1)
+    x, y = head[:, 0], head[:, 1]
+    turned = jnp.stack([c[0, 0] * x + c[0, 1] * y, c[1, 0] * x + c[1, 1] * y], axis=1).reshape(2 * count, -1)
+    return jnp.concatenate([turned, a[2 * count :]])
 
 
 def predict_covariance(cov: Float[Array, "n n"], count: int, c: Float[Array, "2 2"], g: Float[Array, "n m"], control_cov: Float[Array, "m m"]) -> Float[Array, "n n"]:
@@ -109,23 +112,19 @@ def predict_covariance(cov: Float[Array, "n n"], count: int, c: Float[Array, "2 
 def direct_update(
     mean: Float[Array, " n"], cov: Float[Array, "n n"], index: Int[Array, "K 2"], points: Float[Array, "K 2"], noise: Float[Array, "K 2 2"], updating: Bool[Array, " K"]
 ) -> tuple[Float[Array, " n"], Float[Array, "n n"], Float[Array, ""], Float[Array, ""], Float[Array, ""]]:
-    """The Kalman update with the state entries `index` (K, 2) observed directly (Eqs. 14-16).
+    """The Kalman update with the state entries `index` (K, 2) observed directly (Eqs. 14-16): H selects them.
 
     points (K, 2) the measured values, noise (K, 2, 2) their covariances;
-    slots with `updating` False are no-ops. One batch: S = H P H^T + R = L L^T
-    (2K, 2K), A = L^-1 H P, P+ = P - A^T A, x+ = x + A^T L^-1 nu. Returns
-    (mean, cov, nis, nis_dof, log_likelihood).
+    slots with `updating` False are no-ops. EKF-SLAM's batch update on the
+    touched rows (`jaxslam.filters.ekf_update.touched_update`, no vehicle
+    rows, each slot's Jacobian the identity). Returns (mean, cov, nis,
+    nis_dof, log_likelihood).
     """
-    k = points.shape[0]
-    w = jnp.repeat(updating, 2).astype(mean.dtype)
-    flat = index.reshape(-1)
-    hp = cov[flat] * w[:, None]  # H P (2K, n)
+    k, n = points.shape[0], mean.shape[0]
+    w = updating.astype(mean.dtype)
     eye = jnp.eye(2, dtype=mean.dtype)
+    residual = (points - mean[index]) * w[:, None]
     blocks = jnp.where(updating[:, None, None], noise, eye)
-    s = hp[:, flat] * w[None, :] + (jnp.eye(k, dtype=mean.dtype)[:, None, :, None] * blocks[:, :, None, :]).reshape(2 * k, 2 * k)
-    chol = cholesky(symmetrize(s))
-    a = solve_lower(chol, hp)
-    e = solve_lower(chol, ((points.reshape(-1) - mean[flat]) * w)[:, None])[:, 0]
-    nis, dof = jnp.sum(e * e), jnp.sum(w)
-    loglik = -0.5 * (nis + log_det_chol(chol) + dof * jnp.log(2.0 * jnp.pi))  # a skipped slot's identity block adds nothing
-    return mean + a.T @ e, symmetrize(cov - a.T @ a), nis, dof, loglik
+    cov, _, change, nis, log_det = touched_update(cov, jnp.zeros((0, n), mean.dtype), jnp.zeros((k, 2, 0), mean.dtype), eye * w[:, None, None], residual, blocks, index.reshape(-1))
+    dof = 2.0 * jnp.sum(w)
+    return mean + change, cov, nis, dof, -0.5 * (nis + log_det + dof * jnp.log(2.0 * jnp.pi))

@@ -19,7 +19,7 @@ import numpy as np
 from jaxtyping import Bool, Float, Int
 
 from jaxslam.baselines.numpy_ekf import motion_step
-from jaxslam.baselines.numpy_relmap import K_ROT, displacement, moved_point, rot, scan_points
+from jaxslam.baselines.numpy_relmap import K_ROT, displacement, observe, predict, rot, scan_points
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 
@@ -92,16 +92,9 @@ def dualmap_slam(
     for t in range(steps):
         if anchored:
             # predict: only the relative copy moves (Eq. 11); the pose is the next fit's first iterate
-            idx = np.flatnonzero(np.repeat(active, 2))
+            rel = np.flatnonzero(np.repeat(active, 2))
             moved, g = displacement(motion, controls[t], dt)
-            phi, gmat = np.zeros((len(idx), len(idx))), np.zeros((len(idx), 2))
-            for b in range(0, len(idx), 2):
-                j = idx[b : b + 2]
-                x[j], gmat[b : b + 2] = moved_point(x[j], moved, g)
-                phi[b : b + 2, b : b + 2] = rot(-moved[2])
-            p[np.ix_(idx, idx)] = phi @ p[np.ix_(idx, idx)] @ phi.T + gmat @ q @ gmat.T
-            p[idx, 2 * L :] = phi @ p[idx, 2 * L :]
-            p[2 * L :, idx] = p[idx, 2 * L :].T
+            p = predict(x, p, np.concatenate([rel, 2 * L + rel]), list(range(0, len(rel), 2)), moved, g, q)
             pose = motion_step(motion, pose, controls[t], dt)[0]
         else:
             pose, f, g = motion_step(motion, pose, controls[t], dt)
@@ -110,16 +103,8 @@ def dualmap_slam(
         seen = [k for k in range(len(z[t])) if valid[t, k] and 0 <= label[t, k] < L]
         points = {k: scan_points(sensor, z[t, k], meas_cov) for k in seen}
         known = [k for k in seen if active[label[t, k]]]
-        if known:
-            # update through H = [I 0] (Eqs. 14-16)
-            cols = np.concatenate([2 * label[t, k] + np.arange(2) for k in known])
-            s = p[np.ix_(cols, cols)].copy()
-            for i, k in enumerate(known):
-                s[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] += points[k][1]
-            gain = np.linalg.solve(s, p[cols]).T
-            x += gain @ (np.concatenate([points[k][0] for k in known]) - x[cols])
-            p -= gain @ p[cols]
-            p = 0.5 * (p + p.T)
+        if known:  # H = [I 0]
+            x, p = observe(x, p, [2 * label[t, k] for k in known], [points[k] for k in known])
         if not anchored and len(seen) >= 2:
             # the maps start: two copies of the scan, the absolute one placed at the dead-reckoned pose (Eq. 13)
             c = rot(pose[2])

@@ -57,6 +57,39 @@ def scan_points(sensor: SensorModel, z: Float[np.ndarray, " 2"], meas_cov: Float
     raise ValueError(f"the NumPy reference has no {type(sensor).__name__} sensor (relative_position in the robot frame, range_bearing)")
 
 
+def predict(
+    x: Float[np.ndarray, " n"], p: Float[np.ndarray, "n n"], idx: Int[np.ndarray, " a"], blocks: list[int], moved: Float[np.ndarray, " 3"], g: Float[np.ndarray, "3 2"], q: Float[np.ndarray, "2 2"], heading: int | None = None
+) -> Float[np.ndarray, "n n"]:
+    """The points at the positions `blocks` of the active entries idx (a,) moved into the new robot frame
+    (Eqs. 7-10): x changed in place, the covariance returned, with Phi = C(-dth) on those blocks and the
+    identity on the other active entries; `heading`: the position in idx of an angle that turns back by dth."""
+    phi, gmat = np.eye(len(idx)), np.zeros((len(idx), 2))
+    for b in blocks:
+        j = idx[b : b + 2]
+        x[j], gmat[b : b + 2] = moved_point(x[j], moved, g)
+        phi[b : b + 2, b : b + 2] = rot(-moved[2])
+    if heading is not None:
+        x[idx[heading]] -= moved[2]
+        gmat[heading] = -g[2]
+    p = p.copy()
+    p[np.ix_(idx, idx)] = phi @ p[np.ix_(idx, idx)] @ phi.T + gmat @ q @ gmat.T
+    return p
+
+
+def observe(
+    x: Float[np.ndarray, " n"], p: Float[np.ndarray, "n n"], entries: list[int], points: list[tuple[np.ndarray, np.ndarray]]
+) -> tuple[Float[np.ndarray, " n"], Float[np.ndarray, "n n"]]:
+    """(x, p) after the entries (each the first of a pair) observed directly as points [(z (2,), R (2, 2))] (Eqs. 14-16)."""
+    cols = np.concatenate([e + np.arange(2) for e in entries])
+    s = p[np.ix_(cols, cols)].copy()
+    for i, (_, r) in enumerate(points):
+        s[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] += r
+    gain = np.linalg.solve(s, p[cols]).T
+    x = x + gain @ (np.concatenate([z for z, _ in points]) - x[cols])
+    p = p - gain @ p[cols]
+    return x, 0.5 * (p + p.T)
+
+
 def pose_of_origin(origin: Float[np.ndarray, " 3"]) -> tuple[Float[np.ndarray, " 3"], Float[np.ndarray, "3 3"]]:
     """(the pose (3,) whose frame sees the world frame at `origin` (3,), its Jacobian (3, 3)):
     heading -o_th, position -C(heading) o_p; the same map turns a pose into the origin it sees."""
@@ -107,27 +140,13 @@ def relmap_slam(
         # predict: every point moves into the new robot frame, the origin's heading turns back
         idx = np.concatenate([np.arange(3), 3 + np.flatnonzero(np.repeat(active, 2))])
         moved, g = displacement(motion, controls[t], dt)
-        phi, gmat = np.zeros((len(idx), len(idx))), np.zeros((len(idx), 2))
-        phi[2, 2], gmat[2] = 1.0, -g[2]
-        x[2] -= moved[2]
-        for b in [0, *range(3, len(idx), 2)]:  # the origin's position, then each landmark
-            j = idx[b : b + 2]
-            x[j], gmat[b : b + 2] = moved_point(x[j], moved, g)
-            phi[b : b + 2, b : b + 2] = rot(-moved[2])
-        p[np.ix_(idx, idx)] = phi @ p[np.ix_(idx, idx)] @ phi.T + gmat @ q @ gmat.T
+        p = predict(x, p, idx, [0, *range(3, len(idx), 2)], moved, g, q, heading=2)  # the origin's position, each landmark
 
         seen = [k for k in range(len(z[t])) if valid[t, k] and 0 <= label[t, k] < num_landmarks]
         points = {k: scan_points(sensor, z[t, k], meas_cov) for k in seen}
         known = [k for k in seen if active[label[t, k]]]
         if known:
-            cols = np.concatenate([3 + 2 * label[t, k] + np.arange(2) for k in known])
-            s = p[np.ix_(cols, cols)].copy()
-            for i, k in enumerate(known):
-                s[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] += points[k][1]
-            gain = np.linalg.solve(s, p[cols]).T
-            x += gain @ (np.concatenate([points[k][0] for k in known]) - x[cols])
-            p -= gain @ p[cols]
-            p = 0.5 * (p + p.T)
+            x, p = observe(x, p, [3 + 2 * label[t, k] for k in known], [points[k] for k in known])
         for k in seen:
             if not active[label[t, k]]:
                 j = 3 + 2 * label[t, k]

@@ -91,11 +91,10 @@ def dualmap_slam(
     pose_mean, pose_cov = np.empty((steps, 3)), np.empty((steps, 3, 3))
     for t in range(steps):
         if anchored:
-            # predict: only the relative copy moves (Eq. 11); the pose is the next fit's first iterate
+            # predict: only the relative copy moves (Eq. 11); the pose comes from the fit below
             rel = np.flatnonzero(np.repeat(active, 2))
             moved, g = displacement(motion, controls[t], dt)
             p = predict(x, p, np.concatenate([rel, 2 * L + rel]), list(range(0, len(rel), 2)), moved, g, q)
-            pose = motion_step(motion, pose, controls[t], dt)[0]
         else:
             pose, f, g = motion_step(motion, pose, controls[t], dt)
             pose_p = f @ pose_p @ f.T + g @ q @ g.T

@@ -21,7 +21,8 @@ from jaxslam.baselines import numpy_dualmap, numpy_relmap
 from jaxslam.baselines.numpy_ekf import motion_step
 from jaxslam.filters import dualmap, ekf, relmap
 from jaxslam.filters.base import run
-from jaxslam.models import RandomWalk, RelativePosition
+from jaxslam.filters.relative_map import scan_points
+from jaxslam.models import RandomWalk, RangeBearing, RelativePosition
 from jaxslam.sim import get_scenario
 from jaxslam.types import Gaussian, Observations, SimData
 
@@ -183,3 +184,19 @@ def test_refuses_models_without_a_robot_frame():
             config(RandomWalk(), SCENARIO.sensor, L, SCENARIO.dt)
         with pytest.raises(ValueError, match="num_landmarks must be a positive int"):
             dataclasses.replace(config(SCENARIO.motion, SCENARIO.sensor, L, SCENARIO.dt), num_landmarks=0)
+
+
+def test_a_range_bearing_scan_becomes_robot_frame_points():
+    """Range and bearing from an offset sensor turn into robot-frame points with covariance Gz R Gz^T,
+    as the NumPy reference computes them (a robot-frame relative position passes through)."""
+    sensor, meas_cov = RangeBearing(offset=(0.3, -0.1)), np.diag([0.01, 0.0004])
+    z = np.array([[2.0, 0.3], [4.5, -2.0], [1.0, 3.1]])
+    points, covs = jax.jit(scan_points, static_argnums=0)(sensor, jnp.asarray(z), jnp.asarray(meas_cov))
+    for k in range(len(z)):
+        point, cov = numpy_relmap.scan_points(sensor, z[k], meas_cov)
+        np.testing.assert_allclose(points[k], point, rtol=1e-12)
+        np.testing.assert_allclose(covs[k], cov, rtol=1e-12, atol=1e-16)
+    np.testing.assert_allclose(points[0], [0.3 + 2.0 * np.cos(0.3), -0.1 + 2.0 * np.sin(0.3)], rtol=1e-12)
+    point, cov = numpy_relmap.scan_points(SCENARIO.sensor, z[0], meas_cov)
+    np.testing.assert_array_equal(point, z[0])
+    np.testing.assert_array_equal(cov, meas_cov)

@@ -14,9 +14,10 @@
      over time (the paper reports 2-3 for random motion); fig3.png, fig3_ratio.png.
   3. The guaranteed accuracy `jaxslam bounds` prints for both scenarios.
   4. The bounds beyond the paper's set-up: N = 4-40 landmarks placed at random (at least 0.5 m
-     apart) in the 10 m x 4 m area, every noise std times 0.5, 1 and 2, every landmark in every
-     scan, --sweep-runs runs each: the worst ratio of Monte-Carlo std to the steady-state bound
-     after the transient over every set-up and quantity (it must not exceed 1); sweep.png.
+     apart) in the 10 m x 4 m area, the paper's noise and its odometry or its measurement noise
+     std times 0.3 or 3, every landmark in every scan, --sweep-runs runs each: the worst ratio of
+     Monte-Carlo std to the steady-state bound after the transient over every set-up and quantity
+     (it must not exceed 1); sweep.png.
 
 Writes dualmap_bounds.json and the figures into --out; finished chunks of runs are kept under
 --out/runs (with the set-up they belong to) and reused when the study is run again.
@@ -50,7 +51,9 @@ from jaxslam.sim import get_scenario, simulate
 from jaxslam.types import Gaussian, Observations
 
 SWEEP_LANDMARKS = (4, 10, 20, 40)
-SWEEP_SCALES = (0.5, 1.0, 2.0)
+SWEEP_NOISE = {"paper": (1.0, 1.0), "odometry x0.3": (0.3, 1.0), "odometry x3": (3.0, 1.0), "measurement x0.3": (1.0, 0.3), "measurement x3": (1.0, 3.0)}
+"""The sweep's noise levels: factors on the odometry stds (sigma_v, sigma_w) and on the measurement std
+(scaling both alike scales every covariance and every bound alike and leaves their ratios unchanged)."""
 SETTLED = 0.01
 """The transient ends where the step's bound is within this fraction of its steady state."""
 
@@ -92,6 +95,7 @@ def figure_1(out_dir, seed):
             "largest_relative_difference_landmark_variance": float(np.max(np.abs(lms["dualmap"] / lms["ekf"] - 1))),
             "largest_relative_difference_pose_variance": float(np.max(np.abs(pose["dualmap"][moving] / pose["ekf"][moving] - 1))),
             "largest_relative_difference_pose_variance_by_entry": {k: float(np.max(np.abs(pose["dualmap"][:, i][moving[:, i]] / pose["ekf"][:, i][moving[:, i]] - 1))) for i, k in enumerate(("x", "y", "heading"))},
+            "largest_relative_difference_pose_variance_after_1s": float(np.max(np.abs(pose["dualmap"][10:] / pose["ekf"][10:] - 1))),
         }
         if scale == 1.0:
             curves = (pose, lms)
@@ -280,10 +284,10 @@ def figure_3(out_dir, runs, steps, seed, chunk):
 # -- 4. the sweep ----------------------------------------------------------------------------
 
 
-def sweep_scenario(count: int, scale: float, steps: int, seed: int):
+def sweep_scenario(count: int, odometry: float, measurement: float, steps: int, seed: int):
     """`dualmap_pioneer`'s area and motion with `count` landmarks uniform at random in it, each drawn
-    again until it is at least 0.5 m from those before it (NumPy generator seed + count), every noise
-    std times `scale`, every landmark in every scan."""
+    again until it is at least 0.5 m from those before it (NumPy generator seed + count), the odometry
+    stds times `odometry`, the measurement std times `measurement`, every landmark in every scan."""
     rng = np.random.default_rng(seed + count)
     landmarks = np.empty((0, 2))
     while len(landmarks) < count:
@@ -292,37 +296,37 @@ def sweep_scenario(count: int, scale: float, steps: int, seed: int):
             landmarks = np.vstack([landmarks, point])
     base = get_scenario("dualmap_pioneer", steps=steps)
     return dataclasses.replace(
-        base, name=f"dualmap_sweep_{count}_{scale:g}", landmarks=landmarks, max_obs=count, detection_prob=1.0,
-        sigma_v=base.sigma_v * scale, sigma_w=base.sigma_w * scale, sigma_r=base.sigma_r * scale, sigma_b=base.sigma_b * scale,
+        base, name=f"dualmap_sweep_{count}_{odometry:g}_{measurement:g}", landmarks=landmarks, max_obs=count, detection_prob=1.0,
+        sigma_v=base.sigma_v * odometry, sigma_w=base.sigma_w * odometry, sigma_r=base.sigma_r * measurement, sigma_b=base.sigma_b * measurement,
     )  # fmt: skip
 
 
 def sweep(out_dir, runs, steps, seed, chunk):
     rows, worst = [], {"ratio": 0.0}
     for count in SWEEP_LANDMARKS:
-        for scale in SWEEP_SCALES:
-            s = sweep_scenario(count, scale, steps, seed)
+        for noise, (odometry, measurement) in SWEEP_NOISE.items():
+            s = sweep_scenario(count, odometry, measurement, steps, seed)
             t0 = time.perf_counter()
             mc = monte_carlo(s, runs, seed=seed, chunk=chunk, store=os.path.join(out_dir, "runs", "sweep"))
             steady, step, transient, inputs = bound_curves(s)
             table = ratios(mc, steady, step, transient)
-            row = {"landmarks": count, "noise_scale": scale, "transient_steps": transient, "wall_s": time.perf_counter() - t0, "inputs": inputs, "ratios": table}
+            row = {"landmarks": count, "noise": noise, "transient_steps": transient, "wall_s": time.perf_counter() - t0, "inputs": inputs, "ratios": table}
             rows.append(row)
             for key, r in table.items():
                 if r["worst_mc_std_over_bound"] > worst["ratio"]:
-                    worst = {"ratio": r["worst_mc_std_over_bound"], "quantity": key, "landmarks": count, "noise_scale": scale}
-            print(f"  N = {count:2d}, noise x{scale:g}: worst MC std / bound " + ", ".join(f"{k} {r['worst_mc_std_over_bound']:.3f}" for k, r in table.items()), flush=True)
+                    worst = {"ratio": r["worst_mc_std_over_bound"], "quantity": key, "landmarks": count, "noise": noise}
+            print(f"  N = {count:2d}, noise {noise}: worst MC std / bound " + ", ".join(f"{k} {r['worst_mc_std_over_bound']:.3f}" for k, r in table.items()), flush=True)
     fig, axes = new_figure(7.0, 4.5)
     (ax,) = axes
     for i, key in enumerate(("map", "orientation_eq37", "position_eq37", "orientation_eq38", "position_eq38")):
-        for j, scale in enumerate(SWEEP_SCALES):
-            values = [row["ratios"][key]["worst_mc_std_over_bound"] for row in rows if row["noise_scale"] == scale]
-            ax.plot(SWEEP_LANDMARKS, values, f"C{i}{'os^'[j]}-", lw=0.8, label=f"{key}, noise x{scale:g}")
+        for j, noise in enumerate(SWEEP_NOISE):
+            values = [row["ratios"][key]["worst_mc_std_over_bound"] for row in rows if row["noise"] == noise]
+            ax.plot(SWEEP_LANDMARKS, values, f"C{i}{'osv^D'[j]}-", lw=0.8, label=f"{key}, {noise}")
     ax.axhline(1.0, color="k", lw=1.0)
     ax.set_xlabel("landmarks N")
     ax.set_ylabel("worst MC std / steady-state bound")
     ax.legend(loc="best", fontsize="xx-small", ncol=3)
-    return {"runs": runs, "steps": steps, "landmarks": list(SWEEP_LANDMARKS), "noise_scales": list(SWEEP_SCALES), "rows": rows, "worst": worst}, save_png(fig, os.path.join(out_dir, "sweep.png"))
+    return {"runs": runs, "steps": steps, "landmarks": list(SWEEP_LANDMARKS), "noise": SWEEP_NOISE, "rows": rows, "worst": worst}, save_png(fig, os.path.join(out_dir, "sweep.png"))
 
 
 def main(argv=None):
@@ -330,7 +334,7 @@ def main(argv=None):
     p.add_argument("--runs", type=int, default=None, help="Monte-Carlo runs of Fig. 3 (default 200, quick 20)")
     p.add_argument("--steps", type=int, default=None, help="steps of Fig. 3's runs, 0.1 s each (default 3000, quick 600)")
     p.add_argument("--sweep-runs", type=int, default=None, help="runs per set-up of the sweep (default 100, quick 10)")
-    p.add_argument("--sweep-steps", type=int, default=None, help="steps per run of the sweep (default 1500, quick 300)")
+    p.add_argument("--sweep-steps", type=int, default=None, help="steps per run of the sweep (default 1000, quick 300)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--chunk", type=int, default=50, help="runs filtered together (finished chunks are kept under OUT/runs and reused)")
     p.add_argument("--quick", action="store_true", help="a small study (a few minutes)")
@@ -340,7 +344,7 @@ def main(argv=None):
     runs = args.runs or (20 if args.quick else 200)
     steps = args.steps or (600 if args.quick else 3000)
     sweep_runs = args.sweep_runs or (10 if args.quick else 100)
-    sweep_steps = args.sweep_steps or (300 if args.quick else 1500)
+    sweep_steps = args.sweep_steps or (300 if args.quick else 1000)
     os.makedirs(args.out, exist_ok=True)
 
     fig1, fig1_path = figure_1(args.out, args.seed)
@@ -359,7 +363,7 @@ def main(argv=None):
     print(f"4. sweep ({sweep_runs} runs x {sweep_steps} steps per set-up)")
     swept, sweep_path = sweep(args.out, sweep_runs, sweep_steps, args.seed, args.chunk)
     w = swept["worst"]
-    print(f"  worst MC std / bound: {w['ratio']:.3f} ({w['quantity']}, N = {w['landmarks']}, noise x{w['noise_scale']:g})")
+    print(f"  worst MC std / bound: {w['ratio']:.3f} ({w['quantity']}, N = {w['landmarks']}, noise {w['noise']})")
     study = {"fig1": fig1, "fig3": fig3, "design_bounds": design, "sweep": swept}
     return write_study(args.out, "dualmap_bounds.json", study, [fig1_path, *fig3_paths, sweep_path])
 

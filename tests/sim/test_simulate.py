@@ -102,7 +102,7 @@ def test_observation_rate_detection_and_clutter():
 
 
 def test_bad_scenario_requests_are_clear_errors():
-    with pytest.raises(ValueError, match="unknown scenario 'nope'; known scenarios: bench, clutter_carpark, dslam_grid, huang_circle, phdslam3, webmap, webmap_clutter"):
+    with pytest.raises(ValueError, match="unknown scenario 'nope'; known scenarios: bench, clutter_carpark, dslam_grid, dualmap_pioneer, dualmap_square, huang_circle, phdslam3, webmap, webmap_clutter"):
         get_scenario("nope")
     with pytest.raises(ValueError, match="smaller than needed"):
         simulate(webmap(steps=200), 1, jax.random.PRNGKey(0), max_obs=2)

@@ -57,7 +57,7 @@ def test_both_scenarios_are_registered_and_build():
     assert c.name == "clutter_carpark" and c.steps == 100 and c.clutter_rate == 3.0 and c.detection_prob == 0.8
     p = get_scenario("phdslam3", steps=50)
     assert p.name == "phdslam3" and p.steps == 50 and p.truth_pose.shape == (50, 3)
-    with pytest.raises(ValueError, match="known scenarios: bench, clutter_carpark, dslam_grid, huang_circle, phdslam3, webmap"):
+    with pytest.raises(ValueError, match="known scenarios: bench, clutter_carpark, dslam_grid, dualmap_pioneer, dualmap_square, huang_circle, phdslam3, webmap"):
         get_scenario("nope")
 
 

@@ -131,7 +131,7 @@ def riccati_bounds(q: float, r: float, steps: int) -> RiccatiBounds:
 
 def dual_map_riccati(
     rotations: Float[ArrayLike, " T"], landmarks: int, q: float, r: float
-) -> tuple[Float[np.ndarray, "T 4N 4N"], Float[np.ndarray, "T 4N 4N"]]:
+) -> tuple[Float[np.ndarray, "T 4*N 4*N"], Float[np.ndarray, "T 4*N 4*N"]]:
     """The full dual-map Riccati recursion of Eq. 19 with Q_u = q I_2N, R_u = r I_2N, from Eq. 21:
     (predicted, updated) covariances (T, 4N, 4N), Phi_k = diag(I_N kron C(-rotations[k]), I_2N)
     for the robot's turn rotations (T,) [rad] (the numerical solution the closed forms are checked against)."""
@@ -153,7 +153,7 @@ def dual_map_riccati(
     return np.array(out_p), np.array(out_u)
 
 
-def _fit_jacobian(points: Float[ArrayLike, "N 2"]) -> Float[np.ndarray, "2N 3"]:
+def _fit_jacobian(points: Float[ArrayLike, "N 2"]) -> Float[np.ndarray, "2*N 3"]:
     """H_th (2N, 3) of Eq. 33: block i = [I_2, K p_i] for the landmarks at p_i (N, 2) from the robot in the world frame."""
     p = np.asarray(points, float)
     if p.ndim != 2 or p.shape[1] != 2 or len(p) < 2 or not np.all(np.isfinite(p)):
@@ -162,7 +162,7 @@ def _fit_jacobian(points: Float[ArrayLike, "N 2"]) -> Float[np.ndarray, "2N 3"]:
     return np.concatenate([np.broadcast_to(np.eye(2), (len(p), 2, 2)), turn[:, :, None]], axis=2).reshape(-1, 3)
 
 
-def fit_pose_covariance(points: Float[ArrayLike, "N 2"], weight: Float[ArrayLike, "2N 2N"]) -> Float[np.ndarray, "3 3"]:
+def fit_pose_covariance(points: Float[ArrayLike, "N 2"], weight: Float[ArrayLike, "2*N 2*N"]) -> Float[np.ndarray, "3 3"]:
     """(H_th^T W^-1 H_th)^-1 (3, 3) (Eqs. 32, 34): the pose covariance of the maps' least-squares fit with
     residual covariance W (2N, 2N), points (N, 2) the landmarks from the robot in the world frame [m]."""
     h = _fit_jacobian(points)

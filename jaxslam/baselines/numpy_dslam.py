@@ -111,6 +111,26 @@ def _ci_cost(info1, info2, w, criterion):
     return np.trace(np.linalg.inv(m))
 
 
+def _scan_term(scan, rel, coordinates):
+    """(H^T R^-1 H, H^T R^-1 (z_map - H_map(X) + H X)) over the estimated entries of one scan =
+    (labels, entries, z_map, R_map) (entries: the estimated entries of its features), linearised
+    at the map rel (L, 2)."""
+    labels, entries, z_map, r_map = scan
+    m = len(labels)
+    rows = [3] + list(range(4, 2 * m))
+    zhat, dz = _recast(np.array([_point(rel[i], coordinates) for i in labels]), robot=False)
+    dpoint = np.zeros((2 * m, 2 * m))
+    for i, lm in enumerate(labels):
+        dpoint[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = _point_jacobian(rel[lm], coordinates)
+    local = [2 * i + c for i, lm in enumerate(labels) for c in (0, 1) if 2 * lm + c in entries]
+    h = (dz @ dpoint)[np.ix_(rows, local)]
+    res = z_map - zhat.reshape(-1)[rows]
+    angles = [i for i, row in enumerate(rows) if row % 2 == 0]
+    res[angles] = wrap_angle(res[angles])
+    r_inv_h = np.linalg.solve(r_map, h)
+    return h.T @ r_inv_h, r_inv_h.T @ (res + h @ rel.reshape(-1)[entries])
+
+
 def covariance_intersection(
     x1: Float[np.ndarray, " 3"], p1: Float[np.ndarray, "3 3"], x2: Float[np.ndarray, " 3"], p2: Float[np.ndarray, "3 3"], criterion: str = "det", iterations: int = 40
 ) -> tuple[Float[np.ndarray, " 3"], Float[np.ndarray, "3 3"], float]:
@@ -155,9 +175,15 @@ def dslam(
     localisation_iterations: int = 2,
     ci_iterations: int = 40,
     coordinates: str = "cartesian",
+    scan_buffer: int = 0,
+    relinearise_threshold: float = 0.0,
+    relinearise_iterations: int = 1,
 ) -> DSLAMRun:
     """D-SLAM on one run: controls (T, 2), scans z (T, K, 2), valid, label (T, K); L = num_landmarks;
-    coordinates: the map's, "cartesian" (x_i, y_i) or "polar" (alpha_i12, d_1i) in the common frame."""
+    coordinates: the map's, "cartesian" (x_i, y_i) or "polar" (alpha_i12, d_1i) in the common frame;
+    scan_buffer: how many scans (the first used for mapping) are kept and relinearised when one of
+    their features has moved farther than relinearise_threshold [m] from where the scan was last
+    linearised, relinearise_iterations times a step (each followed by a solve for the mean)."""
     if not isinstance(sensor, RangeBearing):
         raise ValueError(f"the NumPy reference has no {type(sensor).__name__} sensor (range-bearing only)")
     L = num_landmarks
@@ -168,6 +194,7 @@ def dslam(
     map_cov = np.zeros((2 * L, 2 * L))  # covariance of the map's entries
     second = 1 if coordinates == "polar" else 0  # f2's estimated entry: d_12 (polar) or x (Cartesian)
     x, p = np.array(prior_mean, float), np.array(prior_cov, float)
+    kept = []  # [scan, the coordinates of its features at its last linearisation]
     steps = len(controls)
     pose_mean, pose_cov = np.zeros((steps, 3)), np.zeros((steps, 3, 3))
 
@@ -242,24 +269,31 @@ def dslam(
             # the EIF update with z_map: rows d_12 and (alpha_j12, d_1j), j >= 2
             m = len(order)
             rows = [3] + list(range(4, 2 * m))
-            zhat, dz = _recast(np.array([_point(rel[i], coordinates) for i in labels]), robot=False)
-            dpolar = np.zeros((2 * m, 2 * m))
-            for i, lm in enumerate(labels):
-                dpolar[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = _point_jacobian(rel[lm], coordinates)
             entries = [e for lm in labels for e in estimated(lm)]
-            local = [2 * i + c for i, lm in enumerate(labels) for c in (0, 1) if 2 * lm + c in entries]
-            h = (dz @ dpolar)[np.ix_(rows, local)]
-            res = (z_new - zhat).reshape(-1)[rows]
-            angles = [i for i, row in enumerate(rows) if row % 2 == 0]
-            res[angles] = wrap_angle(res[angles])
-            r_map = r_new[np.ix_(rows, rows)]
-            r_inv_h = np.linalg.solve(r_map, h)
-            info[np.ix_(entries, entries)] += h.T @ r_inv_h
-            vec[entries] += r_inv_h.T @ (res + h @ rel.reshape(-1)[entries])
+            scan = (labels, entries, z_new.reshape(-1)[rows], r_new[np.ix_(rows, rows)])
+            lin = [rel[i].copy() for i in labels]
+            block, part = _scan_term(scan, rel, coordinates)
+            info[np.ix_(entries, entries)] += block
+            vec[entries] += part
+            if len(kept) < scan_buffer:
+                kept.append([scan, lin])
+        if mapping or kept:  # the kept scans are relinearised at every step once the map exists
             keep = [e for lm in np.flatnonzero(active) for e in estimated(lm)]
-            flat = np.zeros(2 * L)
-            flat[keep] = np.linalg.solve(info[np.ix_(keep, keep)], vec[keep])
-            rel = flat.reshape(L, 2)
+            for _ in range(relinearise_iterations if scan_buffer else 1):
+                for held in kept:  # relinearise the kept scans whose features moved
+                    (scan_labels, scan_entries, _, _), old = held
+                    moved = max(math.dist(_point(rel[i], coordinates), _point(c, coordinates)) for i, c in zip(scan_labels, old))
+                    if moved > relinearise_threshold:
+                        was = rel.copy()
+                        was[scan_labels] = old
+                        block_old, part_old = _scan_term(held[0], was, coordinates)
+                        block, part = _scan_term(held[0], rel, coordinates)
+                        info[np.ix_(scan_entries, scan_entries)] += block - block_old
+                        vec[scan_entries] += part - part_old
+                        held[1] = [rel[i].copy() for i in scan_labels]
+                flat = np.zeros(2 * L)
+                flat[keep] = np.linalg.solve(info[np.ix_(keep, keep)], vec[keep])
+                rel = flat.reshape(L, 2)
             map_cov = np.zeros((2 * L, 2 * L))
             map_cov[np.ix_(keep, keep)] = np.linalg.inv(info[np.ix_(keep, keep)])
         pose_mean[t], pose_cov[t] = x, p

@@ -96,25 +96,33 @@ from jaxslam.filters.dslam_geometry import (
     coordinates_jacobian,
     coordinates_to_point,
     frame_of,
-    map_rows,
-    placeholder_points,
     point_to_coordinates,
     points_from_frame,
     polar_jacobian,
     polar_to_point,
     pose_from_frame,
     recast_scan,
-    relative_jacobian,
-    relative_measurements,
     robot_from_recast,
     second_entry,
+)
+from jaxslam.filters.dslam_scans import (
+    ScanBuffer,
+    add_information,
+    block_diagonal,
+    empty_buffer,
+    entry_index,
+    map_noise_factor,
+    moved_scans,
+    push,
+    relinearise,
+    scan_information,
 )
 from jaxslam.linalg import adjugate_3x3, cho_solve, cholesky, inverse_3x3, solve_lower, symmetrize, wrap_angle
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 from jaxslam.sim import bench_scenario
 from jaxslam.types import Gaussian, InformationSparsity, LandmarkMarginals, MapEstimate, Observations, StepOutput, Truth
-from jaxslam.validation import check_filter_inputs, check_int, check_positive_number
+from jaxslam.validation import check_filter_inputs, check_int, check_positive_number, is_number
 
 CI_CRITERIA = ("det", "trace")
 """What covariance intersection minimises over its weight: det P or trace P."""
@@ -136,7 +144,14 @@ class DSLAMConfig:
     localisation_iterations: Gauss-Newton passes of the pose from the scan and the map;
     ci_iterations: golden-section steps of the CI weight (the bracket shrinks by 0.618 a step);
     coordinates: the map's, "cartesian" (x_i, y_i) or "polar" (alpha_i12, d_1i, Eq. 7) in the
-    common frame (module docstring: the polar map is overconfident after loop closures near f1).
+    common frame (module docstring: the polar map is overconfident after loop closures near f1);
+    scan_buffer: B, how many scans (the first B used for mapping) are kept for relinearisation
+    (0: none, the paper's filter, each scan linearised once); relinearise_threshold [m]: a kept
+    scan is relinearised when one of its features has moved farther than this in the common
+    frame since its linearisation (0: whenever it moved); relinearise_iterations: relinearisation
+    passes per step, each followed by a mean recovery (the first at the previous step's mean,
+    the others at the mean just recovered: each after the first costs a Cholesky factorisation);
+    slots: K, the observation slots of the scans (needed with a scan buffer).
     """
 
     motion: MotionModel
@@ -149,6 +164,10 @@ class DSLAMConfig:
     localisation_iterations: int = 2
     ci_iterations: int = 40
     coordinates: str = "cartesian"
+    scan_buffer: int = 0
+    relinearise_threshold: float = 0.0
+    relinearise_iterations: int = 1
+    slots: int | None = None
 
     def __post_init__(self):
         if self.motion.dim != 3:
@@ -165,6 +184,14 @@ class DSLAMConfig:
         check_int("localisation_iterations", self.localisation_iterations)
         check_int("ci_iterations", self.ci_iterations)
         check_coordinates(self.coordinates)
+        check_int("scan_buffer", self.scan_buffer, allow_zero=True)
+        if not (is_number(self.relinearise_threshold) and self.relinearise_threshold >= 0):
+            raise ValueError(f"relinearise_threshold must be a non-negative number [m], got {self.relinearise_threshold!r}")
+        check_int("relinearise_iterations", self.relinearise_iterations)
+        if self.scan_buffer > 0:
+            if self.slots is None:
+                raise ValueError("D-SLAM keeps scans for relinearisation (scan_buffer > 0): give slots, the observation slots K of the scans")
+            check_int("slots", self.slots)
 
 
 class DSLAMParams(NamedTuple):
@@ -179,7 +206,8 @@ class DSLAMState(NamedTuple):
     (x_i, y_i), or (alpha_i12, d_1i) with coordinates="polar"), chol (2L, 2L) the Cholesky factor of Y on its active entries (identity elsewhere),
     active (L,) bool, anchors (2,) int32 the labels of f1, f2 (-1 before the frame exists),
     pose_mean (3,), pose_cov (3, 3) in the map frame, frame (3,) the map frame's pose in the
-    output frame, overflow () int32 observations whose label does not fit the capacity."""
+    output frame, overflow () int32 observations whose label does not fit the capacity, scans the
+    scans kept for relinearisation (`dslam_scans.ScanBuffer`, capacity config.scan_buffer)."""
 
     info_matrix: jax.Array
     info_vector: jax.Array
@@ -191,6 +219,7 @@ class DSLAMState(NamedTuple):
     pose_cov: jax.Array
     frame: jax.Array
     overflow: jax.Array
+    scans: ScanBuffer
 
 
 class DSLAMOutput(NamedTuple):
@@ -221,7 +250,7 @@ def entry_mask(active: Bool[ArrayLike, " L"], anchors: Int[ArrayLike, " 2"], coo
 
 
 def init(params: DSLAMParams, prior: Gaussian, config: DSLAMConfig) -> DSLAMState:
-    """An empty map (no frame yet) and the pose ~ prior (mean (3,), cov (3, 3)) in the prior's frame."""
+    """An empty map (no frame yet), no scans kept, and the pose ~ prior (mean (3,), cov (3, 3)) in the prior's frame."""
     del params
     n = 2 * config.num_landmarks
     dtype = jnp.result_type(prior.mean, prior.cov, float)
@@ -236,6 +265,7 @@ def init(params: DSLAMParams, prior: Gaussian, config: DSLAMConfig) -> DSLAMStat
         pose_cov=jnp.asarray(prior.cov, dtype),
         frame=jnp.zeros(3, dtype),
         overflow=jnp.zeros((), jnp.int32),
+        scans=empty_buffer(config.scan_buffer, config.slots or 0, dtype),
     )
 
 
@@ -342,11 +372,6 @@ def _map_block(state: DSLAMState, labels: Int[Array, " K"], used: Bool[Array, " 
     return jnp.where(keep[:, None] & keep[None, :], white.T @ white, 0.0)
 
 
-def _block_diagonal(blocks: Float[Array, "K a b"]) -> Float[Array, "Ka Kb"]:
-    k, a, b = blocks.shape
-    return jnp.einsum("kab,kl->kalb", blocks, jnp.eye(k, dtype=blocks.dtype)).reshape(k * a, k * b)
-
-
 def _observed_pose(params: DSLAMParams, state: DSLAMState, scan: _Scan, config: DSLAMConfig, usable: Bool[Array, ""]):
     """Estimate 1 (Eq. 13): the pose in the map frame from the range-bearing measurements of the
     scan's mapped features and the previous map with its covariance; (mean (3,), cov (3, 3)).
@@ -362,13 +387,13 @@ def _observed_pose(params: DSLAMParams, state: DSLAMState, scan: _Scan, config: 
     pose = robot_from_recast(z_rob, points[0], points[1])
     rows = jnp.repeat(scan.old, 2)
     noise = jnp.kron(jnp.eye(K, dtype=dtype), params.meas_cov)
-    spread = _block_diagonal(coordinates_jacobian(rel, config.coordinates))
+    spread = block_diagonal(coordinates_jacobian(rel, config.coordinates))
     eye3 = jnp.eye(3, dtype=dtype)
 
     def gauss_newton(_, carry):
         pose, _ = carry
         hx, hm = jax.vmap(sensor.jacobians, (None, 0))(pose, points)
-        hs = _block_diagonal(hm) @ spread
+        hs = block_diagonal(hm) @ spread
         s = jnp.where(rows[:, None] & rows[None, :], noise + hs @ map_cov @ hs.T, jnp.eye(2 * K, dtype=dtype))
         residual = jax.vmap(lambda zk, m: sensor.residual(zk, sensor.h(pose, m)))(scan.z, points).reshape(-1)
         rhs = jnp.where(rows[:, None], jnp.concatenate([hx.reshape(2 * K, 3), residual[:, None]], 1), 0.0)
@@ -422,33 +447,34 @@ def _new_features(state: DSLAMState, scan: _Scan, first, mapping, L: int, coordi
     return rel, active, anchors
 
 
-def _map_update(params, state: DSLAMState, scan: _Scan, rel, active, anchors, mapping, L: int, coordinates: str):
-    """The EIF update with z_map (Eq. 10) and the mean recovery: (Y, y, chol, rel)."""
-    K = scan.z.shape[0]
-    dtype = rel.dtype
-    rows = (map_rows(scan.valid) & mapping).reshape(-1)
-    estimated = entry_mask(active, anchors, coordinates)
-    cols = (estimated[scan.labels] & scan.valid[:, None]).reshape(-1)
-    slots = rel[scan.labels]
-
-    points = placeholder_points(coordinates_to_point(slots, coordinates), scan.valid)
-    jac = relative_jacobian(points) @ _block_diagonal(coordinates_jacobian(slots, coordinates))
-    h = jnp.where(rows[:, None] & cols[None, :], jac, 0.0)
-    predicted = relative_measurements(points).reshape(-1)
-    residual = (scan.z_new.reshape(-1) - predicted).reshape(K, 2)
-    residual = jnp.where(rows, residual.at[:, 0].set(wrap_angle(residual[:, 0])).reshape(-1), 0.0)
-    noise = jnp.where(rows[:, None] & rows[None, :], scan.cov, jnp.eye(2 * K, dtype=dtype))
-    chol_r = cholesky(noise)
-    whitened = solve_lower(chol_r, jnp.concatenate([h, (residual + h @ slots.reshape(-1))[:, None]], 1))
-    a, b = whitened[:, :-1], whitened[:, -1]
-    idx = jnp.where(cols, (2 * scan.labels[:, None] + jnp.arange(2)).reshape(-1), 2 * L)
-    info_matrix = state.info_matrix.at[idx[:, None], idx[None, :]].add(a.T @ a, mode="drop")
-    info_vector = state.info_vector.at[idx].add(a.T @ b, mode="drop")
+def _recover(info_matrix, info_vector, estimated, L: int):
+    """The Cholesky factor of Y on its estimated entries (identity elsewhere) and the mean
+    Y^-1 y (L, 2) (zero on the entries not estimated)."""
     keep = estimated.reshape(-1)
-    masked = jnp.where(keep[:, None] & keep[None, :], symmetrize(info_matrix), 0.0) + jnp.diag((~keep).astype(dtype))
+    masked = jnp.where(keep[:, None] & keep[None, :], symmetrize(info_matrix), 0.0) + jnp.diag((~keep).astype(info_matrix.dtype))
     chol = cholesky(masked)
     mean = cho_solve(chol, jnp.where(keep, info_vector, 0.0)[:, None])[:, 0]
-    return info_matrix, info_vector, chol, jnp.where(keep, mean, 0.0).reshape(L, 2)
+    return chol, jnp.where(keep, mean, 0.0).reshape(L, 2)
+
+
+def _map_update(state: DSLAMState, scan: _Scan, rel, active, anchors, mapping, config: DSLAMConfig):
+    """The EIF update with z_map (Eq. 10), the scan kept, the relinearisation passes and the mean
+    recovery: (Y, y, chol, rel, scans)."""
+    L, coordinates = config.num_landmarks, config.coordinates
+    estimated = entry_mask(active, anchors, coordinates)
+    used = scan.valid & mapping
+    noise = map_noise_factor(scan.cov, used)
+    slots = rel[scan.labels]
+    matrix, vector = scan_information(scan.z_new, noise, scan.labels, used, slots, estimated, coordinates)
+    info_matrix, info_vector = add_information(state.info_matrix, state.info_vector, entry_index(scan.labels, used, estimated), matrix, vector)
+    relinearising = config.scan_buffer > 0
+    scans = push(state.scans, scan.z_new, noise, scan.labels, used, slots, mapping) if relinearising else state.scans
+    for _ in range(config.relinearise_iterations if relinearising else 1):
+        if relinearising:
+            moved = moved_scans(scans, rel, config.relinearise_threshold, coordinates)
+            info_matrix, info_vector, scans = relinearise(info_matrix, info_vector, scans, rel, estimated, moved, coordinates)
+        chol, rel = _recover(info_matrix, info_vector, estimated, L)
+    return info_matrix, info_vector, chol, rel, scans
 
 
 def step(
@@ -474,12 +500,12 @@ def step(
     mapping = first | (framed & (jnp.sum(scan.old) >= 2))
     pose_mean, pose_cov = _localise(params, state, control, scan, first, config)
     rel, active, anchors = _new_features(state, scan, first, mapping, L, config.coordinates)
-    info_matrix, info_vector, chol, rel = _map_update(params, state, scan, rel, active, anchors, mapping, L, config.coordinates)
+    info_matrix, info_vector, chol, rel, scans = _map_update(state, scan, rel, active, anchors, mapping, config)
     frame = state.frame
     if config.frame == "truth":
         true = jnp.asarray(landmarks, frame.dtype)
         frame = jnp.where(first, frame_of(true[scan.labels[0]], true[scan.labels[1]]), frame)
-    state = DSLAMState(info_matrix, info_vector, rel, chol, active, anchors, pose_mean, pose_cov, frame, state.overflow + overflow)
+    state = DSLAMState(info_matrix, info_vector, rel, chol, active, anchors, pose_mean, pose_cov, frame, state.overflow + overflow, scans)
     return state, _output(state, overflow, config)
 
 
@@ -530,7 +556,7 @@ def absolute_map(state: DSLAMState, config: DSLAMConfig, *, placed: bool = True,
     covs = symmetrize(jac @ blocks @ jnp.swapaxes(jac, -1, -2))
     joint_cov = None
     if joint:
-        big = _block_diagonal(jac)
+        big = block_diagonal(jac)
         joint_cov = symmetrize(big @ cov @ big.T)
     return MapEstimate(means, covs, state.active, joint_cov)
 
@@ -563,8 +589,11 @@ class DSLAM:
         m = self.config.motion.control_dim
         noise = {"control_cov": (params.control_cov, m), "meas_cov": (params.meas_cov, 2)}
         check_filter_inputs(state_dim=3, control_dim=m, covariances=noise, prior=prior, controls=controls, observations=observations)
-        if np.shape(observations.z)[1] < 2:
-            raise ValueError(f"D-SLAM recasts scans of at least two features: observations need K >= 2 slots, got {np.shape(observations.z)[1]}")
+        slots = np.shape(observations.z)[1]
+        if slots < 2:
+            raise ValueError(f"D-SLAM recasts scans of at least two features: observations need K >= 2 slots, got {slots}")
+        if self.config.scan_buffer > 0 and slots != self.config.slots:
+            raise ValueError(f"dslam was built to keep scans of {self.config.slots} observation slots, got {slots}: build it with slots={slots}")
 
     def init(self, params: DSLAMParams, prior: Gaussian, key: PRNGKeyArray | None = None) -> DSLAMState:
         return init(params, prior, self.config)
@@ -596,12 +625,17 @@ def make(
     ci_criterion: str = "det",
     frame: str = "truth",
     coordinates: str = "cartesian",
+    scan_buffer: int = 0,
+    relinearise_threshold: float = 0.0,
+    relinearise_iterations: int = 1,
 ) -> Built:
-    """D-SLAM and its params; the options are those of `OPTIONS`; `slots` is not needed."""
-    del slots
+    """D-SLAM and its params; the options are those of `OPTIONS`; `slots` (K) is needed with a scan buffer."""
     if name != "dslam":
         raise ValueError(f"unknown D-SLAM variant {name!r}; known: dslam")
-    config = DSLAMConfig(motion, sensor, num_landmarks, float(dt), ci_criterion=ci_criterion, frame=frame, coordinates=coordinates)
+    config = DSLAMConfig(
+        motion, sensor, num_landmarks, float(dt), ci_criterion=ci_criterion, frame=frame, coordinates=coordinates, scan_buffer=scan_buffer,
+        relinearise_threshold=float(relinearise_threshold), relinearise_iterations=relinearise_iterations, slots=slots,
+    )  # fmt: skip
     return Built(build(config, name), DSLAMParams(jnp.asarray(control_cov), jnp.asarray(meas_cov)))
 
 
@@ -613,6 +647,9 @@ OPTIONS = (
         choices=COORDINATES,
     ),  # fmt: skip
     Option("frame", str, "truth", "dslam: output frame, truth (the map frame placed at its true pose: needs the truth; the default) or map (f1 at the origin, f2 on +x)", choices=FRAMES),
+    Option("scan_buffer", int, 0, "dslam: scans kept to be relinearised as the map moves (the first used for mapping; 0: each scan linearised once, the paper's filter; the default)"),
+    Option("relinearise_threshold", float, 0.0, "dslam: a kept scan is relinearised when one of its features has moved farther than this [m] (default 0: whenever it moved)"),
+    Option("relinearise_iterations", int, 1, "dslam: relinearisation passes per step, each followed by a mean recovery (default 1: at the previous step's mean)"),
 )
 
 
@@ -624,7 +661,8 @@ def _numpy_reference(filt: DSLAM, params: DSLAMParams, data, initial_cov, runs: 
         data.controls[:runs], data.z[:runs], data.valid[:runs], data.label[:runs], data.initial_pose[:runs], initial_cov,
         np.asarray(params.control_cov, np.float64), np.asarray(params.meas_cov, np.float64),
         motion=c.motion, sensor=c.sensor, num_landmarks=c.num_landmarks, dt=c.dt, ci_criterion=c.ci_criterion,
-        localisation_iterations=c.localisation_iterations, ci_iterations=c.ci_iterations, coordinates=c.coordinates,
+        localisation_iterations=c.localisation_iterations, ci_iterations=c.ci_iterations, coordinates=c.coordinates, scan_buffer=c.scan_buffer,
+        relinearise_threshold=c.relinearise_threshold, relinearise_iterations=c.relinearise_iterations,
     )  # fmt: skip
 
 

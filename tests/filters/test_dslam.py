@@ -1,5 +1,6 @@
 """D-SLAM: the recast scan, the relative map and its frame, covariance intersection, the exactly
-sparse information matrix, the NumPy reference, consistency, and the input checks.
+sparse information matrix, the NumPy reference, the relinearisation of kept scans, consistency,
+and the input checks.
 
 One small hand-made scenario (8 features in a zig-zag row, 20 steps past them with a 5.5 m
 forward-looking sensor, so that each scan sees a sliding window of 2-3 features: features 6 m
@@ -309,6 +310,59 @@ def test_polar_coordinates_equal_the_numpy_reference_and_the_cartesian_map(study
     np.testing.assert_allclose(np.asarray(dslam.absolute_map(state, polar.config, placed=False).means), np.asarray(cartesian.means), atol=0.05)
 
 
+@pytest.fixture(scope="module")
+def relinearised(study):
+    """Run 0 filtered keeping every scan and relinearising the moved ones twice a step: (config, final state)."""
+    s, data, config, params, final, out = study
+    config = dataclasses.replace(config, scan_buffer=STEPS, relinearise_iterations=2, slots=SLOTS)
+    filt = dslam.build(config)
+    final, _ = jax.jit(lambda x0, c, obs: run(filt, params, Gaussian(x0, jnp.asarray(s.initial_cov)), c, obs))(
+        jnp.asarray(data.initial_pose[0]), jnp.asarray(data.controls[0]), _observations(data, 0)
+    )
+    return config, final
+
+
+def test_relinearisation_equals_the_numpy_reference_and_reaches_the_batch_optimum(study, relinearised):
+    """Relinearising the kept scans: equal to the NumPy reference's relinearisation, the pattern of Y
+    is still the co-observation graph (that of the filter without it), and the map is the batch
+    least-squares optimum of all the scans' z_map: the last pass relinearised every scan at the
+    mean it then recovered (a Gauss-Newton step of zero), a map the paper's filter, linearising
+    each scan once, misses."""
+    s, data, config, params, final, out = study
+    config, state = relinearised
+    ref = numpy_dslam.dslam(
+        data.controls[0], data.z[0], data.valid[0], data.label[0], data.initial_pose[0], s.initial_cov, s.control_cov, s.meas_cov,
+        motion=s.motion, sensor=s.sensor, num_landmarks=len(s.landmarks), dt=s.dt, scan_buffer=STEPS, relinearise_iterations=2,
+    )  # fmt: skip
+    np.testing.assert_allclose(np.asarray(state.rel), ref.rel, atol=1e-9)
+    y = np.asarray(state.info_matrix)
+    np.testing.assert_allclose(y, ref.info_matrix, atol=1e-8 * np.abs(y).max())
+    np.testing.assert_allclose(np.asarray(state.info_vector), ref.info_vector, atol=1e-8 * np.abs(ref.info_vector).max())
+    plain = _run(final, 0)
+    pattern = lambda m: np.abs(m) > dslam.SPARSITY_THRESHOLD * np.abs(np.diag(m)).max()  # noqa: E731
+    np.testing.assert_array_equal(pattern(y), pattern(np.asarray(plain.info_matrix)))
+    assert int(state.scans.scans) == int(np.sum(data.valid[0].sum(1) >= 2)) and int(state.scans.relinearised) > 0
+    kept = np.asarray(state.scans.valid)
+    last_step = np.abs(np.asarray(state.rel)[np.asarray(state.scans.labels)] - np.asarray(state.scans.lin))[kept].max()
+    assert last_step < 1e-9 < 1e-4 < np.abs(np.asarray(state.rel) - np.asarray(plain.rel)).max()
+
+
+def test_a_scan_buffer_without_relinearisation_changes_nothing(study):
+    """Scans kept but never relinearised (a threshold no feature moves by): the filter is the paper's
+    (to rounding: the two are different compiled programs)."""
+    s, data, config, params, final, out = study
+    kept = dslam.build(dataclasses.replace(config, scan_buffer=8, relinearise_threshold=1e6, slots=SLOTS))
+    state, kept_out = jax.jit(lambda x0, c, obs: run(kept, params, Gaussian(x0, jnp.asarray(s.initial_cov)), c, obs))(
+        jnp.asarray(data.initial_pose[1]), jnp.asarray(data.controls[1]), _observations(data, 1)
+    )
+    plain = _run(final, 1)
+    for name in ("info_matrix", "info_vector", "rel", "chol"):
+        np.testing.assert_allclose(np.asarray(getattr(state, name)), np.asarray(getattr(plain, name)), rtol=1e-12, atol=1e-12, err_msg=name)
+    np.testing.assert_allclose(np.asarray(kept_out.core.pose_mean), np.asarray(out.core.pose_mean[1]), atol=1e-8)
+    np.testing.assert_allclose(np.asarray(kept_out.core.pose_cov), np.asarray(out.core.pose_cov[1]), atol=1e-10)
+    assert int(state.scans.relinearised) == 0 and int(state.scans.scans) > 8  # the buffer filled up; the later scans are counted
+
+
 def test_is_consistent_against_the_truth_in_the_map_frame(study):
     """Pose NEES in the map frame and the map's NEES in the common frame (2n - 3 dof), averaged
     over the runs, stay below their upper chi-square bounds: D-SLAM discards information, it
@@ -367,6 +421,9 @@ def test_bad_inputs_are_one_line_errors(study):
         (lambda: dataclasses.replace(config, frame="world"), "frame must be one of"),
         (lambda: dataclasses.replace(config, sensor=RelativePosition(frame="world")), "robot-frame"),
         (lambda: dataclasses.replace(config, num_landmarks=1), "at least 2"),
+        (lambda: dataclasses.replace(config, scan_buffer=4), "give slots"),
+        (lambda: dataclasses.replace(config, relinearise_threshold=-0.1), "relinearise_threshold must be a non-negative number"),
+        (lambda: dslam.build(dataclasses.replace(config, scan_buffer=4, slots=5)).check(params, prior, controls, obs), "build it with slots=3"),
         (lambda: run(dslam.build(dataclasses.replace(config, frame="truth")), params, prior, controls, obs), "needs the true poses and landmarks"),
     ]
     for call, message in cases:

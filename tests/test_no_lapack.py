@@ -25,7 +25,7 @@ from jaxslam.analysis import map_nees, nees, pose_nees
 from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.filters.registry import FILTERS, make_filter
 from jaxslam.filters.rbphd import WEIGHTINGS
-from jaxslam.linalg import cho_solve, cholesky, inverse_2x2, inverse_lower_2x2, is_full_rank, log_det_chol, safe_inverse_2x2, whiten_2x2
+from jaxslam.linalg import BLOCKED_MIN, CHOLESKY_BLOCK, cho_solve, cholesky, inverse_2x2, inverse_lower_2x2, is_full_rank, log_det_chol, safe_inverse_2x2, whiten_2x2
 from jaxslam.sim import get_scenario, observation_slots, simulate
 from jaxslam.sim.simulate import _simulate_batch
 from jaxslam.tuning import OBJECTIVES, noise_parameterisation
@@ -163,6 +163,15 @@ def test_kernels_equal_lapack_in_numpy(n):
     np.testing.assert_allclose(np.asarray(log_det_chol(chol)), np.linalg.slogdet(a)[1], rtol=1e-12, atol=1e-10)
     e = b[..., 0]
     np.testing.assert_allclose(np.asarray(nees(e, a)), np.einsum("bi,bi->b", e, np.linalg.solve(a, e[..., None])[..., 0]), rtol=1e-10)
+
+
+def test_blocked_cholesky_equals_lapack_in_numpy():
+    """From BLOCKED_MIN rows the factor is computed by blocks (n = 140: five blocks, the last padded)."""
+    n = 140
+    assert BLOCKED_MIN <= n and n % CHOLESKY_BLOCK != 0
+    a = _spd(n, 2)
+    ref = np.linalg.cholesky(a)
+    np.testing.assert_allclose(np.asarray(jax.jit(cholesky)(a)), ref, atol=1e-10 * np.abs(ref).max())
 
 
 def test_2x2_inverses_equal_numpy():

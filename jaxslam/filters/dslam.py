@@ -111,7 +111,7 @@ from jaxslam.filters.dslam_scans import (
     block_diagonal,
     empty_buffer,
     entry_index,
-    map_noise_factor,
+    map_whitener,
     moved_scans,
     push,
     relinearise,
@@ -463,12 +463,15 @@ def _map_update(state: DSLAMState, scan: _Scan, rel, active, anchors, mapping, c
     L, coordinates = config.num_landmarks, config.coordinates
     estimated = entry_mask(active, anchors, coordinates)
     used = scan.valid & mapping
-    noise = map_noise_factor(scan.cov, used)
+    whitener = map_whitener(scan.cov, used)
     slots = rel[scan.labels]
-    matrix, vector = scan_information(scan.z_new, noise, scan.labels, used, slots, estimated, coordinates)
+    matrix, vector = scan_information(scan.z_new, whitener, scan.labels, used, slots, estimated, coordinates)
     info_matrix, info_vector = add_information(state.info_matrix, state.info_vector, entry_index(scan.labels, used, estimated), matrix, vector)
     relinearising = config.scan_buffer > 0
-    scans = push(state.scans, scan.z_new, noise, scan.labels, used, slots, mapping) if relinearising else state.scans
+    if relinearising:
+        scans = push(state.scans, ScanBuffer(scan.z_new, whitener, scan.labels, used, slots, matrix, vector, None, None), mapping)
+    else:
+        scans = state.scans
     for _ in range(config.relinearise_iterations if relinearising else 1):
         if relinearising:
             moved = moved_scans(scans, rel, config.relinearise_threshold, coordinates)

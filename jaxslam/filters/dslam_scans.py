@@ -10,10 +10,10 @@ coordinates X0 of the scan's features,
 (Eq. 10). The paper's static EIF linearises each scan once, at the estimate of its own step.
 When the mean later moves far (a loop closure), those linearisation points are stale and Y
 holds information the scans do not carry: the filter is overconfident. The buffer keeps each
-scan (its z_new, the Cholesky factor of its z_map covariance, labels, usable slots and the
-coordinates it was last linearised at), so that a scan whose features moved more than a
-threshold can be relinearised at the current estimate: its old term is taken out of Y and y and
-its term at the current estimate put in. Relinearising every scan and recovering the mean is one
+scan (its z_new, the whitener of its z_map covariance, labels, usable slots, the coordinates it
+was last linearised at and its term in Y and y there), so that a scan whose features moved more
+than a threshold can be relinearised at the current estimate: its old term is taken out of Y
+and y and its term at the current estimate put in. Relinearising every scan and recovering the mean is one
 Gauss-Newton iteration of the batch least-squares problem of all the scans' z_map; the entries
 of Y touched are those the scan touched before, so Y keeps the co-observation pattern.
 
@@ -42,18 +42,21 @@ from jaxslam.linalg import cholesky, solve_lower, wrap_angle
 class ScanBuffer(NamedTuple):
     """The scans kept for relinearisation (the first B used for mapping, in order).
 
-    z_new (B, K, 2) each ordered scan recast; chol (B, 2K, 2K) the lower Cholesky factor of its
-    z_map covariance (identity on the other rows); labels (B, K) int32; valid (B, K) its usable
-    slots; lin (B, K, 2) the map coordinates of each slot's feature at which the scan's term in
-    Y and y was last linearised; scans () int32 the scans used for mapping so far (those beyond
-    B stay linearised once); relinearised () int32 scan relinearisations so far.
+    z_new (B, K, 2) each ordered scan recast; whitener (B, 2K, 2K) `map_whitener` of its
+    covariance; labels (B, K) int32; valid (B, K) its usable slots; lin (B, K, 2) the map
+    coordinates of each slot's feature at which the scan's term in Y and y was last linearised;
+    matrix (B, 2K, 2K), vector (B, 2K) that term (`scan_information`); scans () int32 the scans
+    used for mapping so far (those beyond B stay linearised once); relinearised () int32 scan
+    relinearisations so far.
     """
 
     z_new: jax.Array
-    chol: jax.Array
+    whitener: jax.Array
     labels: jax.Array
     valid: jax.Array
     lin: jax.Array
+    matrix: jax.Array
+    vector: jax.Array
     scans: jax.Array
     relinearised: jax.Array
 
@@ -63,10 +66,12 @@ def empty_buffer(capacity: int, slots: int, dtype) -> ScanBuffer:
     b, k = capacity, slots
     return ScanBuffer(
         z_new=jnp.zeros((b, k, 2), dtype),
-        chol=jnp.broadcast_to(jnp.eye(2 * k, dtype=dtype), (b, 2 * k, 2 * k)),
+        whitener=jnp.broadcast_to(jnp.eye(2 * k, dtype=dtype), (b, 2 * k, 2 * k)),
         labels=jnp.zeros((b, k), jnp.int32),
         valid=jnp.zeros((b, k), bool),
         lin=jnp.zeros((b, k, 2), dtype),
+        matrix=jnp.zeros((b, 2 * k, 2 * k), dtype),
+        vector=jnp.zeros((b, 2 * k), dtype),
         scans=jnp.zeros((), jnp.int32),
         relinearised=jnp.zeros((), jnp.int32),
     )
@@ -78,12 +83,14 @@ def block_diagonal(blocks: Float[Array, "K a b"]) -> Float[Array, "Ka Kb"]:
     return jnp.einsum("kab,kl->kalb", blocks, jnp.eye(k, dtype=blocks.dtype)).reshape(k * a, k * b)
 
 
-def map_noise_factor(cov: Float[ArrayLike, "2K 2K"], valid: Bool[ArrayLike, " K"]) -> Float[Array, "2K 2K"]:
-    """The lower Cholesky factor (2K, 2K) of the z_map rows of a recast scan's covariance cov
-    (2K, 2K) with usable slots valid (K,); identity on the other rows (none without two slots)."""
+def map_whitener(cov: Float[ArrayLike, "2K 2K"], valid: Bool[ArrayLike, " K"]) -> Float[Array, "2K 2K"]:
+    """W = C^-1 (2K, 2K), C the lower Cholesky factor of the z_map rows of a recast scan's
+    covariance cov (2K, 2K) with usable slots valid (K,), identity on the other rows (all of
+    them without two slots): W^T W = R_map^-1, and W e is a whitened residual. Computed once per
+    scan by substitution, so that every linearisation of the scan whitens by a matrix product."""
     rows = map_rows(valid).reshape(-1)
     eye = jnp.eye(rows.shape[0], dtype=jnp.result_type(cov, float))
-    return cholesky(jnp.where(rows[:, None] & rows[None, :], jnp.asarray(cov), eye))
+    return solve_lower(cholesky(jnp.where(rows[:, None] & rows[None, :], jnp.asarray(cov), eye)), eye)
 
 
 def entry_index(labels: Int[ArrayLike, " K"], valid: Bool[ArrayLike, " K"], estimated: Bool[ArrayLike, "L 2"]) -> Int[Array, " 2K"]:
@@ -96,7 +103,7 @@ def entry_index(labels: Int[ArrayLike, " K"], valid: Bool[ArrayLike, " K"], esti
 
 def scan_information(
     z_new: Float[ArrayLike, "K 2"],
-    chol: Float[ArrayLike, "2K 2K"],
+    whitener: Float[ArrayLike, "2K 2K"],
     labels: Int[ArrayLike, " K"],
     valid: Bool[ArrayLike, " K"],
     coords: Float[ArrayLike, "K 2"],
@@ -107,7 +114,7 @@ def scan_information(
     map's Y and y, over the entries `entry_index` gives, linearised at the map coordinates X0 =
     coords (K, 2) of its slots' features (`coordinates` "cartesian" or "polar").
 
-    z_new (K, 2) the ordered recast scan, chol (2K, 2K) `map_noise_factor` of its covariance,
+    z_new (K, 2) the ordered recast scan, whitener (2K, 2K) `map_whitener` of its covariance,
     labels (K,), valid (K,) its usable slots (fewer than two: a zero term), estimated (L, 2)
     the map's estimated entries (`dslam.entry_mask`). Angle residuals are wrapped.
     """
@@ -120,7 +127,7 @@ def scan_information(
     h = jnp.where(rows[:, None] & cols[None, :], jac, 0.0)
     residual = (z_new - relative_measurements(points)).reshape(k, 2)
     residual = jnp.where(rows, residual.at[:, 0].set(wrap_angle(residual[:, 0])).reshape(-1), 0.0)
-    whitened = solve_lower(chol, jnp.concatenate([h, (residual + h @ coords.reshape(-1))[:, None]], 1))
+    whitened = jnp.asarray(whitener) @ jnp.concatenate([h, (residual + h @ coords.reshape(-1))[:, None]], 1)
     a, b = whitened[:, :-1], whitened[:, -1]
     return a.T @ a, a.T @ b
 
@@ -135,15 +142,13 @@ def add_information(
     return info_matrix, info_vector.at[index.reshape(-1)].add(vector.reshape(-1), mode="drop")
 
 
-def push(buffer: ScanBuffer, z_new: Float[Array, "K 2"], chol: Float[Array, "2K 2K"], labels: Int[Array, " K"], valid: Bool[Array, " K"], coords: Float[Array, "K 2"], used: Bool[Array, ""]) -> ScanBuffer:
-    """The buffer with a scan appended when it is `used` for mapping (its term linearised at
-    coords (K, 2)); counted but not kept once the buffer is full."""
+def push(buffer: ScanBuffer, scan: ScanBuffer, used: Bool[Array, ""]) -> ScanBuffer:
+    """The buffer with a scan appended when it is `used` for mapping; `scan` holds its fields
+    z_new .. vector without the buffer axis (its term in Y and y at lin). Counted, but not kept
+    once the buffer is full."""
     slot = jnp.where(used, buffer.scans, buffer.labels.shape[0])  # out of range: dropped
-    put = lambda a, v: a.at[slot].set(v, mode="drop")  # noqa: E731
-    return buffer._replace(
-        z_new=put(buffer.z_new, z_new), chol=put(buffer.chol, chol), labels=put(buffer.labels, labels), valid=put(buffer.valid, valid),
-        lin=put(buffer.lin, coords), scans=buffer.scans + used.astype(jnp.int32),
-    )  # fmt: skip
+    kept = [a.at[slot].set(v, mode="drop") for a, v in zip(buffer[:7], scan[:7])]
+    return ScanBuffer(*kept, buffer.scans + used.astype(jnp.int32), buffer.relinearised)
 
 
 def moved_scans(buffer: ScanBuffer, rel: Float[ArrayLike, "L 2"], threshold: float, coordinates: str) -> Bool[Array, " B"]:
@@ -167,12 +172,14 @@ def relinearise(
     """(Y, y, buffer) with the `moved` (B,) kept scans relinearised at the map's coordinates rel
     (L, 2): each one's term at its linearisation point replaced by its term at rel, and rel taken
     as its new linearisation point. The other scans' terms are untouched (exactly)."""
-    terms = jax.vmap(scan_information, (0, 0, 0, 0, 0, None, None))
     now = rel[buffer.labels]
-    new_m, new_v = terms(buffer.z_new, buffer.chol, buffer.labels, buffer.valid, now, estimated, coordinates)
-    old_m, old_v = terms(buffer.z_new, buffer.chol, buffer.labels, buffer.valid, buffer.lin, estimated, coordinates)
+    matrix, vector = jax.vmap(scan_information, (0, 0, 0, 0, 0, None, None))(buffer.z_new, buffer.whitener, buffer.labels, buffer.valid, now, estimated, coordinates)
     index = jax.vmap(entry_index, (0, 0, None))(buffer.labels, buffer.valid, estimated)
     index = jnp.where(moved[:, None], index, 2 * rel.shape[0])  # the scans not moved add nothing
-    info_matrix, info_vector = add_information(info_matrix, info_vector, index, new_m - old_m, new_v - old_v)
-    lin = jnp.where(moved[:, None, None], now, buffer.lin)
-    return info_matrix, info_vector, buffer._replace(lin=lin, relinearised=buffer.relinearised + jnp.sum(moved).astype(jnp.int32))
+    info_matrix, info_vector = add_information(info_matrix, info_vector, index, matrix - buffer.matrix, vector - buffer.vector)
+    keep = lambda new, old: jnp.where(moved.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)  # noqa: E731
+    buffer = buffer._replace(
+        lin=keep(now, buffer.lin), matrix=keep(matrix, buffer.matrix), vector=keep(vector, buffer.vector),
+        relinearised=buffer.relinearised + jnp.sum(moved).astype(jnp.int32),
+    )  # fmt: skip
+    return info_matrix, info_vector, buffer

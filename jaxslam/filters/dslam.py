@@ -628,18 +628,27 @@ def make(
     ci_criterion: str = "det",
     frame: str = "truth",
     coordinates: str = "cartesian",
-    scan_buffer: int = 0,
+    scan_buffer: int | None = None,
     relinearise_threshold: float = 0.0,
     relinearise_iterations: int = 1,
 ) -> Built:
-    """D-SLAM and its params; the options are those of `OPTIONS`; `slots` (K) is needed with a scan buffer."""
+    """D-SLAM and its params; the options are those of `OPTIONS` (scan_buffer None: `default_scan_buffer`);
+    `slots` (K) is needed with a scan buffer."""
     if name != "dslam":
         raise ValueError(f"unknown D-SLAM variant {name!r}; known: dslam")
+    scan_buffer = default_scan_buffer(num_landmarks) if scan_buffer is None else scan_buffer
     config = DSLAMConfig(
         motion, sensor, num_landmarks, float(dt), ci_criterion=ci_criterion, frame=frame, coordinates=coordinates, scan_buffer=scan_buffer,
         relinearise_threshold=float(relinearise_threshold), relinearise_iterations=relinearise_iterations, slots=slots,
     )  # fmt: skip
     return Built(build(config, name), DSLAMParams(jnp.asarray(control_cov), jnp.asarray(meas_cov)))
+
+
+def default_scan_buffer(num_landmarks: int) -> int:
+    """The scans the registry's D-SLAM keeps for relinearisation: 2L, as many as the map has
+    coordinates, so that a relinearisation pass, O(L K^2) work, stays below the O(L^3) of the
+    mean recovery; on `dslam_grid` (L = 196, 260 scans a lap) every scan is kept."""
+    return 2 * num_landmarks
 
 
 OPTIONS = (
@@ -650,7 +659,7 @@ OPTIONS = (
         choices=COORDINATES,
     ),  # fmt: skip
     Option("frame", str, "truth", "dslam: output frame, truth (the map frame placed at its true pose: needs the truth; the default) or map (f1 at the origin, f2 on +x)", choices=FRAMES),
-    Option("scan_buffer", int, 0, "dslam: scans kept to be relinearised as the map moves (the first used for mapping; 0: each scan linearised once, the paper's filter; the default)"),
+    Option("scan_buffer", int, None, "dslam: scans kept to be relinearised as the map moves (the first used for mapping; default 2L, twice the map capacity; 0: each scan linearised once, the paper's filter, overconfident after loop closures)"),
     Option("relinearise_threshold", float, 0.0, "dslam: a kept scan is relinearised when one of its features has moved farther than this [m] (default 0: whenever it moved)"),
     Option("relinearise_iterations", int, 1, "dslam: relinearisation passes per step, each followed by a mean recovery (default 1: at the previous step's mean)"),
 )

@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.typing import DTypeLike
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from jaxslam.filters.dslam_geometry import (
@@ -61,7 +62,7 @@ class ScanBuffer(NamedTuple):
     relinearised: jax.Array
 
 
-def empty_buffer(capacity: int, slots: int, dtype) -> ScanBuffer:
+def empty_buffer(capacity: int, slots: int, dtype: DTypeLike) -> ScanBuffer:
     """A buffer of `capacity` scans of `slots` slots holding none."""
     b, k = capacity, slots
     return ScanBuffer(

@@ -11,8 +11,9 @@ Four studies (`--parts`):
   fig3        one run, the paper's Fig. 3: (a, b) D-SLAM's and EKF-SLAM's maps with 3-sigma
               ellipses against the truth; (c) the sparsity pattern of D-SLAM's information matrix
               with its non-zeros out of all entries; (d, e) the standard deviations
-              sqrt(trace P / 2) [m] of several features over time for both. Checked and printed:
-              whether both decrease monotonically (the largest step-to-step increase), whether
+              sqrt(trace P / 2) [m] of several features over time for D-SLAM (relinearising, and
+              each scan linearised once as in the paper) and EKF-SLAM. Checked and printed:
+              whether they decrease monotonically (the largest step-to-step increase), whether
               D-SLAM's is the larger (D-SLAM is conservative), and the drop at the loop closure
               (the first step of the second half of the run that sees a feature first seen in
               its first tenth) against the drop over as many steps before it.
@@ -75,11 +76,11 @@ FEATURES_SHOWN = 5
 TIMING_REPEATS = 3
 
 
-def make(variant: str, scenario, num_landmarks: int | None = None, frame: str = "truth"):
-    """(filter, params) of a study variant for `scenario` (D-SLAM with its outputs in `frame`)."""
-    name, options = VARIANTS[variant]
-    if name == "dslam":
-        options = {"frame": frame, **options}
+def make(variant: str, scenario, num_landmarks: int | None = None, frame: str = "truth", options: dict | None = None):
+    """(filter, params) of a study variant for `scenario` (D-SLAM with its outputs in `frame` and
+    the given `options`, under the variant's own)."""
+    name, own = VARIANTS[variant]
+    options = {"frame": frame, **(options or {}), **own} if name == "dslam" else own
     count = len(scenario.landmarks) if num_landmarks is None else num_landmarks
     return make_filter(name, scenario.motion, scenario.sensor, count, scenario.dt, scenario.control_cov, scenario.meas_cov, slots=observation_slots(scenario), **options)
 
@@ -144,14 +145,14 @@ def summarise(result: dict, truth_pose) -> dict:
     }
 
 
-def monte_carlo(scenario, data, variants, chunk, progress) -> tuple[dict, dict]:
+def monte_carlo(scenario, data, variants, chunk, progress, options) -> tuple[dict, dict]:
     """(table {variant: summary}, per-run arrays {variant: evaluate_runs}); D-SLAM variants first (they fix the anchors)."""
     anchors = np.full((data.runs, 2), -1, np.int32)
     results, table = {}, {}
     for variant in sorted(variants, key=lambda v: VARIANTS[v][0] != "dslam"):
-        filt, params = make(variant, scenario)
+        filt, params = make(variant, scenario, options=options)
         if VARIANTS[variant][0] != "dslam" and (anchors < 0).any():
-            anchors = evaluate_runs(*make("dslam", scenario), scenario, data, anchors, chunk, progress, "dslam anchors")["anchors"]
+            anchors = evaluate_runs(*make("dslam", scenario, options=options), scenario, data, anchors, chunk, progress, "dslam anchors")["anchors"]
         t0 = time.perf_counter()
         results[variant] = evaluate_runs(filt, params, scenario, data, anchors, chunk, progress, variant)
         if VARIANTS[variant][0] == "dslam":
@@ -227,49 +228,47 @@ def monotonicity(std):
     return np.nanmax(np.where(np.isfinite(rise), rise, np.nan), axis=0)
 
 
-def fig3(scenario, data, out_dir, variant="dslam"):
-    """The Fig. 3 study on run 0: figures and the checks (module docstring)."""
+def fig3(scenario, data, out_dir, options) -> tuple[dict, dict, str]:
+    """The Fig. 3 study on run 0 for D-SLAM ("dslam"), the paper's D-SLAM ("dslam_once") and
+    EKF-SLAM: figures and the checks (module docstring); options: those of the D-SLAM variants."""
     L = len(scenario.landmarks)
-    dfilt, dparams = make(variant, scenario, frame="map")
+    filters = {name: make(name, scenario, frame="map", options=options) for name in ("dslam", "dslam_once")}
+    finals, covs = {}, {}
+    for name, (filt, params) in filters.items():
+        finals[name], covs[name] = feature_history(filt, params, scenario, data, np.zeros(2, np.int32))
+    anchors = np.asarray(finals["dslam"].anchors)
     efilt, eparams = make("ekf", scenario)
-    dfinal, dcovs = feature_history(dfilt, dparams, scenario, data, np.zeros(2, np.int32))
-    anchors = np.asarray(dfinal.anchors)
-    efinal, ecovs = feature_history(efilt, eparams, scenario, data, anchors)
+    finals["ekf"], covs["ekf"] = feature_history(efilt, eparams, scenario, data, anchors)
     first = first_seen(data.valid[0], data.label[0], L)
-    mapped = np.flatnonzero(np.asarray(dfinal.active))
+    mapped = np.flatnonzero(np.asarray(finals["dslam"].active))
     candidates = mapped[~np.isin(mapped, anchors)]
     order = candidates[np.argsort(first[candidates], kind="stable")]
     features = order[np.linspace(0, 0.8 * (len(order) - 1), FEATURES_SHOWN).round().astype(int)]  # seen before the closure
-    dcovs, ecovs = dcovs[:, features], ecovs[:, features]
-    dstd, estd = (np.sqrt(0.5 * np.trace(c, axis1=-2, axis2=-1)) for c in (dcovs, ecovs))
+    std = {name: np.sqrt(0.5 * np.trace(c[:, features], axis1=-2, axis2=-1)) for name, c in covs.items()}
     closure = loop_closure_step(data.valid[0], data.label[0], first)
-    both = np.isfinite(dstd) & np.isfinite(estd)
-    checks = {
-        "features": features.tolist(),
-        "features_first_seen_step": first[features].tolist(),
-        "max_relative_increase_dslam": monotonicity(dstd).tolist(),
-        "max_relative_increase_ekf": monotonicity(estd).tolist(),
-        "fraction_steps_dslam_std_at_least_ekf": float(np.mean(dstd[both] >= estd[both])),
-        "final_std_dslam_m": dstd[-1].tolist(),
-        "final_std_ekf_m": estd[-1].tolist(),
-        "loop_closure_step": closure,
-    }
-    if closure is not None:
-        window = min(10, data.valid.shape[1] - 1 - closure, closure)
-        for name, std in (("dslam", dstd), ("ekf", estd)):
-            checks[f"closure_ratio_{name}"] = (std[closure + window] / std[closure - 1]).tolist()  # after / before the closure
-            checks[f"before_closure_ratio_{name}"] = (std[closure - 1] / std[closure - 1 - window]).tolist()  # the same span just before
-        checks["closure_window_steps"] = window
-    destimate = dslam.absolute_map(dfinal, dfilt.config, placed=False, joint=False)
-    eestimate = geo.common_frame_map(efilt.final_map(efinal), anchors[0], anchors[1])
+    checks = {"features": features.tolist(), "features_first_seen_step": first[features].tolist(), "loop_closure_step": closure}
+    window = None if closure is None else min(10, data.valid.shape[1] - 1 - closure, closure)
+    checks["closure_window_steps"] = window
+    for name, sd in std.items():
+        checks[f"max_relative_increase_{name}"] = monotonicity(sd).tolist()
+        checks[f"final_std_{name}_m"] = sd[-1].tolist()
+        if name != "ekf":
+            both = np.isfinite(sd) & np.isfinite(std["ekf"])
+            checks[f"fraction_steps_{name}_std_at_least_ekf"] = float(np.mean(sd[both] >= std["ekf"][both]))
+        if closure is not None:
+            checks[f"closure_ratio_{name}"] = (sd[closure + window] / sd[closure - 1]).tolist()  # after / before the closure
+            checks[f"before_closure_ratio_{name}"] = (sd[closure - 1] / sd[closure - 1 - window]).tolist()  # the same span just before
+    dfilt, dfinal = filters["dslam"][0], finals["dslam"]
+    destimate = dslam.absolute_map(dfinal, dfilt.config, placed=False)
+    eestimate = geo.common_frame_map(efilt.final_map(finals["ekf"]), anchors[0], anchors[1])
     truth = np.asarray(geo.points_to_frame(geo.frame_of(data.landmarks[0, anchors[0]], data.landmarks[0, anchors[1]]), data.landmarks[0]))
     sparsity = dslam.information_sparsity(dfinal, dfilt.config.coordinates)
     keep = np.asarray(dslam.entry_mask(dfinal.active, dfinal.anchors, dfilt.config.coordinates)).reshape(-1)
     y = np.asarray(dfinal.info_matrix)[np.ix_(keep, keep)]
     checks["info_nonzeros"], checks["info_entries"] = int(sparsity.nonzeros), int(sparsity.entries)
     t = scenario.dt * np.arange(1, data.valid.shape[1] + 1)
-    path = plot_fig3(os.path.join(out_dir, "dslam_fig3.png"), truth, destimate, eestimate, y, checks, t, dstd, estd, closure)
-    arrays = {"fig3_std_dslam": dstd, "fig3_std_ekf": estd, "fig3_features": features, "fig3_info_matrix": y}
+    path = plot_fig3(os.path.join(out_dir, "dslam_fig3.png"), truth, destimate, eestimate, y, checks, t, std, closure)
+    arrays = {f"fig3_std_{name}": sd for name, sd in std.items()} | {"fig3_features": features, "fig3_info_matrix": y}
     return checks, arrays, path
 
 
@@ -288,25 +287,25 @@ def _map_panel(ax, truth, estimate, title):
     ax.legend(loc="best", fontsize="x-small")
 
 
-def plot_fig3(path, truth, destimate, eestimate, y, checks, t, dstd, estd, closure):
+def plot_fig3(path, truth, destimate, eestimate, y, checks, t, std, closure):
     fig, axes = new_figure(15.0, 9.0, rows=2, cols=3)
     _map_panel(axes[0], truth, destimate, "(a) D-SLAM map, 3-sigma ellipses")
     _map_panel(axes[1], truth, eestimate, "(b) EKF-SLAM map in the same frame")
     axes[2].spy(np.abs(y) > dslam.SPARSITY_THRESHOLD * np.abs(np.diag(y)).max(), markersize=0.5)
     axes[2].set_title(f"(c) D-SLAM information matrix: {checks['info_nonzeros']} non-zeros of {checks['info_entries']}", fontsize="small")
-    for ax, std, name in ((axes[3], dstd, "(d) D-SLAM"), (axes[4], estd, "(e) EKF-SLAM")):
-        for i, f in enumerate(checks["features"]):
-            ax.plot(t, std[:, i], f"C{i}-", lw=1.0, label=f"feature {f}")
+    for ax, names, title in ((axes[3], ("dslam", "dslam_once"), "(d) D-SLAM (dashed: each scan linearised once)"), (axes[4], ("ekf",), "(e) EKF-SLAM")):
+        for name, style in zip(names, ("-", "--")):
+            for i, f in enumerate(checks["features"]):
+                ax.plot(t, std[name][:, i], f"C{i}{style}", lw=1.0, label=f"feature {f}" if style == "-" else None)
         if closure is not None:
             ax.axvline(t[closure], color="k", ls=":", lw=1.0, label="loop closure")
         ax.set_yscale("log")
         ax.set_xlabel("time [s]")
         ax.set_ylabel("std sqrt(trace P / 2) [m]")
-        ax.set_title(f"{name}: feature standard deviations", fontsize="small")
+        ax.set_title(f"{title}: feature standard deviations", fontsize="x-small")
         ax.legend(loc="best", fontsize="x-small")
-    ratio = dstd / estd
     for i, f in enumerate(checks["features"]):
-        axes[5].plot(t, ratio[:, i], f"C{i}-", lw=1.0, label=f"feature {f}")
+        axes[5].plot(t, std["dslam"][:, i] / std["ekf"][:, i], f"C{i}-", lw=1.0, label=f"feature {f}")
     axes[5].axhline(1.0, color="k", lw=0.8)
     axes[5].set_xlabel("time [s]")
     axes[5].set_ylabel("D-SLAM std / EKF std")
@@ -317,14 +316,14 @@ def plot_fig3(path, truth, destimate, eestimate, y, checks, t, dstd, estd, closu
 # -- information loss against the noise ratio ---------------------------------------------------
 
 
-def noise_ratio_sweep(scenario, factors, runs, seed, chunk, progress) -> dict:
+def noise_ratio_sweep(scenario, factors, runs, seed, chunk, progress, options) -> dict:
     """The ratio of D-SLAM's to EKF-SLAM's final map variance (common frame, the features both map)
     for process noise stds scaled by each factor (observation noise fixed); `runs` runs each."""
     rows = []
     for k in factors:
         s = dataclasses.replace(scenario, sigma_v=k * scenario.sigma_v, sigma_w=k * scenario.sigma_w)
         data = simulate(s, runs, jax.random.PRNGKey(seed))
-        d = evaluate_runs(*make("dslam", s), s, data, np.zeros((runs, 2), np.int32), chunk, progress, f"dslam k={k:g}")
+        d = evaluate_runs(*make("dslam", s, options=options), s, data, np.zeros((runs, 2), np.int32), chunk, progress, f"dslam k={k:g}")
         e = evaluate_runs(*make("ekf", s), s, data, d["anchors"], chunk, progress, f"ekf k={k:g}")
         common = d["active"] & e["active"]
         ratio = float(np.sum(np.where(common, d["feature_trace"], 0.0)) / np.sum(np.where(common, e["feature_trace"], 0.0)))
@@ -352,7 +351,7 @@ def plot_noise_ratio(path, sweep):
 # -- time per step against map size ---------------------------------------------------------------
 
 
-def timing(sizes, steps, variants) -> list[dict]:
+def timing(sizes, steps, variants, options) -> list[dict]:
     """Time per step [ms] (one run, the fastest of TIMING_REPEATS calls after a compile call) and the
     information non-zeros at the last step on the `bench` scenario with each map size."""
     rows = []
@@ -362,7 +361,7 @@ def timing(sizes, steps, variants) -> list[dict]:
         obs = Observations(jnp.asarray(data.z[0]), jnp.asarray(data.valid[0]), jnp.asarray(data.label[0], dtype=jnp.int32))
         truth = Truth(jnp.asarray(data.truth_pose[0]), jnp.asarray(data.landmarks[0]))
         for variant in variants:
-            filt, params = make(variant, scenario, frame="map")
+            filt, params = make(variant, scenario, frame="map", options=options)
             program = jax.jit(lambda x0, c, o, t: run(filt, params, Gaussian(x0, jnp.asarray(scenario.initial_cov)), c, o, truth=t)[1])
             args = (jnp.asarray(data.initial_pose[0]), jnp.asarray(data.controls[0]), obs, truth)
             t0 = time.perf_counter()
@@ -422,6 +421,7 @@ def main(argv=None):
     p.add_argument("--sizes", default=None, help="map sizes L of the timing (default 50,100,200,400; quick 50,100)")
     p.add_argument("--timing-steps", type=int, default=None, help="steps timed per size (default 40, quick 10)")
     p.add_argument("--chunk", type=int, default=10, help="runs filtered together (default 10)")
+    p.add_argument("--relinearise-iterations", type=int, default=None, help="relinearisation passes a step of the relinearising D-SLAM variants (default: the filter's, 1)")
     p.add_argument("--quick", action="store_true", help="a small study (a few minutes on 2 cores)")
     p.add_argument("--out", default="results/dslam", help="output directory (created if missing)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -432,7 +432,7 @@ def main(argv=None):
         unknown = [x for x in given if x not in known]
         if unknown:
             p.error(f"{name}: unknown {', '.join(unknown)}; known: {', '.join(known)}")
-    for name in ("runs", "sweep_runs", "timing_steps", "chunk"):
+    for name in ("runs", "sweep_runs", "timing_steps", "chunk", "relinearise_iterations"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     try:
@@ -447,21 +447,22 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", True)
     os.makedirs(args.out, exist_ok=True)
     progress = not args.no_progress
+    dslam_options = {} if args.relinearise_iterations is None else {"relinearise_iterations": args.relinearise_iterations}
     runs = args.runs or (6 if args.quick else 50)
     scenario = get_scenario("dslam_grid")
-    study = {"scenario": scenario.name, "steps": scenario.steps, "noise": scenario.noise(), "seed": args.seed, "dslam_config": _config_summary(scenario)}
+    study = {"scenario": scenario.name, "steps": scenario.steps, "noise": scenario.noise(), "seed": args.seed, "dslam_config": _config_summary(scenario, dslam_options)}
     figures, arrays = [], {}
     data = simulate(scenario, runs, jax.random.PRNGKey(args.seed)) if {"fig3", "montecarlo"} & set(parts) else None
 
     if "fig3" in parts:
         print("Fig. 3 (run 0):", flush=True)
-        checks, more, path = fig3(scenario, data, args.out)
+        checks, more, path = fig3(scenario, data, args.out, dslam_options)
         study["fig3"], figures = checks, figures + [path]
         arrays.update(more)
         _print_fig3(checks)
     if "montecarlo" in parts:
         print(f"Monte Carlo: {runs} runs of {scenario.steps} steps; map in the common frame, 95 % two-sided chi-square bounds", flush=True)
-        table, results = monte_carlo(scenario, data, variants, args.chunk, progress)
+        table, results = monte_carlo(scenario, data, variants, args.chunk, progress, dslam_options)
         t = scenario.dt * np.arange(1, scenario.steps + 1)
         figures.append(plot_pose_anees(os.path.join(args.out, "dslam_montecarlo.png"), t, table, runs))
         study["montecarlo"] = {"runs": runs, "table": {k: {n: v for n, v in row.items() if n != "anees_pose_curve"} for k, row in table.items()}}
@@ -470,34 +471,35 @@ def main(argv=None):
     if "noise_ratio" in parts:
         sweep_runs = args.sweep_runs or (1 if args.quick else 3)
         print(f"Information loss against process / observation noise ({sweep_runs} runs each):", flush=True)
-        study["noise_ratio"] = noise_ratio_sweep(scenario, factors, sweep_runs, args.seed, args.chunk, progress)
+        study["noise_ratio"] = noise_ratio_sweep(scenario, factors, sweep_runs, args.seed, args.chunk, progress, dslam_options)
         figures.append(plot_noise_ratio(os.path.join(args.out, "dslam_noise_ratio.png"), study["noise_ratio"]))
     if "timing" in parts:
         steps = args.timing_steps or (10 if args.quick else 40)
         print(f"Time per step against map size (bench scenario, {steps} steps, one run):", flush=True)
-        study["timing"] = {"steps": steps, "rows": timing(sizes, steps, ("ekf", "eif", "dslam"))}
+        study["timing"] = {"steps": steps, "rows": timing(sizes, steps, ("ekf", "eif", "dslam"), dslam_options)}
         figures.append(plot_timing(os.path.join(args.out, "dslam_timing.png"), study["timing"]["rows"]))
     if arrays:
         files.write_npz(os.path.join(args.out, "dslam_study.npz"), arrays)
     return write_study(args.out, "dslam_study.json", study, figures)
 
 
-def _config_summary(scenario) -> dict:
-    config = make("dslam", scenario)[0].config
+def _config_summary(scenario, options) -> dict:
+    config = make("dslam", scenario, options=options)[0].config
     return {k: getattr(config, k) for k in ("coordinates", "scan_buffer", "relinearise_threshold", "relinearise_iterations", "ci_criterion")}
 
 
 def _print_fig3(c: dict) -> None:
     print(f"  information matrix: {c['info_nonzeros']} non-zeros of {c['info_entries']} entries ({100 * c['info_nonzeros'] / c['info_entries']:.2f} %)")
-    print(f"  features {c['features']} (first seen at steps {c['features_first_seen_step']})")
-    for name in ("dslam", "ekf"):
+    print(f"  features {c['features']} (first seen at steps {c['features_first_seen_step']}); std sqrt(trace P / 2)")
+    for name in ("dslam", "dslam_once", "ekf"):
         rise = c[f"max_relative_increase_{name}"]
         print(f"  {name}: largest step-to-step std increase {max(rise):.2e} (relative; <= 0: decreasing monotonically), final std {np.round(c[f'final_std_{name}_m'], 4).tolist()} m")
-    print(f"  D-SLAM std >= EKF std at {100 * c['fraction_steps_dslam_std_at_least_ekf']:.1f} % of the (feature, step) pairs")
+    for name in ("dslam", "dslam_once"):
+        print(f"  {name} std >= EKF std at {100 * c[f'fraction_steps_{name}_std_at_least_ekf']:.1f} % of the (feature, step) pairs")
     if c["loop_closure_step"] is not None:
         w = c["closure_window_steps"]
         print(f"  loop closure at step {c['loop_closure_step']}: std after / before over {w} steps (and over the {w} steps before it)")
-        for name in ("dslam", "ekf"):
+        for name in ("dslam", "dslam_once", "ekf"):
             print(f"    {name}: {np.round(c[f'closure_ratio_{name}'], 3).tolist()} ({np.round(c[f'before_closure_ratio_{name}'], 3).tolist()})")
     print(flush=True)
 

@@ -177,7 +177,7 @@ def dslam(
     coordinates: str = "cartesian",
     scan_buffer: int = 0,
     relinearise_threshold: float = 0.0,
-    relinearise_iterations: int = 1,
+    relinearise_iterations: int = 2,
 ) -> DSLAMRun:
     """D-SLAM on one run: controls (T, 2), scans z (T, K, 2), valid, label (T, K); L = num_landmarks;
     coordinates: the map's, "cartesian" (x_i, y_i) or "polar" (alpha_i12, d_1i) in the common frame;

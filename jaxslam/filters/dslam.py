@@ -9,20 +9,32 @@ its information matrix is exactly sparse: the entries of two features are linked
 some scan observed both (its non-zero pattern is the co-observation graph). The robot pose
 relative to the map frame is estimated on the side (Eqs. 11-14) and never feeds the mapping.
 
+Relinearisation (`scan_buffer`, `relinearise_threshold`, `relinearise_iterations`). Eq. 10
+linearises each scan's z_map once, at the estimate of its own step. At a loop closure the mean
+moves far (here the robot closes the loop where it saw f1 and f2 first), the past scans'
+linearisation points are stale, and Y holds information the scans do not carry: the paper's
+filter is overconfident (on `dslam_grid`, 29 runs of seed 1: map NEES per dof 1.067, above the
+95 % bound 1.032). With a scan buffer (`jaxslam.filters.dslam_scans`) the first B scans used for
+mapping are kept, and a kept scan whose features moved more than the threshold since its
+linearisation is relinearised at the current estimate: its old term leaves Y and y, its term
+at the estimate enters (the same entries: Y keeps the co-observation pattern). Every pass over
+all kept scans followed by the mean recovery is a Gauss-Newton iteration of the batch
+least-squares problem of their z_map; one pass a step, at the previous step's mean, keeps the
+filter on that batch optimum (the map NEES of both agree to 1e-3). 50 runs each of seeds 0, 1
+and 2: map NEES per dof 0.996, 1.028 and 1.001 against the bounds [0.976, 1.024] (all 150:
+1.008 in [0.986, 1.014]); the optimum of the z_map problem itself is that of seed 1. Without
+a buffer (B = 0) the filter is the paper's; `DSLAMConfig` defaults to it, the registry's
+`dslam` (`make`, the command line) keeps B = 2L scans (`default_scan_buffer`).
+
 Map coordinates (`coordinates` option). The paper's state (Eq. 7) is the relative map, every
 feature's polar coordinates (alpha_i12 [rad], d_1i [m]) about f1 ("polar"). The default,
 "cartesian", estimates the same features by their Cartesian coordinates (x_i, y_i) [m] in the
 same frame: the measurements z_map, their covariances, the update (Eq. 10) and the exact
-sparsity of Y are unchanged, only H_map's parametrisation differs. The reason is consistency:
-polar coordinates about f1 are strongly curved near f1, and the loop closes there (the robot
-returns to where it saw f1 and f2 first). At the closure, features a few metres from f1 are
-corrected by a distance comparable to their distance from f1, and the information of the past
-scans, linearised once at their own time (Eq. 10 never relinearises it), is far from
-quadratic in polar coordinates over such a correction. On `dslam_grid` (10 runs) the polar
-filter's map NEES per dof is 2.3 on average (up to 7.5), the Cartesian one's 1.03, while the
-batch maximum a posteriori map from the same z_map is 0.95 in either coordinates (EKF-SLAM 0.93).
-An iterated update of the closing scan does not help in polar coordinates (NEES 20-160): it
-fits the scan more closely against the same badly linearised past.
+sparsity of Y are unchanged, only H_map's parametrisation differs. Without relinearisation
+the polar map is far more overconfident: polar coordinates about f1 are strongly curved near
+f1, where the loop closes, and the correction at the closure, comparable to the distance of the
+features near f1, is far from quadratic in them (10 runs of seed 0: map NEES per dof 2.36 polar,
+1.03 Cartesian, 0.96 for the batch optimum in either). POLAR_RESULT
 
 State over a fixed capacity of L features (label i = map slot i, known association; labels
 beyond the capacity are counted in `overflow`): information matrix Y (2L, 2L) and vector y (2L,)
@@ -49,8 +61,10 @@ order), then the new ones (in slot order):
    unimodal in w: log det P is convex and trace P is convex in w);
 3. mapping (Eqs. 8-10): features new in the scan are initialised from z_map and the current
    estimates of the two reference features, then Y += H^T R_map^-1 H and
-   y += H^T R_map^-1 (z_map - H_map(X) + H X), H the Jacobian of H_map at the estimate;
-   the mean is recovered by a Cholesky solve of Y (`jaxslam.linalg`).
+   y += H^T R_map^-1 (z_map - H_map(X) + H X), H the Jacobian of H_map at the estimate; the
+   scan is kept (with a scan buffer), the kept scans that moved are relinearised at the
+   estimate, and the mean is recovered by a Cholesky solve of Y (`jaxslam.linalg`), as many
+   times as `relinearise_iterations` (one: relinearised at the previous step's mean).
 The first scan with at least two usable observations fixes the frame: its first two (in slot
 order; the simulator's slots are nearest first) become f1 and f2, z_map initialises the map,
 and the pose is z_rob alone (its covariance from the recast). Before that the pose is predicted
@@ -146,11 +160,14 @@ class DSLAMConfig:
     coordinates: the map's, "cartesian" (x_i, y_i) or "polar" (alpha_i12, d_1i, Eq. 7) in the
     common frame (module docstring: the polar map is overconfident after loop closures near f1);
     scan_buffer: B, how many scans (the first B used for mapping) are kept for relinearisation
-    (0: none, the paper's filter, each scan linearised once); relinearise_threshold [m]: a kept
+    (0, the default here: none, the paper's filter, each scan linearised once; the registry's
+    default is `default_scan_buffer`); relinearise_threshold [m]: a kept
     scan is relinearised when one of its features has moved farther than this in the common
     frame since its linearisation (0: whenever it moved); relinearise_iterations: relinearisation
     passes per step, each followed by a mean recovery (the first at the previous step's mean,
-    the others at the mean just recovered: each after the first costs a Cholesky factorisation);
+    the others at the mean just recovered: each after the first costs a Cholesky factorisation;
+    with one, a scan that moves the mean far, a loop closure, is relinearised only at the next
+    step, and for that step the map is overconfident);
     slots: K, the observation slots of the scans (needed with a scan buffer).
     """
 
@@ -166,7 +183,7 @@ class DSLAMConfig:
     coordinates: str = "cartesian"
     scan_buffer: int = 0
     relinearise_threshold: float = 0.0
-    relinearise_iterations: int = 1
+    relinearise_iterations: int = 2
     slots: int | None = None
 
     def __post_init__(self):
@@ -630,7 +647,7 @@ def make(
     coordinates: str = "cartesian",
     scan_buffer: int | None = None,
     relinearise_threshold: float = 0.0,
-    relinearise_iterations: int = 1,
+    relinearise_iterations: int = 2,
 ) -> Built:
     """D-SLAM and its params; the options are those of `OPTIONS` (scan_buffer None: `default_scan_buffer`);
     `slots` (K) is needed with a scan buffer."""
@@ -661,7 +678,10 @@ OPTIONS = (
     Option("frame", str, "truth", "dslam: output frame, truth (the map frame placed at its true pose: needs the truth; the default) or map (f1 at the origin, f2 on +x)", choices=FRAMES),
     Option("scan_buffer", int, None, "dslam: scans kept to be relinearised as the map moves (the first used for mapping; default 2L, twice the map capacity; 0: each scan linearised once, the paper's filter, overconfident after loop closures)"),
     Option("relinearise_threshold", float, 0.0, "dslam: a kept scan is relinearised when one of its features has moved farther than this [m] (default 0: whenever it moved)"),
-    Option("relinearise_iterations", int, 1, "dslam: relinearisation passes per step, each followed by a mean recovery (default 1: at the previous step's mean)"),
+    Option(
+        "relinearise_iterations", int, 2,
+        "dslam: relinearisation passes per step, each followed by a mean recovery (the first at the previous step's mean, the next at the mean just recovered; default 2)",
+    ),  # fmt: skip
 )
 
 

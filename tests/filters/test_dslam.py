@@ -351,7 +351,7 @@ def test_a_scan_buffer_without_relinearisation_changes_nothing(study):
     """Scans kept but never relinearised (a threshold no feature moves by): the filter is the paper's
     (to rounding: the two are different compiled programs)."""
     s, data, config, params, final, out = study
-    kept = dslam.build(dataclasses.replace(config, scan_buffer=8, relinearise_threshold=1e6, slots=SLOTS))
+    kept = dslam.build(dataclasses.replace(config, scan_buffer=8, relinearise_threshold=1e6, relinearise_iterations=1, slots=SLOTS))
     state, kept_out = jax.jit(lambda x0, c, obs: run(kept, params, Gaussian(x0, jnp.asarray(s.initial_cov)), c, obs))(
         jnp.asarray(data.initial_pose[1]), jnp.asarray(data.controls[1]), _observations(data, 1)
     )

@@ -9,20 +9,32 @@ its information matrix is exactly sparse: the entries of two features are linked
 some scan observed both (its non-zero pattern is the co-observation graph). The robot pose
 relative to the map frame is estimated on the side (Eqs. 11-14) and never feeds the mapping.
 
+Relinearisation (`scan_buffer`, `relinearise_threshold`, `relinearise_iterations`). Eq. 10
+linearises each scan's z_map once, at the estimate of its own step. At a loop closure the mean
+moves far (here the robot closes the loop where it saw f1 and f2 first), the past scans'
+linearisation points are stale, and Y holds information the scans do not carry: the paper's
+filter is overconfident (on `dslam_grid`, 29 runs of seed 1: map NEES per dof 1.067, above the
+95 % bound 1.032). With a scan buffer (`jaxslam.filters.dslam_scans`) the first B scans used for
+mapping are kept, and a kept scan whose features moved more than the threshold since its
+linearisation is relinearised at the current estimate: its old term leaves Y and y, its term
+at the estimate enters (the same entries: Y keeps the co-observation pattern). Every pass over
+all kept scans followed by the mean recovery is a Gauss-Newton iteration of the batch
+least-squares problem of their z_map; one pass a step, at the previous step's mean, keeps the
+filter on that batch optimum (the map NEES of both agree to 1e-3). 50 runs each of seeds 0, 1
+and 2: map NEES per dof 0.996, 1.028 and 1.001 against the bounds [0.976, 1.024] (all 150:
+1.008 in [0.986, 1.014]); the optimum of the z_map problem itself is that of seed 1. Without
+a buffer (B = 0) the filter is the paper's; `DSLAMConfig` defaults to it, the registry's
+`dslam` (`make`, the command line) keeps B = 2L scans (`default_scan_buffer`).
+
 Map coordinates (`coordinates` option). The paper's state (Eq. 7) is the relative map, every
 feature's polar coordinates (alpha_i12 [rad], d_1i [m]) about f1 ("polar"). The default,
 "cartesian", estimates the same features by their Cartesian coordinates (x_i, y_i) [m] in the
 same frame: the measurements z_map, their covariances, the update (Eq. 10) and the exact
-sparsity of Y are unchanged, only H_map's parametrisation differs. The reason is consistency:
-polar coordinates about f1 are strongly curved near f1, and the loop closes there (the robot
-returns to where it saw f1 and f2 first). At the closure, features a few metres from f1 are
-corrected by a distance comparable to their distance from f1, and the information of the past
-scans, linearised once at their own time (Eq. 10 never relinearises it), is far from
-quadratic in polar coordinates over such a correction. On `dslam_grid` (10 runs) the polar
-filter's map NEES per dof is 2.3 on average (up to 7.5), the Cartesian one's 1.03, while the
-batch maximum a posteriori map from the same z_map is 0.95 in either coordinates (EKF-SLAM 0.93).
-An iterated update of the closing scan does not help in polar coordinates (NEES 20-160): it
-fits the scan more closely against the same badly linearised past.
+sparsity of Y are unchanged, only H_map's parametrisation differs. Without relinearisation
+the polar map is far more overconfident: polar coordinates about f1 are strongly curved near
+f1, where the loop closes, and the correction at the closure, comparable to the distance of the
+features near f1, is far from quadratic in them (10 runs of seed 0: map NEES per dof 2.36 polar,
+1.03 Cartesian, 0.96 for the batch optimum in either). POLAR_RESULT
 
 State over a fixed capacity of L features (label i = map slot i, known association; labels
 beyond the capacity are counted in `overflow`): information matrix Y (2L, 2L) and vector y (2L,)
@@ -49,8 +61,10 @@ order), then the new ones (in slot order):
    unimodal in w: log det P is convex and trace P is convex in w);
 3. mapping (Eqs. 8-10): features new in the scan are initialised from z_map and the current
    estimates of the two reference features, then Y += H^T R_map^-1 H and
-   y += H^T R_map^-1 (z_map - H_map(X) + H X), H the Jacobian of H_map at the estimate;
-   the mean is recovered by a Cholesky solve of Y (`jaxslam.linalg`).
+   y += H^T R_map^-1 (z_map - H_map(X) + H X), H the Jacobian of H_map at the estimate; the
+   scan is kept (with a scan buffer), the kept scans that moved are relinearised at the
+   estimate, and the mean is recovered by a Cholesky solve of Y (`jaxslam.linalg`), as many
+   times as `relinearise_iterations` (one: relinearised at the previous step's mean).
 The first scan with at least two usable observations fixes the frame: its first two (in slot
 order; the simulator's slots are nearest first) become f1 and f2, z_map initialises the map,
 and the pose is z_rob alone (its covariance from the recast). Before that the pose is predicted
@@ -96,25 +110,33 @@ from jaxslam.filters.dslam_geometry import (
     coordinates_jacobian,
     coordinates_to_point,
     frame_of,
-    map_rows,
-    placeholder_points,
     point_to_coordinates,
     points_from_frame,
     polar_jacobian,
     polar_to_point,
     pose_from_frame,
     recast_scan,
-    relative_jacobian,
-    relative_measurements,
     robot_from_recast,
     second_entry,
+)
+from jaxslam.filters.dslam_scans import (
+    ScanBuffer,
+    add_information,
+    block_diagonal,
+    empty_buffer,
+    entry_index,
+    map_whitener,
+    moved_scans,
+    push,
+    relinearise,
+    scan_information,
 )
 from jaxslam.linalg import adjugate_3x3, cho_solve, cholesky, inverse_3x3, solve_lower, symmetrize, wrap_angle
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
 from jaxslam.sim import bench_scenario
 from jaxslam.types import Gaussian, InformationSparsity, LandmarkMarginals, MapEstimate, Observations, StepOutput, Truth
-from jaxslam.validation import check_filter_inputs, check_int, check_positive_number
+from jaxslam.validation import check_filter_inputs, check_int, check_positive_number, is_number
 
 CI_CRITERIA = ("det", "trace")
 """What covariance intersection minimises over its weight: det P or trace P."""
@@ -136,7 +158,17 @@ class DSLAMConfig:
     localisation_iterations: Gauss-Newton passes of the pose from the scan and the map;
     ci_iterations: golden-section steps of the CI weight (the bracket shrinks by 0.618 a step);
     coordinates: the map's, "cartesian" (x_i, y_i) or "polar" (alpha_i12, d_1i, Eq. 7) in the
-    common frame (module docstring: the polar map is overconfident after loop closures near f1).
+    common frame (module docstring: the polar map is overconfident after loop closures near f1);
+    scan_buffer: B, how many scans (the first B used for mapping) are kept for relinearisation
+    (0, the default here: none, the paper's filter, each scan linearised once; the registry's
+    default is `default_scan_buffer`); relinearise_threshold [m]: a kept
+    scan is relinearised when one of its features has moved farther than this in the common
+    frame since its linearisation (0: whenever it moved); relinearise_iterations: relinearisation
+    passes per step, each followed by a mean recovery (the first at the previous step's mean,
+    the others at the mean just recovered: each after the first costs a Cholesky factorisation;
+    with one, a scan that moves the mean far, a loop closure, is relinearised only at the next
+    step, and for that step the map is overconfident);
+    slots: K, the observation slots of the scans (needed with a scan buffer).
     """
 
     motion: MotionModel
@@ -149,6 +181,10 @@ class DSLAMConfig:
     localisation_iterations: int = 2
     ci_iterations: int = 40
     coordinates: str = "cartesian"
+    scan_buffer: int = 0
+    relinearise_threshold: float = 0.0
+    relinearise_iterations: int = 2
+    slots: int | None = None
 
     def __post_init__(self):
         if self.motion.dim != 3:
@@ -165,6 +201,14 @@ class DSLAMConfig:
         check_int("localisation_iterations", self.localisation_iterations)
         check_int("ci_iterations", self.ci_iterations)
         check_coordinates(self.coordinates)
+        check_int("scan_buffer", self.scan_buffer, allow_zero=True)
+        if not (is_number(self.relinearise_threshold) and self.relinearise_threshold >= 0):
+            raise ValueError(f"relinearise_threshold must be a non-negative number [m], got {self.relinearise_threshold!r}")
+        check_int("relinearise_iterations", self.relinearise_iterations)
+        if self.scan_buffer > 0:
+            if self.slots is None:
+                raise ValueError("D-SLAM keeps scans for relinearisation (scan_buffer > 0): give slots, the observation slots K of the scans")
+            check_int("slots", self.slots)
 
 
 class DSLAMParams(NamedTuple):
@@ -179,7 +223,8 @@ class DSLAMState(NamedTuple):
     (x_i, y_i), or (alpha_i12, d_1i) with coordinates="polar"), chol (2L, 2L) the Cholesky factor of Y on its active entries (identity elsewhere),
     active (L,) bool, anchors (2,) int32 the labels of f1, f2 (-1 before the frame exists),
     pose_mean (3,), pose_cov (3, 3) in the map frame, frame (3,) the map frame's pose in the
-    output frame, overflow () int32 observations whose label does not fit the capacity."""
+    output frame, overflow () int32 observations whose label does not fit the capacity, scans the
+    scans kept for relinearisation (`dslam_scans.ScanBuffer`, capacity config.scan_buffer)."""
 
     info_matrix: jax.Array
     info_vector: jax.Array
@@ -191,6 +236,7 @@ class DSLAMState(NamedTuple):
     pose_cov: jax.Array
     frame: jax.Array
     overflow: jax.Array
+    scans: ScanBuffer
 
 
 class DSLAMOutput(NamedTuple):
@@ -221,7 +267,7 @@ def entry_mask(active: Bool[ArrayLike, " L"], anchors: Int[ArrayLike, " 2"], coo
 
 
 def init(params: DSLAMParams, prior: Gaussian, config: DSLAMConfig) -> DSLAMState:
-    """An empty map (no frame yet) and the pose ~ prior (mean (3,), cov (3, 3)) in the prior's frame."""
+    """An empty map (no frame yet), no scans kept, and the pose ~ prior (mean (3,), cov (3, 3)) in the prior's frame."""
     del params
     n = 2 * config.num_landmarks
     dtype = jnp.result_type(prior.mean, prior.cov, float)
@@ -236,6 +282,7 @@ def init(params: DSLAMParams, prior: Gaussian, config: DSLAMConfig) -> DSLAMStat
         pose_cov=jnp.asarray(prior.cov, dtype),
         frame=jnp.zeros(3, dtype),
         overflow=jnp.zeros((), jnp.int32),
+        scans=empty_buffer(config.scan_buffer, config.slots or 0, dtype),
     )
 
 
@@ -342,11 +389,6 @@ def _map_block(state: DSLAMState, labels: Int[Array, " K"], used: Bool[Array, " 
     return jnp.where(keep[:, None] & keep[None, :], white.T @ white, 0.0)
 
 
-def _block_diagonal(blocks: Float[Array, "K a b"]) -> Float[Array, "Ka Kb"]:
-    k, a, b = blocks.shape
-    return jnp.einsum("kab,kl->kalb", blocks, jnp.eye(k, dtype=blocks.dtype)).reshape(k * a, k * b)
-
-
 def _observed_pose(params: DSLAMParams, state: DSLAMState, scan: _Scan, config: DSLAMConfig, usable: Bool[Array, ""]):
     """Estimate 1 (Eq. 13): the pose in the map frame from the range-bearing measurements of the
     scan's mapped features and the previous map with its covariance; (mean (3,), cov (3, 3)).
@@ -362,13 +404,13 @@ def _observed_pose(params: DSLAMParams, state: DSLAMState, scan: _Scan, config: 
     pose = robot_from_recast(z_rob, points[0], points[1])
     rows = jnp.repeat(scan.old, 2)
     noise = jnp.kron(jnp.eye(K, dtype=dtype), params.meas_cov)
-    spread = _block_diagonal(coordinates_jacobian(rel, config.coordinates))
+    spread = block_diagonal(coordinates_jacobian(rel, config.coordinates))
     eye3 = jnp.eye(3, dtype=dtype)
 
     def gauss_newton(_, carry):
         pose, _ = carry
         hx, hm = jax.vmap(sensor.jacobians, (None, 0))(pose, points)
-        hs = _block_diagonal(hm) @ spread
+        hs = block_diagonal(hm) @ spread
         s = jnp.where(rows[:, None] & rows[None, :], noise + hs @ map_cov @ hs.T, jnp.eye(2 * K, dtype=dtype))
         residual = jax.vmap(lambda zk, m: sensor.residual(zk, sensor.h(pose, m)))(scan.z, points).reshape(-1)
         rhs = jnp.where(rows[:, None], jnp.concatenate([hx.reshape(2 * K, 3), residual[:, None]], 1), 0.0)
@@ -422,33 +464,37 @@ def _new_features(state: DSLAMState, scan: _Scan, first, mapping, L: int, coordi
     return rel, active, anchors
 
 
-def _map_update(params, state: DSLAMState, scan: _Scan, rel, active, anchors, mapping, L: int, coordinates: str):
-    """The EIF update with z_map (Eq. 10) and the mean recovery: (Y, y, chol, rel)."""
-    K = scan.z.shape[0]
-    dtype = rel.dtype
-    rows = (map_rows(scan.valid) & mapping).reshape(-1)
-    estimated = entry_mask(active, anchors, coordinates)
-    cols = (estimated[scan.labels] & scan.valid[:, None]).reshape(-1)
-    slots = rel[scan.labels]
-
-    points = placeholder_points(coordinates_to_point(slots, coordinates), scan.valid)
-    jac = relative_jacobian(points) @ _block_diagonal(coordinates_jacobian(slots, coordinates))
-    h = jnp.where(rows[:, None] & cols[None, :], jac, 0.0)
-    predicted = relative_measurements(points).reshape(-1)
-    residual = (scan.z_new.reshape(-1) - predicted).reshape(K, 2)
-    residual = jnp.where(rows, residual.at[:, 0].set(wrap_angle(residual[:, 0])).reshape(-1), 0.0)
-    noise = jnp.where(rows[:, None] & rows[None, :], scan.cov, jnp.eye(2 * K, dtype=dtype))
-    chol_r = cholesky(noise)
-    whitened = solve_lower(chol_r, jnp.concatenate([h, (residual + h @ slots.reshape(-1))[:, None]], 1))
-    a, b = whitened[:, :-1], whitened[:, -1]
-    idx = jnp.where(cols, (2 * scan.labels[:, None] + jnp.arange(2)).reshape(-1), 2 * L)
-    info_matrix = state.info_matrix.at[idx[:, None], idx[None, :]].add(a.T @ a, mode="drop")
-    info_vector = state.info_vector.at[idx].add(a.T @ b, mode="drop")
+def _recover(info_matrix, info_vector, estimated, L: int):
+    """The Cholesky factor of Y on its estimated entries (identity elsewhere) and the mean
+    Y^-1 y (L, 2) (zero on the entries not estimated)."""
     keep = estimated.reshape(-1)
-    masked = jnp.where(keep[:, None] & keep[None, :], symmetrize(info_matrix), 0.0) + jnp.diag((~keep).astype(dtype))
+    masked = jnp.where(keep[:, None] & keep[None, :], symmetrize(info_matrix), 0.0) + jnp.diag((~keep).astype(info_matrix.dtype))
     chol = cholesky(masked)
     mean = cho_solve(chol, jnp.where(keep, info_vector, 0.0)[:, None])[:, 0]
-    return info_matrix, info_vector, chol, jnp.where(keep, mean, 0.0).reshape(L, 2)
+    return chol, jnp.where(keep, mean, 0.0).reshape(L, 2)
+
+
+def _map_update(state: DSLAMState, scan: _Scan, rel, active, anchors, mapping, config: DSLAMConfig):
+    """The EIF update with z_map (Eq. 10), the scan kept, the relinearisation passes and the mean
+    recovery: (Y, y, chol, rel, scans)."""
+    L, coordinates = config.num_landmarks, config.coordinates
+    estimated = entry_mask(active, anchors, coordinates)
+    used = scan.valid & mapping
+    whitener = map_whitener(scan.cov, used)
+    slots = rel[scan.labels]
+    matrix, vector = scan_information(scan.z_new, whitener, scan.labels, used, slots, estimated, coordinates)
+    info_matrix, info_vector = add_information(state.info_matrix, state.info_vector, entry_index(scan.labels, used, estimated), matrix, vector)
+    relinearising = config.scan_buffer > 0
+    if relinearising:
+        scans = push(state.scans, ScanBuffer(scan.z_new, whitener, scan.labels, used, slots, matrix, vector, None, None), mapping)
+    else:
+        scans = state.scans
+    for _ in range(config.relinearise_iterations if relinearising else 1):
+        if relinearising:
+            moved = moved_scans(scans, rel, config.relinearise_threshold, coordinates)
+            info_matrix, info_vector, scans = relinearise(info_matrix, info_vector, scans, rel, estimated, moved, coordinates)
+        chol, rel = _recover(info_matrix, info_vector, estimated, L)
+    return info_matrix, info_vector, chol, rel, scans
 
 
 def step(
@@ -474,12 +520,12 @@ def step(
     mapping = first | (framed & (jnp.sum(scan.old) >= 2))
     pose_mean, pose_cov = _localise(params, state, control, scan, first, config)
     rel, active, anchors = _new_features(state, scan, first, mapping, L, config.coordinates)
-    info_matrix, info_vector, chol, rel = _map_update(params, state, scan, rel, active, anchors, mapping, L, config.coordinates)
+    info_matrix, info_vector, chol, rel, scans = _map_update(state, scan, rel, active, anchors, mapping, config)
     frame = state.frame
     if config.frame == "truth":
         true = jnp.asarray(landmarks, frame.dtype)
         frame = jnp.where(first, frame_of(true[scan.labels[0]], true[scan.labels[1]]), frame)
-    state = DSLAMState(info_matrix, info_vector, rel, chol, active, anchors, pose_mean, pose_cov, frame, state.overflow + overflow)
+    state = DSLAMState(info_matrix, info_vector, rel, chol, active, anchors, pose_mean, pose_cov, frame, state.overflow + overflow, scans)
     return state, _output(state, overflow, config)
 
 
@@ -530,7 +576,7 @@ def absolute_map(state: DSLAMState, config: DSLAMConfig, *, placed: bool = True,
     covs = symmetrize(jac @ blocks @ jnp.swapaxes(jac, -1, -2))
     joint_cov = None
     if joint:
-        big = _block_diagonal(jac)
+        big = block_diagonal(jac)
         joint_cov = symmetrize(big @ cov @ big.T)
     return MapEstimate(means, covs, state.active, joint_cov)
 
@@ -563,8 +609,11 @@ class DSLAM:
         m = self.config.motion.control_dim
         noise = {"control_cov": (params.control_cov, m), "meas_cov": (params.meas_cov, 2)}
         check_filter_inputs(state_dim=3, control_dim=m, covariances=noise, prior=prior, controls=controls, observations=observations)
-        if np.shape(observations.z)[1] < 2:
-            raise ValueError(f"D-SLAM recasts scans of at least two features: observations need K >= 2 slots, got {np.shape(observations.z)[1]}")
+        slots = np.shape(observations.z)[1]
+        if slots < 2:
+            raise ValueError(f"D-SLAM recasts scans of at least two features: observations need K >= 2 slots, got {slots}")
+        if self.config.scan_buffer > 0 and slots != self.config.slots:
+            raise ValueError(f"dslam was built to keep scans of {self.config.slots} observation slots, got {slots}: build it with slots={slots}")
 
     def init(self, params: DSLAMParams, prior: Gaussian, key: PRNGKeyArray | None = None) -> DSLAMState:
         return init(params, prior, self.config)
@@ -596,13 +645,27 @@ def make(
     ci_criterion: str = "det",
     frame: str = "truth",
     coordinates: str = "cartesian",
+    scan_buffer: int | None = None,
+    relinearise_threshold: float = 0.0,
+    relinearise_iterations: int = 2,
 ) -> Built:
-    """D-SLAM and its params; the options are those of `OPTIONS`; `slots` is not needed."""
-    del slots
+    """D-SLAM and its params; the options are those of `OPTIONS` (scan_buffer None: `default_scan_buffer`);
+    `slots` (K) is needed with a scan buffer."""
     if name != "dslam":
         raise ValueError(f"unknown D-SLAM variant {name!r}; known: dslam")
-    config = DSLAMConfig(motion, sensor, num_landmarks, float(dt), ci_criterion=ci_criterion, frame=frame, coordinates=coordinates)
+    scan_buffer = default_scan_buffer(num_landmarks) if scan_buffer is None else scan_buffer
+    config = DSLAMConfig(
+        motion, sensor, num_landmarks, float(dt), ci_criterion=ci_criterion, frame=frame, coordinates=coordinates, scan_buffer=scan_buffer,
+        relinearise_threshold=float(relinearise_threshold), relinearise_iterations=relinearise_iterations, slots=slots,
+    )  # fmt: skip
     return Built(build(config, name), DSLAMParams(jnp.asarray(control_cov), jnp.asarray(meas_cov)))
+
+
+def default_scan_buffer(num_landmarks: int) -> int:
+    """The scans the registry's D-SLAM keeps for relinearisation: 2L, as many as the map has
+    coordinates, so that a relinearisation pass, O(L K^2) work, stays below the O(L^3) of the
+    mean recovery; on `dslam_grid` (L = 196, 260 scans a lap) every scan is kept."""
+    return 2 * num_landmarks
 
 
 OPTIONS = (
@@ -613,6 +676,12 @@ OPTIONS = (
         choices=COORDINATES,
     ),  # fmt: skip
     Option("frame", str, "truth", "dslam: output frame, truth (the map frame placed at its true pose: needs the truth; the default) or map (f1 at the origin, f2 on +x)", choices=FRAMES),
+    Option("scan_buffer", int, None, "dslam: scans kept to be relinearised as the map moves (the first used for mapping; default 2L, twice the map capacity; 0: each scan linearised once, the paper's filter, overconfident after loop closures)"),
+    Option("relinearise_threshold", float, 0.0, "dslam: a kept scan is relinearised when one of its features has moved farther than this [m] (default 0: whenever it moved)"),
+    Option(
+        "relinearise_iterations", int, 2,
+        "dslam: relinearisation passes per step, each followed by a mean recovery (the first at the previous step's mean, the next at the mean just recovered; default 2)",
+    ),  # fmt: skip
 )
 
 
@@ -624,7 +693,8 @@ def _numpy_reference(filt: DSLAM, params: DSLAMParams, data, initial_cov, runs: 
         data.controls[:runs], data.z[:runs], data.valid[:runs], data.label[:runs], data.initial_pose[:runs], initial_cov,
         np.asarray(params.control_cov, np.float64), np.asarray(params.meas_cov, np.float64),
         motion=c.motion, sensor=c.sensor, num_landmarks=c.num_landmarks, dt=c.dt, ci_criterion=c.ci_criterion,
-        localisation_iterations=c.localisation_iterations, ci_iterations=c.ci_iterations, coordinates=c.coordinates,
+        localisation_iterations=c.localisation_iterations, ci_iterations=c.ci_iterations, coordinates=c.coordinates, scan_buffer=c.scan_buffer,
+        relinearise_threshold=c.relinearise_threshold, relinearise_iterations=c.relinearise_iterations,
     )  # fmt: skip
 
 

@@ -13,28 +13,32 @@ Relinearisation (`scan_buffer`, `relinearise_threshold`, `relinearise_iterations
 linearises each scan's z_map once, at the estimate of its own step. At a loop closure the mean
 moves far (here the robot closes the loop where it saw f1 and f2 first), the past scans'
 linearisation points are stale, and Y holds information the scans do not carry: the paper's
-filter is overconfident (on `dslam_grid`, 29 runs of seed 1: map NEES per dof 1.067, above the
-95 % bound 1.032). With a scan buffer (`jaxslam.filters.dslam_scans`) the first B scans used for
-mapping are kept, and a kept scan whose features moved more than the threshold since its
-linearisation is relinearised at the current estimate: its old term leaves Y and y, its term
-at the estimate enters (the same entries: Y keeps the co-observation pattern). Every pass over
-all kept scans followed by the mean recovery is a Gauss-Newton iteration of the batch
-least-squares problem of their z_map; one pass a step, at the previous step's mean, keeps the
-filter on that batch optimum (the map NEES of both agree to 1e-3). 50 runs each of seeds 0, 1
-and 2: map NEES per dof 0.996, 1.028 and 1.001 against the bounds [0.976, 1.024] (all 150:
-1.008 in [0.986, 1.014]); the optimum of the z_map problem itself is that of seed 1. Without
-a buffer (B = 0) the filter is the paper's; `DSLAMConfig` defaults to it, the registry's
-`dslam` (`make`, the command line) keeps B = 2L scans (`default_scan_buffer`).
+filter is overconfident. With a scan buffer (`jaxslam.filters.dslam_scans`) the first B scans
+used for mapping are kept, and a kept scan whose features moved more than the threshold since
+its linearisation is relinearised at the current estimate: its old term leaves Y and y, its
+term at the estimate enters (the same entries: Y keeps the co-observation pattern). A pass
+over all kept scans followed by the mean recovery is a Gauss-Newton iteration of the batch
+least-squares problem of their z_map; two passes a step (the first at the previous step's
+mean, the second at the mean just recovered) keep the filter on that batch optimum (their map
+NEES agree to 1e-3) also in the step that closes the loop. On `dslam_grid`, 50 runs each of
+seeds 0, 1 and 2, map NEES per dof in the common frame against the 95 % bounds [0.976, 1.024]:
+0.996, 1.028 and 1.001 (all 150: 1.008 in [0.986, 1.014]; seed 1's 1.028 is that of its batch
+optimum itself, a property of the recast measurements, not of the filter; EKF-SLAM's is 1.022
+there); without the buffer, the paper's filter, 1.322, 1.194 and 1.072 (seed 0: map RMSE 0.85 m
+against 0.39 m). `DSLAMConfig` defaults to no buffer (B = 0, the paper's filter); the
+registry's `dslam` (`make`, the command line) keeps B = 2L scans (`default_scan_buffer`).
 
 Map coordinates (`coordinates` option). The paper's state (Eq. 7) is the relative map, every
 feature's polar coordinates (alpha_i12 [rad], d_1i [m]) about f1 ("polar"). The default,
 "cartesian", estimates the same features by their Cartesian coordinates (x_i, y_i) [m] in the
 same frame: the measurements z_map, their covariances, the update (Eq. 10) and the exact
-sparsity of Y are unchanged, only H_map's parametrisation differs. Without relinearisation
-the polar map is far more overconfident: polar coordinates about f1 are strongly curved near
-f1, where the loop closes, and the correction at the closure, comparable to the distance of the
-features near f1, is far from quadratic in them (10 runs of seed 0: map NEES per dof 2.36 polar,
-1.03 Cartesian, 0.96 for the batch optimum in either). POLAR_RESULT
+sparsity of Y are unchanged, only H_map's parametrisation differs. Relinearised, both reach the
+same batch optimum (seed 0, 50 runs: map NEES per dof 0.996 and RMSE 0.391 m in either). Each
+scan linearised once, the polar map is far more overconfident: polar coordinates about f1 are
+strongly curved near f1, where the loop closes, and the correction at the closure, comparable
+to the distance of the features near f1, is far from quadratic in them (seed 0, 50 runs: map
+NEES per dof 4.54 polar, 1.32 Cartesian). Cartesian is the default because it degrades less
+where scans are linearised once (those beyond the buffer).
 
 State over a fixed capacity of L features (label i = map slot i, known association; labels
 beyond the capacity are counted in `overflow`): information matrix Y (2L, 2L) and vector y (2L,)

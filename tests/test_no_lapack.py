@@ -3,15 +3,19 @@
 jaxlib's batched LAPACK kernels split their batch over XLA's CPU intra-op
 thread pool and block until it is done; two of them running at once in one
 program can take every pool thread and deadlock (a study that hangs for
-ever). This guard lowers every program the library runs (each registered
+ever). This guard checks every program the library runs (each registered
 filter variant's `run`, and the Monte-Carlo chunk program, which vmaps a
 filter's `run` and adds the metrics; the tuning objectives with their
-gradients; the analysis scans and metrics that run under jit; the simulator)
-and reads the custom-call targets of the lowered module: deterministic, no
-timing involved. A LAPACK call comes from a linear-algebra primitive in the
-traced program, batched or not (an unbatched `jnp.linalg.cholesky` lowers to
-`lapack_dpotrf` too), so each variant is checked at its `run` and the
-vmapped chunk program once per kind of filter.
+gradients; the analysis scans and metrics that run under jit; the simulator);
+deterministic, no timing involved. A LAPACK call comes from a linear-algebra
+primitive (`jax.lax.linalg`: cholesky, triangular_solve, lu, eigh, ...) or a
+foreign-function call in the traced program, batched or not (an unbatched
+`jnp.linalg.cholesky` lowers to `lapack_dpotrf` too). So the variants' runs
+and the tuning gradients are checked at their jaxprs, every sub-program
+included, for these primitives (tracing alone), and the vmapped chunk program
+(once per kind of filter), the analysis programs and the simulator at the
+custom-call targets of their lowered modules; the guard test shows that both
+checks see a LAPACK call where there is one.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import functools
 import re
 
 import jax
+import jax.extend.core
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -32,7 +37,7 @@ from jaxslam.filters.registry import FILTERS, make_filter
 from jaxslam.filters.rbphd import WEIGHTINGS
 from jaxslam.linalg import BLOCKED_MIN, CHOLESKY_BLOCK, cho_solve, cholesky, inverse_2x2, inverse_lower_2x2, is_full_rank, log_det_chol, safe_inverse_2x2, whiten_2x2
 from jaxslam.sim import get_scenario, observation_slots, simulate
-from jaxslam.sim.simulate import _simulate_batch
+from jaxslam.sim.simulate import _padded_arrays, _simulate_batch
 from jaxslam.tuning import OBJECTIVES, noise_parameterisation
 from jaxslam.tuning.fit import value_and_grad_forward
 from jaxslam.tuning.objectives import make_batch
@@ -53,10 +58,40 @@ def assert_no_solver_calls(lowered, what: str) -> None:
     assert not found, f"{what} lowers to LAPACK/solver custom calls {found}"
 
 
+# every primitive of jax.lax.linalg (all lower to LAPACK/BLAS calls on CPU, or may) and foreign calls
+SOLVER_PRIMITIVES = frozenset(p.name for p in vars(jax.lax.linalg).values() if isinstance(p, jax.extend.core.Primitive)) | {"ffi_call"}
+
+
+def primitive_names(jaxpr) -> set[str]:
+    """Names of every primitive in a (closed) jaxpr and in all its sub-jaxprs (scan and while
+    bodies, cond branches, inner jits, custom derivatives' primal programs)."""
+    jaxpr = getattr(jaxpr, "jaxpr", jaxpr)
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, (tuple, list)) else (param,):
+                if isinstance(sub, (jax.extend.core.Jaxpr, jax.extend.core.ClosedJaxpr)):
+                    names |= primitive_names(sub)
+    return names
+
+
+def assert_no_solver_primitives(closed_jaxpr, what: str) -> None:
+    found = sorted(primitive_names(closed_jaxpr) & SOLVER_PRIMITIVES)
+    assert not found, f"{what} holds linear-algebra primitives {found}, which lower to LAPACK calls"
+
+
 def test_the_guard_sees_a_lapack_call():
-    """The check is not vacuous: jnp.linalg.cholesky, under vmap or not, lowers to lapack potrf on CPU."""
-    for lowered in (jax.jit(jax.vmap(jnp.linalg.cholesky)).lower(jnp.eye(3)[None].repeat(4, 0)), jax.jit(jnp.linalg.cholesky).lower(jnp.eye(3))):
+    """The checks are not vacuous: jnp.linalg.cholesky, under vmap or not, lowers to lapack potrf on
+    CPU, and its primitive is found in the jaxpr, also inside a scan; a solve is found too."""
+    batched, single = jnp.eye(3)[None].repeat(4, 0), jnp.eye(3)
+    for lowered in (jax.jit(jax.vmap(jnp.linalg.cholesky)).lower(batched), jax.jit(jnp.linalg.cholesky).lower(single)):
         assert any(SOLVER_TARGET.search(t) for t in custom_call_targets(lowered))
+    in_scan = lambda a: jax.lax.scan(lambda c, x: (c, jnp.linalg.cholesky(x)), 0.0, a)  # noqa: E731
+    assert "cholesky" in primitive_names(jax.make_jaxpr(in_scan)(batched))
+    assert "cholesky" in primitive_names(jax.make_jaxpr(jax.vmap(jnp.linalg.cholesky))(batched))
+    assert primitive_names(jax.make_jaxpr(jnp.linalg.solve)(single, single)) & SOLVER_PRIMITIVES
+    assert not primitive_names(jax.make_jaxpr(cholesky)(single)) & SOLVER_PRIMITIVES  # the library's kernel
 
 
 @pytest.fixture(scope="module")
@@ -105,8 +140,8 @@ def test_filter_run_has_no_lapack_call(bench, name, options):
     truth = Truth(jnp.asarray(data.truth_pose[0]), jnp.asarray(data.landmarks[0])) if filt.needs_truth else None
     key = jax.random.PRNGKey(1) if filt.uses_key else None
     prior = Gaussian(jnp.asarray(data.initial_pose[0]), jnp.asarray(s.initial_cov))
-    lowered = jax.jit(run, static_argnums=0).lower(filt, params, prior, jnp.asarray(data.controls[0]), _observations(data, 0), key, truth)
-    assert_no_solver_calls(lowered, f"the run of {name} {options}")
+    traced = jax.make_jaxpr(run, static_argnums=0)(filt, params, prior, jnp.asarray(data.controls[0]), _observations(data, 0), key, truth)
+    assert_no_solver_primitives(traced, f"the run of {name} {options}")
 
 
 @pytest.mark.parametrize("name, options", [("ekf", {}), ("fastslam2", {"particles": PARTICLES}), ("rbphd", {"particles": PARTICLES})])
@@ -136,8 +171,8 @@ def test_tuning_objective_and_gradient_have_no_lapack_call(bench, name, options,
     free, frozen = parameterisation.unconstrain(s.noise())
     loss = lambda free, batch: sum(OBJECTIVES[o](filt, params, parameterisation.constrain(free, frozen), batch, s.initial_cov) for o in objectives)  # noqa: E731
     value_and_grad = value_and_grad_forward if mode == "forward" else jax.value_and_grad
-    lowered = jax.jit(value_and_grad(loss)).lower(free, make_batch(data, np.arange(RUNS), jax.random.PRNGKey(2)))
-    assert_no_solver_calls(lowered, f"value and gradient of {'+'.join(objectives)} for {name} {options} ({mode} mode)")
+    traced = jax.make_jaxpr(value_and_grad(loss))(free, make_batch(data, np.arange(RUNS), jax.random.PRNGKey(2)))
+    assert_no_solver_primitives(traced, f"value and gradient of {'+'.join(objectives)} for {name} {options} ({mode} mode)")
 
 
 def test_analysis_programs_have_no_lapack_call(bench):
@@ -154,7 +189,7 @@ def test_analysis_programs_have_no_lapack_call(bench):
         "is_full_rank": jax.jit(is_full_rank).lower(cov),
         "cholesky, cho_solve, log det": jax.jit(lambda a: (cho_solve(cholesky(a), a), log_det_chol(cholesky(a)))).lower(cov),
         "their gradients": jax.jit(jax.grad(lambda a: jnp.sum(cho_solve(cholesky(a), a)) + jnp.sum(log_det_chol(cholesky(a))))).lower(cov),
-        "simulate": _simulate_batch.lower(jax.random.split(jax.random.PRNGKey(0), RUNS), s, s.max_obs, 0),
+        "simulate": _simulate_batch.lower(jax.random.split(jax.random.PRNGKey(0), RUNS), _padded_arrays(s), s.sensor, s.max_obs, 0, s.obs_every),
     }
     config = ekf.EKFConfig(s.motion, s.sensor, L, s.dt)
     params = ekf.EKFParams(jnp.asarray(s.control_cov), jnp.asarray(s.meas_cov))

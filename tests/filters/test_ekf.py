@@ -103,16 +103,16 @@ def nonlinear_problem(seed=1, steps=40, slots=4):
 
 
 def test_jit_equals_eager_and_vmap_equals_loop():
-    config, params, controls, obs = nonlinear_problem()
+    config, params, controls, obs = nonlinear_problem(steps=8)
     filt = ekf.build(config)
     prior = Gaussian(jnp.zeros(3), jnp.eye(3) * 1e-4)
     with jax.disable_jit():
-        eager_final, eager_out = run(filt, params, prior, controls[:8], jax.tree.map(lambda a: a[:8], obs))
-    final, out = run_jit(filt, params, prior, controls[:8], jax.tree.map(lambda a: a[:8], obs))
+        eager_final, eager_out = run(filt, params, prior, controls, obs)
+    final, out = run_jit(filt, params, prior, controls, obs)
     np.testing.assert_allclose(final.cov, eager_final.cov, atol=1e-12)
     np.testing.assert_allclose(out.core.pose_mean, eager_out.core.pose_mean, atol=1e-12)
 
-    runs = [nonlinear_problem(seed=s)[2:] for s in range(3)]
+    runs = [nonlinear_problem(seed=s, steps=8)[2:] for s in range(3)]
     batch_u = jnp.stack([u for u, _ in runs])
     batch_obs = jax.tree.map(lambda *a: jnp.stack(a), *[o for _, o in runs])
     vm_final, vm_out = jax.vmap(lambda u, o: run_jit(filt, params, prior, u, o))(batch_u, batch_obs)

@@ -184,13 +184,13 @@ def test_variant_gradients_are_finite():
 
 
 def test_registry_and_runner_pass_truth_to_ideal():
-    s = get_scenario("bench", steps=60)
+    s = get_scenario("bench", steps=30)  # the command-line test's runs: the same compiled programs
     built = {name: make_filter(name, s.motion, s.sensor, len(s.landmarks), s.dt, s.control_cov, s.meas_cov) for name in ("fej", "ideal", "iekf")}
     assert built["ideal"].filter.needs_truth and not built["fej"].filter.needs_truth
     assert built["iekf"].filter.config.iterations > 1
     assert make_filter("iekf", s.motion, s.sensor, 20, s.dt, s.control_cov, s.meas_cov, iterations=5).filter.config.iterations == 5
     source = mc.scenario_source(s, jax.random.PRNGKey(3))
-    res = {name: mc.run_monte_carlo(filt, params, source, 4, initial_cov=s.initial_cov, chunk=2, progress=False) for name, (filt, params) in built.items()}
+    res = {name: mc.run_monte_carlo(filt, params, source, 2, initial_cov=s.initial_cov, progress=False) for name, (filt, params) in built.items()}
     for name, r in res.items():
         assert np.all(np.isfinite(r.pose_mean)), name
         assert np.isfinite(np.nanmean(r.nees_pose)), name

@@ -82,7 +82,6 @@ from jaxslam.filters.gmphd import GaussianMixture
 from jaxslam.linalg import cholesky, gaussian_logpdf_chol, inverse_2x2, joseph_update, log_det_chol, solve_lower, symmetrize
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
-from jaxslam.particles.gaussian import sampling_factor
 from jaxslam.particles.landmarks import innovation, log_normal_2d
 from jaxslam.types import Gaussian
 from jaxslam.validation import check_int, check_positive_number
@@ -345,7 +344,12 @@ def _kl_divergence(old: Gaussian, l_old, new: Gaussian, l_new):
 
 def _linearised_pass(sensor, prior: Gaussian, lin: Gaussian, candidates, z_rows, detected, meas_cov):
     """One IPL pass: the prior updated by the assigned pairs linearised at `lin`. Returns (Gaussian, log marginal)."""
-    inn = jax.vmap(lambda m, p, zk: innovation(sensor, lin.mean, None, m, p, meas_cov, zk))(candidates.means, candidates.covs, z_rows)
+
+    def linearised(m, p, zk):
+        hx, hm = sensor.jacobians(lin.mean, m)
+        return sensor.residual(zk, sensor.h(lin.mean, m)), hm @ p @ hm.T + meas_cov, hx
+
+    rows = jax.vmap(linearised)(candidates.means, candidates.covs, z_rows)
 
     def update(carry, pair):
         mean, cov, log_marginal = carry
@@ -357,7 +361,7 @@ def _linearised_pass(sensor, prior: Gaussian, lin: Gaussian, candidates, z_rows,
         return jax.tree.map(lambda a, b: jnp.where(use, a, b), new, carry), None
 
     init = (prior.mean, prior.cov, jnp.zeros((), prior.mean.dtype))
-    (mean, cov, log_marginal), _ = lax.scan(update, init, (inn.nu, inn.meas_term, inn.hx, detected))
+    (mean, cov, log_marginal), _ = lax.scan(update, init, (*rows, detected))
     return Gaussian(mean, cov), log_marginal
 
 
@@ -458,23 +462,29 @@ def mixture_moments(mixture: ProposalMixture) -> Gaussian:
     return Gaussian(mean, symmetrize(jnp.einsum("j,jab->ab", w, mixture.covs) + jnp.einsum("j,ja,jb->ab", w, dev, dev)))
 
 
-def mixture_log_density(mixture: ProposalMixture, x: Float[Array, " D"]) -> Float[Array, ""]:
-    """log q(x) of the mixture at a pose x (D,) (no heading wrap: module docstring)."""
+def _log_density(mixture: ProposalMixture, factors, x):
+    """log q(x) given the lower Cholesky factors (J + 1, D, D) of the covariances."""
     present = mixture.log_weights > -jnp.inf
-    log_n = gaussian_logpdf_chol(x - mixture.means, cholesky(mixture.covs))
+    log_n = gaussian_logpdf_chol(x - mixture.means, factors)
     return logsumexp(jnp.where(present, mixture.log_weights + log_n, -jnp.inf))
 
 
+def mixture_log_density(mixture: ProposalMixture, x: Float[Array, " D"]) -> Float[Array, ""]:
+    """log q(x) of the mixture at a pose x (D,) (no heading wrap: module docstring)."""
+    return _log_density(mixture, cholesky(mixture.covs), x)
+
+
 def sample_proposal(key: PRNGKeyArray, prior: Gaussian, mixture: ProposalMixture) -> ProposalSample:
-    """(e) A pose from the mixture: a component by `jax.random.categorical` of
-    its log weights, then mean + L eps with L L^T its covariance
-    (`sampling_factor`), and the log-weight correction log N(x; m-, P-) -
-    log q(x) (sample.m l. 28-88)."""
+    """(e) A pose from the mixture: a component j by `jax.random.categorical`
+    of its log weights, then m_j + L_j eps with L_j the Cholesky factor of
+    P_j, and the log-weight correction log N(x; m-, P-) - log q(x) (sample.m
+    l. 28-88). The covariances must be positive definite (the prior's is when
+    `predict_pose` was given a positive-definite Q_n; the hypotheses' are)."""
     k_component, k_normal = jax.random.split(key)
     j = jax.random.categorical(k_component, lax.stop_gradient(mixture.log_weights))
-    eps = jax.random.normal(k_normal, prior.mean.shape, prior.mean.dtype)
-    x = mixture.means[j] + sampling_factor(mixture.covs[j]) @ eps
-    correction = gaussian_logpdf_chol(x - prior.mean, cholesky(prior.cov)) - mixture_log_density(mixture, x)
+    factors = cholesky(mixture.covs)
+    x = mixture.means[j] + factors[j] @ jax.random.normal(k_normal, prior.mean.shape, prior.mean.dtype)
+    correction = gaussian_logpdf_chol(x - prior.mean, cholesky(prior.cov)) - _log_density(mixture, factors, x)
     return ProposalSample(x, correction, j.astype(jnp.int32))
 
 

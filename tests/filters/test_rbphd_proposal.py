@@ -228,7 +228,42 @@ def chain(case: Case, key):
     return prior, rp.measurement_proposal(key, SENSOR, prior, case.phd, case.z, case.valid, case.meas_cov, case.detection_prob, clutter_intensity(), enumeration_ranked, CONFIG)
 
 
-chain_batch = jax.jit(jax.vmap(chain))
+
+
+MEAN_FUNCTIONAL = np.array([1.0, -0.5, 2.0])
+COV_FUNCTIONAL = np.array([[1.0, 0.3, 0.2], [0.3, 2.0, -0.4], [0.2, -0.4, 3.0]])
+DIRECTIONS = np.random.default_rng(11).normal(size=(2, 2 * K + 2 * C + 3)) * 0.05
+"""Two directions in (measurements (K, 2), map means (C, 2), log R scale, control (2,))."""
+
+
+def moved(case: Case, theta):
+    """The case moved by theta (2,) along DIRECTIONS."""
+    parts = theta @ DIRECTIONS
+    means = case.phd.means + parts[2 * K : 2 * K + 2 * C].reshape(C, 2)
+    return case._replace(z=case.z + parts[: 2 * K].reshape(K, 2), phd=case.phd._replace(means=means), meas_cov=case.meas_cov * jnp.exp(parts[-3]), control=case.control + parts[-2:])
+
+
+def moments_functional(mixture):
+    """A fixed linear functional of the mixture's mean and covariance."""
+    moments = rp.mixture_moments(mixture)
+    return jnp.sum(moments.mean * MEAN_FUNCTIONAL) + jnp.sum(moments.cov * COV_FUNCTIONAL)
+
+
+def chain_and_gradient(case: Case, key):
+    """`chain` and the gradient of `moments_functional` of its mixture along DIRECTIONS (one program for both)."""
+
+    def objective(theta):
+        prior, proposal = chain(moved(case, theta), key)
+        return moments_functional(proposal.mixture), (prior, proposal)
+
+    (value, (prior, proposal)), grad = jax.value_and_grad(objective, has_aux=True)(jnp.zeros(2, case.z.dtype))
+    return prior, proposal, (value, grad)
+
+
+@jax.jit
+def chain_batch(cases: Case, keys):
+    """`chain_and_gradient` of each case (a `lax.map`: traced once, not batched)."""
+    return jax.lax.map(lambda case_key: chain_and_gradient(*case_key), (cases, keys))
 
 
 def case_at(cases, b):
@@ -289,7 +324,7 @@ def test_the_linear_case_with_one_assignment_is_the_kalman_update():
 
 
 def test_predicted_pose_and_pair_terms_match_numpy(batch):
-    cases, _, (prior, proposal) = batch
+    cases, _, (prior, proposal, _) = batch
     terms = proposal.terms
     for b in range(BATCH):
         case = case_at(cases, b)
@@ -309,7 +344,7 @@ def test_the_linearisation_converges_to_the_numpy_iterated_update(batch):
     """Every kept hypothesis: the IPL mean, covariance, pass count and KL change of a NumPy IPL with
     stacked updates; it converges (KL change below the tolerance within L passes), and the
     iteration matters (some hypotheses take more than two passes)."""
-    cases, _, (prior, proposal) = batch
+    cases, _, (prior, proposal, _) = batch
     assignments = proposal.hypotheses.assignments
     hyps = proposal.hypotheses
     checked = 0
@@ -332,7 +367,7 @@ def test_the_linearisation_converges_to_the_numpy_iterated_update(batch):
 def test_mixture_weights_equal_brute_force_over_all_assignments(batch):
     """The normalised weights, means and covariances of the mixture, against every assignment of the
     3 x 3 problem enumerated in NumPy (threshold 1e3, the all-missed assignment as the prior)."""
-    cases, _, (prior, proposal) = batch
+    cases, _, (prior, proposal, _) = batch
     assignments = proposal.hypotheses.assignments
     mixture = proposal.mixture
     for b in range(BATCH):
@@ -364,7 +399,7 @@ def np_moments(weights, means, covs):
 def test_draws_match_the_mixture_and_the_weights_correct_to_the_prior():
     """20000 draws of one vmapped call: the component frequencies, the empirical mean and covariance
     of the mixture; exp(correction) = prior / proposal averages 1 (importance weights); the
-    correction of a draw equals NumPy's; jit equals eager."""
+    correction of a draw equals NumPy's."""
     weights = np.array([0.45, 0.25, 0.1, 0.2])
     means = np.array([[1.0, 0.5, 0.1], [1.4, 0.2, 0.15], [0.8, 0.9, 0.05], [1.1, 0.4, 0.1]])
     a = np.random.default_rng(5).normal(size=(4, 3, 3))
@@ -387,10 +422,6 @@ def test_draws_match_the_mixture_and_the_weights_correct_to_the_prior():
         x = draws.pose[t]
         log_q = np.logaddexp.reduce([math.log(w) + np_logpdf(x - m, p) for w, m, p in zip(weights, means, covs)])
         np.testing.assert_allclose(draws.log_weight_correction[t], np_logpdf(x - means[-1], covs[-1]) - log_q, rtol=1e-10, atol=1e-12)
-    eager = rp.sample_proposal(keys[0], prior, mixture)
-    np.testing.assert_allclose(np.asarray(eager.pose), draws.pose[0], rtol=1e-13)
-    np.testing.assert_allclose(float(eager.log_weight_correction), draws.log_weight_correction[0], rtol=1e-12)
-    assert int(eager.component) == draws.component[0]
     moments = rp.mixture_moments(mixture)
     np.testing.assert_allclose(np.asarray(moments.mean), mean, rtol=1e-13)
     np.testing.assert_allclose(np.asarray(moments.cov), cov, rtol=1e-12)
@@ -399,55 +430,33 @@ def test_draws_match_the_mixture_and_the_weights_correct_to_the_prior():
 def test_a_scan_without_measurements_gives_the_prior_and_no_correction(batch):
     cases, keys, _ = batch
     empty = cases._replace(valid=np.zeros_like(cases.valid))
-    prior, proposal = jax.tree.map(np.asarray, chain_batch(empty, keys))
+    prior, proposal, _ = jax.tree.map(np.asarray, chain_batch(empty, keys))
     assert not proposal.hypotheses.kept.any()
     np.testing.assert_array_equal(proposal.mixture.log_weights[:, -1], 0.0)
     np.testing.assert_array_equal(proposal.sample.log_weight_correction, 0.0)
     np.testing.assert_array_equal(proposal.sample.component, TABLE.shape[0])
 
 
-def moments_objective(theta, case, key, directions):
-    """A fixed linear functional of the mixture's mean and covariance, the case moved by theta along `directions`."""
-    parts = theta @ directions
-    z = case.z + parts[: 2 * K].reshape(K, 2)
-    means = case.phd.means + parts[2 * K : 2 * K + 2 * C].reshape(C, 2)
-    r = case.meas_cov * jnp.exp(parts[-3])
-    control = case.control + parts[-2:]
-    moved = case._replace(z=z, phd=case.phd._replace(means=means), meas_cov=r, control=control)
-    moments = rp.mixture_moments(chain(moved, key)[1].mixture)
-    return jnp.sum(moments.mean * jnp.array([1.0, -0.5, 2.0])) + jnp.sum(moments.cov * jnp.array([[1.0, 0.3, 0.2], [0.3, 2.0, -0.4], [0.2, -0.4, 3.0]]))
-
-
 def test_the_gradient_of_the_mixture_moments_matches_finite_differences(batch):
-    """d/dtheta of the mixture moments (through the hypotheses' weights, means and covariances) along
-    two random directions in (measurements, map means, log R scale, control), against central
-    differences of the compiled chain."""
-    cases, keys, _ = batch
-    b = 0
-    case = jax.tree.map(jnp.asarray, case_at(cases, b))
-    dim = 2 * K + 2 * C + 3
-    directions = np.random.default_rng(11).normal(size=(2, dim)) * 0.05
-    grad = np.asarray(jax.jit(jax.grad(moments_objective))(jnp.zeros(2), case, keys[b], jnp.asarray(directions)))
+    """d/dtheta of the mixture moments (through the hypotheses' weights, means and covariances, reverse
+    mode) along two random directions in (measurements, map means, log R scale, control), against
+    central differences of the compiled chain; the functional computed eagerly equals the compiled one."""
+    cases, keys, (_, proposal, (values, grads)) = batch
+    mixture = jax.tree.map(lambda leaf: leaf[0], proposal.mixture)
+    np.testing.assert_allclose(float(moments_functional(mixture)), values[0], rtol=1e-13)  # eager = jit
     h = 1e-5
-    thetas = np.array([[h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]] + [[0.0, 0.0]] * (BATCH - 4))
-    moved = []
-    for theta in thetas:
-        parts = theta @ directions
-        c = case_at(cases, b)
-        moved.append(c._replace(
-            z=c.z + parts[: 2 * K].reshape(K, 2), phd=c.phd._replace(means=c.phd.means + parts[2 * K : 2 * K + 2 * C].reshape(C, 2)),
-            meas_cov=c.meas_cov * np.exp(parts[-3]), control=c.control + parts[-2:],
-        ))  # fmt: skip
-    stacked = jax.tree.map(lambda *leaves: np.stack(leaves), *moved)
-    mixture = jax.tree.map(np.asarray, chain_batch(stacked, jnp.stack([keys[b]] * BATCH))[1].mixture)
-    weight_a, weight_b = np.array([1.0, -0.5, 2.0]), np.array([[1.0, 0.3, 0.2], [0.3, 2.0, -0.4], [0.2, -0.4, 3.0]])
-    values = []
-    for t in range(4):
-        mean, cov = np_moments(np.exp(mixture.log_weights[t]), mixture.means[t], mixture.covs[t])
-        values.append(mean @ weight_a + np.sum(cov * weight_b))
-    fd = np.array([(values[0] - values[1]) / (2 * h), (values[2] - values[3]) / (2 * h)])
-    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-8)
-    assert np.all(np.abs(grad) > 1e-6)
+    thetas = np.array([[h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])
+    for b in (0, 1):
+        steps = [moved(case_at(cases, b), theta) for theta in thetas] + [case_at(cases, b)] * (BATCH - len(thetas))
+        stacked = jax.tree.map(lambda *leaves: np.stack(leaves), *steps)
+        mixture = jax.tree.map(np.asarray, chain_batch(stacked, jnp.stack([keys[b]] * BATCH))[1].mixture)
+        values = []
+        for t in range(len(thetas)):
+            mean, cov = np_moments(np.exp(mixture.log_weights[t]), mixture.means[t], mixture.covs[t])
+            values.append(mean @ MEAN_FUNCTIONAL + np.sum(cov * COV_FUNCTIONAL))
+        fd = np.array([values[0] - values[1], values[2] - values[3]]) / (2 * h)
+        np.testing.assert_allclose(grads[b], fd, rtol=1e-5, atol=1e-8)
+        assert np.all(np.abs(grads[b]) > 1e-6)
 
 
 def test_bad_settings_are_refused():

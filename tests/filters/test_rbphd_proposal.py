@@ -250,13 +250,15 @@ def moments_functional(mixture):
 
 
 def chain_and_gradient(case: Case, key):
-    """`chain` and the gradient of `moments_functional` of its mixture along DIRECTIONS (one program for both)."""
+    """`chain`, `moments_functional` of its mixture and its derivatives along DIRECTIONS (forward mode;
+    one program for all)."""
 
     def objective(theta):
         prior, proposal = chain(moved(case, theta), key)
-        return moments_functional(proposal.mixture), (prior, proposal)
+        value = moments_functional(proposal.mixture)
+        return value, (prior, proposal, value)
 
-    (value, (prior, proposal)), grad = jax.value_and_grad(objective, has_aux=True)(jnp.zeros(2, case.z.dtype))
+    grad, (prior, proposal, value) = jax.jacfwd(objective, has_aux=True)(jnp.zeros(2, case.z.dtype))
     return prior, proposal, (value, grad)
 
 
@@ -282,8 +284,11 @@ def batch():
 
 def test_the_linear_case_with_one_assignment_is_the_kalman_update():
     """World-frame relative positions (linear): the first pass is the Kalman update of the stacked
-    pairs, the second changes nothing (KL 0, two passes), the marginal is the Kalman evidence."""
+    pairs, the second changes nothing (KL 0, two passes), the "marginal" log weight is the
+    association terms plus the Kalman evidence of the assigned measurements, and the reverse-mode
+    derivative of the posterior mean in the measurements is the Kalman gain."""
     sensor = RelativePosition(frame="world")
+    config = rp.ProposalConfig(components=M, hypothesis_weight="marginal")
     rng = np.random.default_rng(1)
     n = 4
     a = rng.normal(size=(n, 3, 3))
@@ -291,24 +296,33 @@ def test_the_linear_case_with_one_assignment_is_the_kalman_update():
     pose, control, q = rng.normal(size=(n, 3)), rng.normal(size=(n, 3)), np.diag([0.2, 0.1, 0.05]) ** 2
     lms = rng.uniform(-5, 5, (n, M, 2))
     lm_covs = np.stack([[np.diag(rng.uniform(0.05, 0.3, 2)) for _ in range(M)] for _ in range(n)])
+    log_w = np.log(rng.uniform(0.3, 1.0, (n, M)))
     z = rng.uniform(-5, 5, (n, K, 2))
-    r = np.diag([0.1, 0.2]) ** 2
+    r, pd, clutter = np.diag([0.1, 0.2]) ** 2, 0.9, 0.05
     assignment = np.array([[0, 2, K + 2], [1, K + 1, 0], [2, 1, 0], [K, K + 1, K + 2]], np.int32)
 
-    def one(pose, pose_cov, control, lms, lm_covs, z, assignment):
-        prior = rp.predict_pose(RandomWalk(), pose, pose_cov, control, q, DT)
-        candidates = rp.Candidates(jnp.arange(M), jnp.ones(M, bool), jnp.zeros(M), lms, lm_covs, jnp.full(M, 0.9))
-        return prior, rp.linearise(sensor, prior, candidates, z, r, assignment, CONFIG.passes, CONFIG.tolerance)
+    def one(pose, pose_cov, control, lms, lm_covs, log_w, z, assignment):
+        def posterior_mean(z):
+            prior = rp.predict_pose(RandomWalk(), pose, pose_cov, control, q, DT)
+            candidates = rp.Candidates(jnp.arange(M), jnp.ones(M, bool), log_w, lms, lm_covs, jnp.full(M, pd))
+            hyps = rp.hypotheses(sensor, prior, candidates, z, r, clutter, assignment[None], jnp.ones(1, bool), config)
+            return hyps.means[0], (prior, hyps)
 
-    prior, lin = jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(pose, pose_cov, control, lms, lm_covs, z, assignment))
+        gain, (prior, hyps) = jax.jacrev(posterior_mean, has_aux=True)(z)
+        return prior, hyps, gain
+
+    prior, hyps, gains = jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(pose, pose_cov, control, lms, lm_covs, log_w, z, assignment))
     for b in range(n):
         m0, p0 = pose[b] + control[b], pose_cov[b] + q
         np.testing.assert_allclose(prior.mean[b], m0, rtol=1e-12)
         np.testing.assert_allclose(prior.cov[b], p0, rtol=1e-12)
         pairs = [(i, j) for i, j in enumerate(assignment[b]) if j < K]
+        association = sum(math.log(pd) + log_w[b, i] - math.log(clutter) for i, _ in pairs)
+        association += sum(math.log(1 - pd) + log_w[b, i] for i in range(M) if assignment[b, i] >= K)
         if not pairs:
-            np.testing.assert_allclose(lin.mean[b], m0, rtol=1e-12)
-            np.testing.assert_allclose(lin.cov[b], p0, rtol=1e-12)
+            np.testing.assert_allclose(hyps.means[b, 0], m0, rtol=1e-12)
+            np.testing.assert_allclose(hyps.covs[b, 0], p0, rtol=1e-12)
+            np.testing.assert_allclose(hyps.log_weights[b, 0], association, rtol=1e-12)
             continue
         h = np.vstack([np.hstack([-np.eye(2), np.zeros((2, 1))]) for _ in pairs])
         nu = np.concatenate([z[b, j] - (lms[b, i] - m0[:2]) for i, j in pairs])
@@ -317,10 +331,14 @@ def test_the_linear_case_with_one_assignment_is_the_kalman_update():
             omega[2 * t : 2 * t + 2, 2 * t : 2 * t + 2] = lm_covs[b, i] + r
         s = h @ p0 @ h.T + omega
         gain = p0 @ h.T @ np.linalg.inv(s)
-        np.testing.assert_allclose(lin.mean[b], m0 + gain @ nu, rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(lin.cov[b], p0 - gain @ s @ gain.T, rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(lin.log_marginal[b], np_logpdf(nu, s), rtol=1e-10)
-        assert lin.passes[b] == 2 and lin.kl_change[b] < 1e-10
+        np.testing.assert_allclose(hyps.means[b, 0], m0 + gain @ nu, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(hyps.covs[b, 0], p0 - gain @ s @ gain.T, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(hyps.log_weights[b, 0], association + np_logpdf(nu, s), rtol=1e-10)
+        assert hyps.passes[b, 0] == 2 and hyps.kl_change[b, 0] < 1e-10
+        expected = np.zeros((3, K, 2))
+        for t, (_, j) in enumerate(pairs):
+            expected[:, j] = gain[:, 2 * t : 2 * t + 2]
+        np.testing.assert_allclose(gains[b], expected, rtol=1e-9, atol=1e-12)  # reverse mode: d mean / d z = Kalman gain
 
 
 def test_predicted_pose_and_pair_terms_match_numpy(batch):
@@ -438,8 +456,8 @@ def test_a_scan_without_measurements_gives_the_prior_and_no_correction(batch):
 
 
 def test_the_gradient_of_the_mixture_moments_matches_finite_differences(batch):
-    """d/dtheta of the mixture moments (through the hypotheses' weights, means and covariances, reverse
-    mode) along two random directions in (measurements, map means, log R scale, control), against
+    """d/dtheta of the mixture moments (through the hypotheses' weights, means and covariances)
+    along two random directions in (measurements, map means, log R scale, control), against
     central differences of the compiled chain; the functional computed eagerly equals the compiled one."""
     cases, keys, (_, proposal, (values, grads)) = batch
     mixture = jax.tree.map(lambda leaf: leaf[0], proposal.mixture)
@@ -466,3 +484,9 @@ def test_bad_settings_are_refused():
         rp.ProposalConfig(passes=-1)
     with pytest.raises(ValueError, match="hypothesis_ratio"):
         rp.ProposalConfig(hypothesis_ratio=0.5)
+
+
+def test_the_compiled_chain_holds_no_custom_call(batch):
+    """No LAPACK (or any other custom call) in the program of the whole proposal and its gradient."""
+    cases, keys, _ = batch
+    assert "custom_call" not in chain_batch.lower(cases, keys).as_text()

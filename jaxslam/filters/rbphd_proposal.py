@@ -28,9 +28,11 @@ from the scan. Per particle and scan:
 (d) `hypotheses`: per assignment, iterated posterior linearisation of the
     pose given its pairs (gmiplid.m l. 53-117). Pass l linearises every
     assigned pair at the previous pass's posterior (m_l-1, P_l-1), the prior
-    at pass 1: with the analytic Jacobians the statistical linearisation of
-    the code, A = Hx, Omega = Hl P_i Hl^T + R, and the pass is the sequential
-    Kalman update of (m-, P-) by z_i ~ N(h(m_l-1) + Hx (x - m_l-1), Omega_i).
+    at pass 1. The code's linearisation (gmiplid.m l. 76-83) with its
+    analytic Jacobians is A = Pys Ppi^-1 = Hx, b = h(m_l-1) - Hx m_l-1,
+    Omega = Py - A Ppi A^T = Hl P_i Hl^T + R, so a pass is the sequential
+    Kalman update of (m-, P-) by z_i ~ N(h(m_l-1) + Hx (x - m_l-1), Omega_i)
+    (the bearing of each innovation wrapped).
     A pass whose covariance is not positive definite is discarded and ends
     the iteration; from the second pass on the iteration stops when
     KL(N(m_l-1, P_l-1) || N(m_l, P_l)) < tolerance (1e-3), and after at most
@@ -57,10 +59,18 @@ from the scan. Per particle and scan:
     The mixture's heading deviations are not wrapped: every component lies
     on the unwrapped branch of m-.
 
-`measurement_proposal` chains (b)-(e). The assignments are integer
-decisions under `jax.lax.stop_gradient`; the moments (means, covariances,
-weights) and the correction are differentiable in the pose, the map, the
-measurements and the noise parameters. Shapes: D pose size, M candidates,
+`measurement_proposal` chains (b)-(e). In an RB-PHD step it takes the place
+of the motion-model sample, per particle: `predict_pose` from the particle's
+pose with Q_n; the predicted map (the particle's mixture and the births of
+the previous scan, the mixture the GM-PHD update of this scan starts from);
+`measurement_proposal` on it; the GM-PHD update at `sample.pose`; the
+particle's log weight gains `sample.log_weight_correction` on top of the
+scan's likelihood. A step without measurements draws from N(m-, P-) with no
+correction (rbpf_phd.m l. 46-51).
+
+The assignments are integer decisions under `jax.lax.stop_gradient`; the
+moments (means, covariances, weights) and the correction are differentiable
+in the pose, the map, the measurements and the noise parameters. Shapes: D pose size, M candidates,
 K measurement slots, J assignments. All functions are pure, have fixed
 shapes and `jax.vmap` over particles.
 """
@@ -170,7 +180,7 @@ class Linearisation(NamedTuple):
     mean (D,), cov (D, D): the final linearisation density (the posterior of
     the last accepted pass; the prior if none); log_marginal (): log of the
     marginal likelihood of the assigned measurements under the linearisation
-    of that pass; passes () int32: accepted passes; kl_change (): KL of the
+    of that pass (of the first pass when none was accepted); passes () int32: accepted passes; kl_change (): KL of the
     last pass from the one before (inf before a second pass).
     """
 

@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 from jaxslam import mc
+from jaxslam.association import linear_assignment, murty, phd_assignment_costs
 from jaxslam.analysis import map_nees, nees, pose_nees
 from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.filters.base import run
@@ -167,6 +168,21 @@ def test_analysis_programs_have_no_lapack_call(bench):
     checks["covariance_runs"] = ekf_linearisation.covariance_scan.lower(*runs_args, config=config)
     for what, lowered in checks.items():
         assert_no_solver_calls(lowered, what)
+
+
+def test_ranked_assignment_programs_have_no_lapack_call():
+    """Murty and the linear assignment on the PHD cost matrix, vmapped as over particles, and the
+    gradient of the ranked costs."""
+    M, K = 3, 4
+    log_lik, gate, log_w = jnp.zeros((RUNS, M, K)), jnp.ones((RUNS, M, K), bool), jnp.zeros((RUNS, M))
+
+    def ranked_costs(log_lik, log_w):
+        cost = phd_assignment_costs(log_lik, gate[0], log_w, jnp.full(M, 0.9), 0.1, jnp.ones(M, bool), jnp.ones(K, bool))
+        ranked = murty(cost, 5, threshold=6.9)
+        return jnp.sum(jnp.where(ranked.valid, ranked.cost, 0.0)) + linear_assignment(cost).cost
+
+    assert_no_solver_calls(jax.jit(jax.vmap(ranked_costs)).lower(log_lik, log_w), "murty and the linear assignment")
+    assert_no_solver_calls(jax.jit(jax.vmap(jax.grad(ranked_costs, argnums=(0, 1)))).lower(log_lik, log_w), "the gradient of the ranked costs")
 
 
 @functools.lru_cache(maxsize=None)

@@ -13,6 +13,7 @@ from jaxslam.association.gating import (
     unpaired_labels,
     wrap_bearing_residual,
 )
+from jaxslam.association.gibbs import gibbs_assignments
 from jaxslam.association.jcbb import DEFAULT_MAX_NODES, JCBBResult, jcbb
 from jaxslam.association.nn import nearest_neighbour
 from jaxslam.association.phd_costs import phd_assignment_costs
@@ -30,6 +31,7 @@ __all__ = [
     "assignment_cost",
     "chi2_gate",
     "difference_residual",
+    "gibbs_assignments",
     "innovation_covariances",
     "jcbb",
     "linear_assignment",

@@ -125,16 +125,9 @@ def murty(
     J hypotheses are valid when fewer assignments have a finite cost.
     Returns `RankedAssignments`; the costs are differentiable in `cost`.
     """
-    _check_cost(cost)
-    if isinstance(count, bool) or int(count) != count or count < 1:
-        raise ValueError(f"count must be a positive integer, got {count}")
+    check_ranking_arguments(cost, count, threshold)
     capacity = max(int(count) - 1, 1) if capacity is None else capacity
-    if isinstance(capacity, bool) or int(capacity) != capacity or capacity < 1:
-        raise ValueError(f"capacity must be a positive integer, got {capacity}")
-    if np.ndim(threshold) != 0:
-        raise ValueError(f"threshold must be a scalar, got shape {np.shape(threshold)}")
-    if not isinstance(threshold, jax.core.Tracer) and not float(threshold) >= 0.0:
-        raise ValueError(f"threshold must be >= 0, got {threshold}")
+    check_positive_int("capacity", capacity)
     return _murty(cost, threshold, count=int(count), capacity=int(capacity))
 
 
@@ -145,6 +138,22 @@ def assignment_cost(cost: Float[ArrayLike, "R C"], columns: Int[ArrayLike, "... 
     rows = jnp.arange(cost.shape[0])
     picked = cost[rows, jnp.maximum(columns, 0)]
     return jnp.where(jnp.all(columns >= 0, axis=-1), jnp.sum(picked, axis=-1), jnp.inf)
+
+
+def check_ranking_arguments(cost: Float[ArrayLike, "R C"], count: int, threshold: Float[ArrayLike, ""]) -> None:
+    """Raise ValueError unless `cost` is valid, `count` a positive integer and `threshold` a scalar >= 0."""
+    _check_cost(cost)
+    check_positive_int("count", count)
+    if np.ndim(threshold) != 0:
+        raise ValueError(f"threshold must be a scalar, got shape {np.shape(threshold)}")
+    if not isinstance(threshold, jax.core.Tracer) and not float(threshold) >= 0.0:
+        raise ValueError(f"threshold must be >= 0, got {threshold}")
+
+
+def check_positive_int(name: str, value: int) -> None:
+    """Raise ValueError unless `value` is a positive integer (not a bool)."""
+    if isinstance(value, bool) or int(value) != value or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value}")
 
 
 def _check_cost(cost) -> None:
@@ -230,8 +239,14 @@ def _augment(square: Float[Array, "n n"], s: _Duals, start: Int[Array, ""], allo
     return out, q.feasible
 
 
-def _solve(square: Float[Array, "n n"], R: int) -> tuple[_Duals, Bool[Array, ""]]:
-    """Optimal assignment of the first R rows, the free columns then given to the padding rows."""
+def optimal_square_solution(cost: Float[Array, "R C"]) -> tuple[_Duals, Bool[Array, ""]]:
+    """Optimal assignment of `cost`, the free columns then given to the C - R padding rows.
+
+    Returns the padded solution (col4row[:R] is the assignment) with its
+    duals, and whether it is feasible.
+    """
+    R = cost.shape[0]
+    square = _padded(cost)
     n = square.shape[0]
     dtype = square.dtype
     everything = jnp.ones((n,), bool)
@@ -257,7 +272,7 @@ def _linear_assignment(cost) -> Assignment:
     cost = jnp.asarray(cost)
     cost = cost.astype(jnp.result_type(cost, jnp.float32))
     R = cost.shape[0]
-    s, feasible = _solve(_padded(jax.lax.stop_gradient(cost)), R)
+    s, feasible = optimal_square_solution(jax.lax.stop_gradient(cost))
     columns = jnp.where(feasible, s.col4row[:R], -1)
     return Assignment(columns, assignment_cost(cost, columns), feasible)
 
@@ -287,7 +302,7 @@ def _murty(cost, threshold, *, count, capacity) -> RankedAssignments:
     fixed = jax.lax.stop_gradient(cost)
     R, C = cost.shape
     square = _padded(fixed)
-    root, feasible = _solve(square, R)
+    root, feasible = optimal_square_solution(fixed)
     root_cost = jnp.where(feasible, assignment_cost(fixed, root.col4row[:R]), jnp.inf)
     best = _Subproblems(root, jnp.asarray(0, jnp.int32), jnp.zeros((C,), bool), root_cost)
     pool = jax.tree.map(lambda a: jnp.broadcast_to(a, (capacity,) + a.shape), best)._replace(cost=jnp.full((capacity,), jnp.inf, cost.dtype))

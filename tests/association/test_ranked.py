@@ -1,4 +1,4 @@
-"""Ranked assignment (linear assignment, Murty) and the PHD cost matrix against brute-force enumeration."""
+"""Ranked assignment (linear assignment, Murty, Gibbs sampling) and the PHD cost matrix against brute-force enumeration."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxslam.association import linear_assignment, murty, phd_assignment_costs
+from jaxslam.association import gibbs_assignments, linear_assignment, murty, phd_assignment_costs
 
 ROWS, COLS, COUNT, PROBLEMS = 4, 7, 12, 24
 
@@ -137,6 +137,32 @@ def test_vmap_equals_a_loop_and_jit_equals_a_direct_call():
         one = murty(jnp.asarray(cost[p]), COUNT, threshold=threshold[p])
         np.testing.assert_array_equal(np.asarray(one.columns), ranked.columns[p])
         np.testing.assert_array_equal(np.asarray(one.cost), ranked.cost[p])
+
+
+def test_gibbs_sampler_returns_distinct_cheap_assignments():
+    """Every hypothesis is a distinct assignment of the enumeration with its cost, in increasing
+    cost, the first is the optimum, the threshold holds; on the problems with at most 30
+    assignments, 8 chains of 16 sweeps at temperature 2 find the exact ranking."""
+    cost, threshold = random_problems()
+    keys = jax.random.split(jax.random.PRNGKey(4), PROBLEMS)
+    sample = jax.jit(jax.vmap(lambda k, c, t: gibbs_assignments(k, c, COUNT, chains=8, sweeps=16, temperature=2.0, threshold=t)))
+    sampled = jax.tree.map(np.asarray, sample(keys, jnp.asarray(cost), jnp.asarray(threshold)))
+    exact_problems = 0
+    for p in range(PROBLEMS):
+        every = dict((cols, c) for c, cols in enumerate_assignments(cost[p]))
+        n = int(sampled.valid[p].sum())
+        assert sampled.valid[p].tolist() == [True] * n + [False] * (COUNT - n)
+        found = [tuple(cols) for cols in sampled.columns[p, :n]]
+        assert len(set(found)) == n and all(cols in every for cols in found)
+        np.testing.assert_allclose(sampled.cost[p, :n], [every[cols] for cols in found], rtol=1e-12)
+        assert np.all(np.diff(sampled.cost[p, :n]) >= 0)
+        want = expected_ranking(cost[p], threshold[p])
+        assert (n > 0) == bool(want) and (n == 0 or found[0] == want[0][1])
+        assert np.all(sampled.cost[p, :n] - sampled.cost[p, 0] <= threshold[p])
+        if 0 < len(every) <= 30:
+            exact_problems += 1
+            assert found == [cols for _, cols in want]
+    assert exact_problems >= 4
 
 
 def test_square_problems():

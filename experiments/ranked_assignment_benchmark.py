@@ -39,7 +39,7 @@ COUNT = 50
 THRESHOLD = float(np.log(1e3))
 GATE = 41.4
 BOX = 100.0
-FULL = dict(sizes=[(5, 5), (10, 10), (20, 20)], sigmas=[1.0, 8.0], gibbs=[(8, 16, 1.0), (16, 64, 1.0), (16, 64, 3.0)])
+FULL = dict(sizes=[(5, 5), (10, 10), (20, 20)], sigmas=[1.0, 8.0], gibbs=[(8, 16, 1.0), (16, 64, 3.0)])
 QUICK = dict(sizes=[(5, 5), (10, 10)], sigmas=[1.0, 8.0], gibbs=[(8, 16, 1.0), (8, 16, 3.0)])
 
 
@@ -112,7 +112,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="two sizes, one Gibbs setting")
     parser.add_argument("--out", default="results/ranked_assignment", help="output folder")
-    parser.add_argument("--batch", type=int, default=64, help="problems per vmapped call")
+    parser.add_argument("--batch", type=int, default=16, help="problems per vmapped call")
     parser.add_argument("--repeats", type=int, default=3, help="timed calls per measurement")
     parser.add_argument("--dtype", choices=["f32", "f64"], default="f32")
     args = parser.parse_args(argv)

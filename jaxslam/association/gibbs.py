@@ -63,17 +63,20 @@ def _gibbs(key, cost, temperature, threshold, *, count, chains, sweeps) -> Ranke
     start = start.col4row[:R]
     cols = jnp.arange(C)
 
-    def sweep(columns, sweep_key):
+    def sweep(columns, uniforms):
         def update_row(r, columns):
             held = jnp.zeros((C,), bool).at[columns].set(True) & (cols != columns[r])
             logits = jnp.where(held, -jnp.inf, -fixed[r] / temperature)
-            return columns.at[r].set(jax.random.categorical(jax.random.fold_in(sweep_key, r), logits).astype(jnp.int32))
+            # inverse-CDF draw with one uniform in (0, 1]: held columns add nothing to the CDF
+            cdf = jnp.cumsum(jax.nn.softmax(logits))
+            pick = jnp.sum(cdf < uniforms[r] * cdf[-1])
+            return columns.at[r].set(jnp.minimum(pick, C - 1).astype(jnp.int32))
 
         columns = jax.lax.fori_loop(0, R, update_row, columns)
         return columns, columns
 
     def chain(chain_key):
-        return jax.lax.scan(sweep, start, jax.random.split(chain_key, sweeps))[1]
+        return jax.lax.scan(sweep, start, 1.0 - jax.random.uniform(chain_key, (sweeps, R), fixed.dtype))[1]
 
     candidates = jnp.concatenate([start[None], jax.vmap(chain)(jax.random.split(key, chains)).reshape(-1, R)])
     candidate_cost = jnp.where(feasible, assignment_cost(fixed, candidates), jnp.inf)

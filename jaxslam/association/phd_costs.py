@@ -10,9 +10,11 @@ measurement slots j and then one miss column per component. Row i costs
 
 A measurement no row takes is clutter: its term c(z_j) cancels against the
 normalisation of the PHD update, so an assignment's cost is the negative log
-of its unnormalised weight (Kaltiokallio et al., T-RO 2024, eq. of the
-assignment weight; their code's `cost_matrix.m` builds the same matrix with
-the gate chi2inv(P_G, 2)). Masked rows are forced onto their own miss column
+of its unnormalised weight (Kaltiokallio et al., "A multihypotheses
+importance density for SLAM in cluttered scenarios", T-RO 2024; their code's
+`cost_matrix.m` builds the same matrix, as log-weights, with an ellipsoidal
+gate on the squared Mahalanobis distance and P_D = 0 outside the field of
+view). Masked rows are forced onto their own miss column
 at zero cost, masked measurement columns are +inf for every row, so that the
 shapes stay fixed and masked slots change no cost.
 """

@@ -24,7 +24,9 @@ augmenting path from row r warm-started from the parent's duals. All the
 children of a solution are solved at once (vmap); a pool of fixed capacity
 keeps the cheapest unsolved subproblems, so that the ranking is exact when
 the capacity is at least J - 1 (a dropped subproblem costs no less than any
-kept one, and each kept one yields a distinct solution).
+kept one, and each kept one yields a distinct solution). Each of the J - 1
+rounds costs R parallel searches of at most C steps of O(C) work; the
+threshold stop ends the rounds early when few hypotheses are likely.
 
 Assignments are computed on `stop_gradient(cost)`; the returned costs are
 gathered from `cost` again, so they are differentiable in it.

@@ -247,6 +247,8 @@ def test_costs_are_differentiable_and_assignments_are_not():
     (lambda: murty(np.zeros((2, 3)), 0), "count"),
     (lambda: murty(np.zeros((2, 3)), 2, capacity=0), "capacity"),
     (lambda: murty(np.zeros((2, 3)), 2, threshold=-1.0), "threshold"),
+    (lambda: gibbs_assignments(jax.random.PRNGKey(0), np.zeros((2, 3)), 2, chains=0), "chains"),
+    (lambda: gibbs_assignments(jax.random.PRNGKey(0), np.zeros((2, 3)), 2, temperature=0.0), "temperature"),
     (lambda: linear_assignment(np.full((2, 3), np.nan)), "NaN"),
     (lambda: linear_assignment(np.zeros(3)), "matrix"),
     (lambda: phd_assignment_costs(np.zeros((2, 3)), np.ones((2, 3), bool), np.zeros(2), np.ones(2) * 0.5, np.ones(2), np.ones(2, bool), np.ones(3, bool)), "clutter"),

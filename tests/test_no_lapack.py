@@ -216,8 +216,8 @@ def test_ranked_assignment_programs_have_no_lapack_call():
         ranked = murty(cost, 5, threshold=6.9)
         return jnp.sum(jnp.where(ranked.valid, ranked.cost, 0.0)) + linear_assignment(cost).cost
 
-    assert_no_solver_calls(jax.jit(jax.vmap(ranked_costs)).lower(log_lik, log_w), "murty and the linear assignment")
-    assert_no_solver_calls(jax.jit(jax.vmap(jax.grad(ranked_costs, argnums=(0, 1)))).lower(log_lik, log_w), "the gradient of the ranked costs")
+    assert_no_solver_primitives(jax.make_jaxpr(jax.vmap(ranked_costs))(log_lik, log_w), "murty and the linear assignment")
+    assert_no_solver_primitives(jax.make_jaxpr(jax.vmap(jax.grad(ranked_costs, argnums=(0, 1))))(log_lik, log_w), "the gradient of the ranked costs")
 
 
 @functools.lru_cache(maxsize=None)

@@ -12,9 +12,10 @@ Poisson clutter (mean `clutter_rate`, uniform over the field of view, label
 -1) is added; detections fill the slots nearest first, then clutter.
 
 The compiled simulator takes the scenario's numbers as arguments and pads
-runs and steps to the next power of two (at least 8): scenarios that differ only in their
-numbers, or in sizes of the same class, share one program. The padding
-changes nothing: every random draw is a prefix of the padded draw.
+runs and steps to the next power of two (at least 8 runs and 32 steps):
+scenarios that differ only in their numbers, or in sizes of the same class,
+share one program. The padding changes nothing: every random draw is a
+prefix of the padded draw.
 """
 
 from __future__ import annotations
@@ -91,16 +92,16 @@ def _simulate_batch(keys, arrays: _SimArrays, sensor: SensorModel, k_slots: int,
     return jax.vmap(lambda k: _simulate_run(k, arrays, sensor, k_slots, c_slots, obs_every))(keys)
 
 
-def _size_class(n: int) -> int:
-    """The next power of two >= max(n, 8): runs and steps are padded to it, so that one
-    compiled simulator serves every size in the class."""
-    return 1 << (max(n, 8) - 1).bit_length()
+def _size_class(n: int, smallest: int) -> int:
+    """The next power of two >= max(n, smallest): runs and steps are padded to it, so that
+    one compiled simulator serves every size in the class."""
+    return 1 << (max(n, smallest) - 1).bit_length()
 
 
 def _padded_arrays(scenario: Scenario) -> _SimArrays:
     """The scenario's arrays with its T steps padded to their size class (the last control
     and pose repeated; the padded steps are dropped after simulation)."""
-    t_pad = _size_class(scenario.steps) - scenario.steps
+    t_pad = _size_class(scenario.steps, 32) - scenario.steps
     pad = lambda a: np.concatenate([a, np.repeat(a[-1:], t_pad, axis=0)])  # noqa: E731
     return _SimArrays(
         pad(np.asarray(scenario.controls, float)),
@@ -130,7 +131,7 @@ def simulate(scenario: Scenario, runs: int, key: PRNGKeyArray, first_run: int = 
         if k_slots < need:
             raise ValueError(f"max_obs={k_slots} is smaller than needed for scenario {scenario.name!r}: up to {need} observations per scan")
     c_slots = clutter_slots(scenario.clutter_rate)
-    keys = jax.vmap(lambda r: jax.random.fold_in(key, r))(jnp.arange(first_run, first_run + _size_class(runs)))
+    keys = jax.vmap(lambda r: jax.random.fold_in(key, r))(jnp.arange(first_run, first_run + _size_class(runs, 8)))
     batch = _simulate_batch(keys, _padded_arrays(scenario), scenario.sensor, k_slots, c_slots, int(scenario.obs_every))
     controls, z, valid, label = (np.asarray(a)[:runs, : scenario.steps] for a in batch)
     rep = lambda a: np.broadcast_to(np.asarray(a, float), (runs,) + np.shape(a)).copy()  # noqa: E731

@@ -73,6 +73,10 @@ def test_simulation_is_deterministic_chunk_independent_and_respects_the_sensor()
     np.testing.assert_array_equal(a.z[3:], c.z)
     np.testing.assert_array_equal(a.controls[3:], c.controls)
     assert a.z.shape == (6, 100, 8, 2) and a.controls.shape == (6, 100, 2)
+    # a shorter scenario's runs are the first steps of the longer one's (the simulator pads steps)
+    short = simulate(s.truncated(30), 6, key)
+    for got, want in zip(short[:4], a[:4]):
+        np.testing.assert_array_equal(got, want[:, :30])
     # observed landmarks are within range, labels point to them
     t_idx, k_idx = np.nonzero(a.valid[0])
     lm = s.landmarks[a.label[0][t_idx, k_idx]]

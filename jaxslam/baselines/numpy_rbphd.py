@@ -1,8 +1,10 @@
 """RB-PHD-SLAM in plain NumPy, one run at a time: the reference `jaxslam bench rbphd` times the JAX filter against.
 
 The same filter as `jaxslam.filters.rbphd` with the cluster or the empty-map
-weighting (motion sampling, birth from the previous scan at the pose where
-it was taken, GM-PHD update, prune / greedy merge / cap at `capacity`,
+weighting (motion sampling, birth from the previous scan's measurements that
+no in-view component gated, or from all of them, at the pose where it was
+taken, GM-PHD update with the pairs gated, prune / greedy merge in the
+candidate's or the cluster head's metric / cap at `capacity`,
 particle weight exp(-lambda - sum_j P_D,j w_j) prod_z (c + sum_j P_D,j w_j q_j(z))
 or prod_z c exp(m_k|k - m_k|k-1 - lambda), ESS-adaptive systematic resampling), written the
 way it is usually written by hand: Python loops over steps and particles,
@@ -125,12 +127,15 @@ def phd_update(
     meas_cov: Float[np.ndarray, "2 2"],
     detection_prob: float,
     clutter_intensity: float,
-) -> tuple[Mixture, float, float, float, float]:
-    """GM-PHD update of the predicted mixture (J components) with the measurements z (K, 2) at pose (3,).
+    gate: float = math.inf,
+) -> tuple[Mixture, float, float, float, float, np.ndarray]:
+    """GM-PHD update of the predicted mixture (J components) with the measurements z (K, 2) at pose (3,),
+    q_j(z) = 0 for the pairs with squared Mahalanobis distance > gate.
 
     Returns (updated mixture: the J undetected components, then J per
     measurement, measurement-major; predicted mass; updated mass; detected
-    mass sum_j P_D,j w_j; sum_z log(c + sum_j P_D,j w_j q_j(z))).
+    mass sum_j P_D,j w_j; sum_z log(c + sum_j P_D,j w_j q_j(z)); associated
+    (K,) bool: some in-view component gates the measurement).
     """
     w, mu, p = predicted
     zhat, hm, visible = _observe_all(sensor, pose, mu)
@@ -145,7 +150,8 @@ def phd_update(
     nu = z[None, :, :] - zhat[:, None, :]  # (J, K, 2)
     nu[..., 1] = wrap_angle(nu[..., 1])
     maha = np.einsum("jki,jil,jkl->jk", nu, s_inv, nu)
-    numer = (pd * w)[:, None] * np.exp(-0.5 * (maha + np.log(det)[:, None] + 2.0 * _LOG_2PI))  # (J, K)
+    inside = (maha <= gate) & (pd > 0)[:, None]
+    numer = np.where(inside, (pd * w)[:, None] * np.exp(-0.5 * (maha + np.log(det)[:, None] + 2.0 * _LOG_2PI)), 0.0)  # (J, K)
     denom = clutter_intensity + numer.sum(axis=0)
     w_det = np.where(denom > 0, numer / np.where(denom > 0, denom, 1.0), 0.0)
     mu_det = mu[:, None, :] + np.einsum("jil,jkl->jki", gain, nu)
@@ -155,14 +161,15 @@ def phd_update(
         np.concatenate([mu, np.swapaxes(mu_det, 0, 1).reshape(k * j, 2)]),
         np.concatenate([p, np.broadcast_to(p_upd, (k, j, 2, 2)).reshape(k * j, 2, 2)]),
     )
-    return updated, float(w.sum()), float(updated.weights.sum()), float(np.sum(pd * w)), float(np.sum(np.log(denom)))
+    return updated, float(w.sum()), float(updated.weights.sum()), float(np.sum(pd * w)), float(np.sum(np.log(denom))), inside.any(axis=0)
 
 
-def reduce_mixture(mixture: Mixture, capacity: int, prune_threshold: float, merge_threshold: float) -> Mixture:
+def reduce_mixture(mixture: Mixture, capacity: int, prune_threshold: float, merge_threshold: float, merge_metric: str = "candidate") -> Mixture:
     """Vo and Ma's reduction: drop weights <= prune_threshold; greedy merge (the heaviest
     remaining component j, the first on ties, takes every remaining i with
-    (mu_i - mu_j)^T P_i^-1 (mu_i - mu_j) <= merge_threshold); keep the `capacity`
-    heaviest merged components (the earlier cluster on ties), heaviest first.
+    (mu_i - mu_j)^T P^-1 (mu_i - mu_j) <= merge_threshold, P = P_i, or P_j with
+    merge_metric="head"); keep the `capacity` heaviest merged components (the
+    earlier cluster on ties), heaviest first.
 
     A merged component of the cluster L has weight W = sum_L w_i, mean
     mu_j + delta and cov sum_L w_i (P_i + d_i d_i^T) / W - delta delta^T with
@@ -178,7 +185,8 @@ def reduce_mixture(mixture: Mixture, capacity: int, prune_threshold: float, merg
     while left.size:
         j = left[np.argmax(w[left])]
         dx, dy = mu[left, 0] - mu[j, 0], mu[left, 1] - mu[j, 1]
-        close = a[left] * dx * dx + 2.0 * b[left] * dx * dy + c[left] * dy * dy <= merge_threshold
+        metric = j if merge_metric == "head" else left
+        close = a[metric] * dx * dx + 2.0 * b[metric] * dx * dy + c[metric] * dy * dy <= merge_threshold
         close[left == j] = True
         cluster[left[close]] = len(firsts)
         firsts.append(j)
@@ -212,13 +220,16 @@ def rbphd(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], val
           init_noise: Float[np.ndarray, "N 3"], step_noise: Float[np.ndarray, "T N m"], resample_uniforms: Float[np.ndarray, " T"], *,
           motion: MotionModel, sensor: SensorModel, dt: float, capacity: int,
           prune_threshold: float = 1e-5, merge_threshold: float = 4.0, ess_threshold: float = 0.75,
-          weighting: str = "cluster") -> RBPHDResult:  # fmt: skip
+          weighting: str = "cluster", births: str = "unassociated", gate: float = -2.0 * math.log(1e-9),
+          merge_metric: str = "candidate", initial_scan: bool = False) -> RBPHDResult:  # fmt: skip
     """Filter one run: controls (T, m), z (T, K, 2), valid (T, K); noise as in the module docstring.
 
     detection_prob: P_D in the field of view; clutter_rate: mean clutter points
     per scan (> 0); birth_weight: weight of each birth component; capacity: C
-    components kept per particle; weighting: "cluster" or "empty_map".
-    Returns an `RBPHDResult`.
+    components kept per particle; weighting: "cluster" or "empty_map";
+    births: "unassociated" or "all"; gate: squared Mahalanobis gate of the
+    pairs; merge_metric: "candidate" or "head"; initial_scan: the first
+    step's control is not applied. Returns an `RBPHDResult`.
     """
     if not isinstance(sensor, RangeBearing):
         raise ValueError(f"the NumPy reference has no {type(sensor).__name__} sensor (range_bearing)")
@@ -234,7 +245,7 @@ def rbphd(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], val
     poses = np.asarray(prior_mean, float) + init_noise @ sampling_factor(np.asarray(prior_cov, float)).T
     scan_poses = poses.copy()
     phds = [_empty_mixture() for _ in range(n)]
-    last_z = np.zeros((0, 2))
+    births_of = [np.zeros((0, 2))] * n  # each particle's birth measurements of the last scan
     log_w = np.full(n, -math.log(n))
     steps = len(controls)
     pose_mean, pose_cov = np.empty((steps, 3)), np.empty((steps, 3, 3))
@@ -242,19 +253,22 @@ def rbphd(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], val
     for t in range(steps):
         scan = np.asarray(z[t])[np.asarray(valid[t], bool)]
         for i in range(n):
-            poses[i] = motion_step(motion, poses[i], controls[t] + chol_q @ step_noise[t, i], dt)[0]
+            if t > 0 or not initial_scan:
+                poses[i] = motion_step(motion, poses[i], controls[t] + chol_q @ step_noise[t, i], dt)[0]
         if len(scan):
             for i in range(n):
-                born = birth(sensor, scan_poses[i], last_z, r, birth_weight)
+                born = birth(sensor, scan_poses[i], births_of[i], r, birth_weight)
                 predicted = Mixture(*(np.concatenate(pair) for pair in zip(phds[i], born)))
-                updated, predicted_mass, updated_mass, detected_mass, log_denominators = phd_update(sensor, poses[i], predicted, scan, r, detection_prob, kappa)
+                updated, predicted_mass, updated_mass, detected_mass, log_denominators, associated = phd_update(
+                    sensor, poses[i], predicted, scan, r, detection_prob, kappa, gate
+                )
+                births_of[i] = scan[~associated] if births == "unassociated" else scan
                 if weighting == "cluster":
                     log_w[i] += log_denominators - clutter_rate - detected_mass
                 else:
                     log_w[i] += len(scan) * log_kappa - clutter_rate + updated_mass - predicted_mass
-                phds[i] = reduce_mixture(updated, capacity, prune_threshold, merge_threshold)
+                phds[i] = reduce_mixture(updated, capacity, prune_threshold, merge_threshold, merge_metric)
             scan_poses = poses.copy()
-            last_z = scan
         top = log_w.max()
         log_lik[t] = top + math.log(np.sum(np.exp(log_w - top)))
         log_w -= log_lik[t]
@@ -264,6 +278,7 @@ def rbphd(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], val
             ancestors = _systematic(log_w, resample_uniforms[t])
             poses, scan_poses = poses[ancestors], scan_poses[ancestors]
             phds = [phds[a] for a in ancestors]
+            births_of = [births_of[a] for a in ancestors]
             log_w = np.full(n, -math.log(n))
             resampled[t] = True
     padded = [_pad(phd, capacity) for phd in phds]

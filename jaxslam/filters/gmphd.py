@@ -19,14 +19,20 @@ vocabulary of multi-object tracking (predict, update, reduce):
   the undetected part (1 - P_D,j) w_j N(m; mu_j, P_j) plus, per measurement z,
   the EKF-updated components with weights
       P_D,j w_j q_j(z) / (c(z) + sum_i P_D,i w_i q_i(z)),
-  c(z) the clutter intensity. Its predicted and updated masses weight the
-  trajectory particles of RB-PHD-SLAM.
+  c(z) the clutter intensity. With a gate G, q_j(z) is taken as 0 for the
+  pairs with squared Mahalanobis distance nu^T S_j^-1 nu > G (ellipsoidal
+  gating; G = inf keeps every pair); a measurement that no in-view
+  component gates is unassociated (the birth of RB-PHD-SLAM). Its predicted
+  and updated masses weight the trajectory particles of RB-PHD-SLAM.
 - reduction (`reduce`, Vo and Ma's Table II): prune components of weight
   <= `prune_threshold`; greedy merge: take the heaviest remaining component
-  j, merge every remaining i with (mu_i - mu_j)^T P_i^-1 (mu_i - mu_j) <=
+  j, merge every remaining i with (mu_i - mu_j)^T P^-1 (mu_i - mu_j) <=
   `merge_threshold` into one component of the summed weight, the weighted
   mean and the weighted covariance (spread included), repeat until none is
-  left; keep the `capacity` heaviest merged components.
+  left; keep the `capacity` heaviest merged components. P is the
+  candidate's covariance P_i (merge_metric="candidate", Vo and Ma) or the
+  cluster head's P_j (merge_metric="head", as PHD-SLAM 3.0's
+  `hypothesisReductionAlgorithm.m`, lines 82-88, does).
 The greedy choice of clusters runs in a `lax.while_loop` on stop-gradient
 values (an integer decision, constant almost everywhere) until every
 survivor is merged, so it equals the plain algorithm; the merged
@@ -37,6 +43,7 @@ weights, means and covariances.
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -49,6 +56,9 @@ from jaxtyping import Array, ArrayLike, Bool, Float
 from jaxslam.linalg import joseph_update, safe_inverse_2x2, symmetrize
 from jaxslam.models.sensors import SensorModel, detection_probability
 from jaxslam.particles.landmarks import landmark_init, log_normal_2d
+
+MERGE_METRICS = ("candidate", "head")
+"""Whose covariance measures the merge distance: each candidate's P_i, or the cluster head's P_j."""
 
 LANDMARK_WEIGHT = 0.5
 """A merged component of at least this weight stands for a landmark
@@ -71,7 +81,8 @@ class PHDUpdate(NamedTuple):
     weights (m_k|k-1); updated_mass (): sum of the updated weights (m_k|k);
     detected_mass (): sum_j P_D,j w_j, the expected number of landmark
     detections; denominators (K,): c(z) + sum_j P_D,j w_j q_j(z) per slot
-    (1 at an empty slot).
+    (1 at an empty slot); associated (K,) bool: valid slots that some
+    in-view component of positive weight gates.
     """
 
     mixture: GaussianMixture
@@ -79,6 +90,7 @@ class PHDUpdate(NamedTuple):
     updated_mass: jax.Array
     detected_mass: jax.Array
     denominators: jax.Array
+    associated: jax.Array
 
 
 class Reduction(NamedTuple):
@@ -86,12 +98,13 @@ class Reduction(NamedTuple):
 
     capped_mass (): total weight of the merged components the capacity cap
     dropped; capped_landmarks () int32: how many of them weighed at least
-    `LANDMARK_WEIGHT`.
+    `LANDMARK_WEIGHT`; capped_components () int32: how many there were.
     """
 
     mixture: GaussianMixture
     capped_mass: jax.Array
     capped_landmarks: jax.Array
+    capped_components: jax.Array
 
 
 def empty_mixture(capacity: int, dtype: DTypeLike = float) -> GaussianMixture:
@@ -156,14 +169,16 @@ def update(
     meas_cov: Float[Array, "2 2"],
     detection_prob: Float[ArrayLike, ""],
     clutter_intensity: Float[ArrayLike, ""],
+    gate: float = math.inf,
 ) -> PHDUpdate:
     """GM-PHD update of the predicted mixture (J components) with one scan at a known pose.
 
     pose (D,); z (K, 2), valid (K,); meas_cov R (2, 2); detection_prob P_D
     inside the field of view; clutter_intensity c(z) [1 / measurement-space
     volume], constant over the field of view (0 is allowed: a measurement no
-    component explains then adds nothing). EKF linearisation at each
-    component mean, Joseph-form covariances.
+    component explains then adds nothing); gate G: the pairs with squared
+    Mahalanobis distance > G get q_j(z) = 0 (inf: none). EKF linearisation
+    at each component mean, Joseph-form covariances.
     """
     w, mu, p = predicted
     pd = detection_probabilities(sensor, pose, mu, detection_prob)
@@ -176,7 +191,9 @@ def update(
     nu = jax.vmap(lambda zh: jax.vmap(lambda zk: sensor.residual(zk, zh))(z))(zhat)  # (J, K, 2)
     maha = jnp.einsum("jki,jil,jkl->jk", nu, s_inv, nu)
     log_q = log_normal_2d(maha, jnp.log(det)[:, None])
-    numer = (pd * w)[:, None] * jnp.exp(log_q)  # (J, K)
+    inside = maha <= gate  # (J, K)
+    numer = jnp.where(inside, (pd * w)[:, None] * jnp.exp(log_q), 0.0)  # (J, K)
+    associated = valid & jnp.any(inside & (pd * w > 0)[:, None], axis=0)
     denom = clutter_intensity + jnp.sum(numer, axis=0)  # (K,)
     use = valid & (denom > 0)
     w_det = jnp.where(use[None, :], numer / jnp.where(use, denom, 1.0)[None, :], 0.0)
@@ -188,7 +205,7 @@ def update(
         jnp.broadcast_to(p_upd, (k, j, 2, 2)).reshape(k * j, 2, 2),
     )
     mixture = concatenate(GaussianMixture((1.0 - pd) * w, mu, p), detected)
-    return PHDUpdate(mixture, jnp.sum(w), jnp.sum(mixture.weights), jnp.sum(pd * w), jnp.where(valid, denom, 1.0))
+    return PHDUpdate(mixture, jnp.sum(w), jnp.sum(mixture.weights), jnp.sum(pd * w), jnp.where(valid, denom, 1.0), associated)
 
 
 def log_density(mixture: GaussianMixture, x: Float[Array, " 2"]) -> Float[Array, ""]:
@@ -211,7 +228,8 @@ class _Clusters(NamedTuple):
     kept_pick (capacity,) int32: the kept clusters, heaviest first (on ties the
     earlier pick), -1 for an empty slot; kept_weight (capacity,); kept_centre
     (capacity, 2): mean of each kept cluster's first component; total ():
-    weight of all clusters; heavy () int32: clusters of weight >= LANDMARK_WEIGHT.
+    weight of all clusters; heavy () int32: clusters of weight >= LANDMARK_WEIGHT;
+    count () int32: clusters.
     """
 
     pick: jax.Array
@@ -220,14 +238,16 @@ class _Clusters(NamedTuple):
     kept_centre: jax.Array
     total: jax.Array
     heavy: jax.Array
+    count: jax.Array
 
 
-def _greedy_clusters(weights, means, p_inv, remaining, merge_threshold, capacity: int) -> _Clusters:
+def _greedy_clusters(weights, means, p_inv, remaining, merge_threshold, capacity: int, head_metric: bool) -> _Clusters:
     """Vo and Ma's greedy clustering of the `remaining` of n components (stop-gradient inputs).
 
     The heaviest remaining component j (the first on ties) opens the next
-    cluster and takes every remaining i with (mu_i - mu_j)^T P_i^-1
-    (mu_i - mu_j) <= merge_threshold (p_inv (n, 2, 2) the P_i^-1); repeat
+    cluster and takes every remaining i with (mu_i - mu_j)^T P^-1
+    (mu_i - mu_j) <= merge_threshold (p_inv (n, 2, 2) the P_i^-1; P = P_j
+    with `head_metric`, else P_i); repeat
     until none remains. The `capacity` heaviest clusters are kept on the way:
     a new cluster replaces the lightest kept one (the latest among equals)
     when it is strictly heavier, which keeps the same set as a stable sort.
@@ -242,7 +262,8 @@ def _greedy_clusters(weights, means, p_inv, remaining, merge_threshold, capacity
         remaining, pick, kept_pick, kept_weight, kept_centre, total, heavy, count = carry
         j = jnp.argmax(jnp.where(remaining, weights, -jnp.inf))
         dx, dy = x - x[j], y - y[j]
-        close = a * dx * dx + 2.0 * b * dx * dy + c * dy * dy <= merge_threshold
+        ma, mb, mc = (a[j], b[j], c[j]) if head_metric else (a, b, c)
+        close = ma * dx * dx + 2.0 * mb * dx * dy + mc * dy * dy <= merge_threshold
         members = remaining & (close | (index == j))
         weight = jnp.sum(jnp.where(members, weights, 0.0))
         # the lightest kept slot, the latest pick among equals (an empty slot has weight -1)
@@ -264,10 +285,10 @@ def _greedy_clusters(weights, means, p_inv, remaining, merge_threshold, capacity
         jnp.zeros((), jnp.int32),
         jnp.zeros((), jnp.int32),
     )
-    _, pick, kept_pick, kept_weight, kept_centre, total, heavy, _ = lax.while_loop(lambda carry: jnp.any(carry[0]), body, init)
+    _, pick, kept_pick, kept_weight, kept_centre, total, heavy, count = lax.while_loop(lambda carry: jnp.any(carry[0]), body, init)
     order = jnp.lexsort((jnp.where(kept_pick < 0, n, kept_pick), -kept_weight))
     kept_pick, kept_weight, kept_centre = kept_pick[order], jnp.maximum(kept_weight[order], 0.0), kept_centre[order]
-    return _Clusters(pick, kept_pick, kept_weight, kept_centre, total, heavy)
+    return _Clusters(pick, kept_pick, kept_weight, kept_centre, total, heavy, count)
 
 
 def _slots(clusters: _Clusters, capacity: int):
@@ -277,12 +298,13 @@ def _slots(clusters: _Clusters, capacity: int):
     return jnp.where(clusters.pick >= 0, slot_of_pick[jnp.maximum(clusters.pick, 0)], -1)
 
 
-def reduce(mixture: GaussianMixture, capacity: int, prune_threshold: float, merge_threshold: float) -> Reduction:
+def reduce(mixture: GaussianMixture, capacity: int, prune_threshold: float, merge_threshold: float, merge_metric: str = "candidate") -> Reduction:
     """Prune, greedy-merge and cap a mixture of M components to `capacity` slots.
 
     Vo and Ma's reduction: the components of weight > `prune_threshold` are
     clustered greedily (`merge_threshold` on the squared Mahalanobis distance
-    in the metric of the candidate's covariance); the merged component of a
+    in the metric of the candidate's covariance, or with merge_metric="head"
+    of the cluster head's); the merged component of a
     cluster L has weight W = sum_L w_i, mean sum_L w_i mu_i / W and cov
     sum_L w_i (P_i + (mu - mu_i)(mu - mu_i)^T) / W; the `capacity` heaviest
     are kept (on ties the earlier pick), heaviest first, then empty slots.
@@ -292,6 +314,9 @@ def reduce(mixture: GaussianMixture, capacity: int, prune_threshold: float, merg
     taken about each cluster's first mean, so float32 keeps the covariances'
     digits.
     """
+    if merge_metric not in MERGE_METRICS:
+        raise ValueError(f"merge_metric must be one of {MERGE_METRICS}, got {merge_metric!r}")
+    head = merge_metric == "head"
     m = mixture.weights.shape[0]
     if m < capacity:
         mixture = concatenate(mixture, empty_mixture(capacity - m, mixture.weights.dtype))
@@ -301,20 +326,21 @@ def reduce(mixture: GaussianMixture, capacity: int, prune_threshold: float, merg
     p_inv, _ = safe_inverse_2x2(jnp.where(survivors[:, None, None], p, jnp.eye(2, dtype=p.dtype)))
     buffer = min(2 * capacity, m)
     if buffer == m:
-        clusters = _greedy_clusters(w, mu, p_inv, survivors, merge_threshold, capacity)
+        clusters = _greedy_clusters(w, mu, p_inv, survivors, merge_threshold, capacity, head)
         slot = _slots(clusters, capacity)
     else:
         fits = jnp.sum(survivors) <= buffer
         index = jnp.nonzero(survivors, size=buffer, fill_value=m)[0]
         gather = jnp.minimum(index, m - 1)
-        short = _greedy_clusters(w[gather], mu[gather], p_inv[gather], (index < m) & fits, merge_threshold, capacity)
-        full = _greedy_clusters(w, mu, p_inv, survivors & ~fits, merge_threshold, capacity)  # no pass when it fits
+        short = _greedy_clusters(w[gather], mu[gather], p_inv[gather], (index < m) & fits, merge_threshold, capacity, head)
+        full = _greedy_clusters(w, mu, p_inv, survivors & ~fits, merge_threshold, capacity, head)  # no pass when it fits
         slot_short = jnp.full(m, -1, jnp.int32).at[index].set(_slots(short, capacity), mode="drop")
         slot = jnp.where(fits, slot_short, _slots(full, capacity))
         clusters = jax.tree.map(lambda a, b: jnp.where(fits, a, b), short._replace(pick=None), full._replace(pick=None))
     centre = clusters.kept_centre
     capped_mass = clusters.total - jnp.sum(clusters.kept_weight)
     heavy = (clusters.heavy - jnp.sum(clusters.kept_weight >= LANDMARK_WEIGHT)).astype(jnp.int32)
+    dropped = (clusters.count - jnp.sum(clusters.kept_pick >= 0)).astype(jnp.int32)
 
     # differentiable merge of the kept clusters, about their (constant) centres
     w, mu, p = mixture
@@ -332,7 +358,7 @@ def reduce(mixture: GaussianMixture, capacity: int, prune_threshold: float, merg
     mean = jnp.where(used[:, None], centre + delta, 0.0)
     second = (sums[:, 3:] / safe).reshape(capacity, 2, 2)
     cov = symmetrize(second - delta[:, :, None] * delta[:, None, :]) * used[:, None, None]
-    return Reduction(GaussianMixture(weight, mean, cov), capped_mass, heavy)
+    return Reduction(GaussianMixture(weight, mean, cov), capped_mass, heavy, dropped)
 
 
 def extract(mixture: GaussianMixture) -> Bool[Array, " C"]:

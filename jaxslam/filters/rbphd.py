@@ -12,16 +12,38 @@ capacity, K observation slots.
 One step (a control and a scan), for every particle (one code path,
 `jax.vmap` over particles):
 1. Pose prediction: the control perturbed by N(0, Q) is pushed through the
-   motion model (the trajectory is sampled, as in FastSLAM 1.0).
+   motion model (the trajectory is sampled, as in FastSLAM 1.0). With
+   `initial_scan` the first step is the scan at t = 0: its control is not
+   applied and its scan is taken at the prior's poses (PHD-SLAM 3.0 does
+   this: its `main.m`, lines 60-71, filters the scan of k = 1 with a single
+   time stamp, for which `predict.m`, lines 170-179, moves nothing, from the
+   exact initial pose of `initialize.m`).
 2. At a scan, i.e. a step with at least one valid slot (a step whose slots
    are all empty is no scan: maps and weights stay as they are):
    a. map prediction (Eq. 20): the map is static, so v_k|k-1 = v_k-1 + b_k
       with b_k the birth GM of the previous scan's measurements Z_k-1 at the
-      pose where this particle took them, weight `birth_weight` each;
+      pose where this particle took them, weight `birth_weight` each. With
+      births="unassociated" (default) only the measurements of Z_k-1 that
+      no in-view component of this particle's predicted map gated at the
+      previous scan give a birth; births="all" gives every measurement one.
+      The previous scan, not this one, as in PHD-SLAM 3.0: `update.m`, lines
+      273 and 313-315, keeps the measurements with no gated pair (DA == 0)
+      and `predict.m`, lines 135-167, gives them birth components of weight
+      P_B (1e-6 in `simulation_setup.m`, line 195) at the next step, from
+      the pose where they were taken (before the pose is moved);
    b. GM-PHD correction at the sampled pose (Eq. 21), P_D at each component
       mean from the field of view and range, clutter intensity
       c(z) = clutter_rate / |FoV| uniform over the field of view in
-      measurement space (Eq. 22);
+      measurement space (Eq. 22), the measurement-component pairs gated at
+      squared Mahalanobis distance `gate` (q_j(z) = 0 outside; PHD-SLAM 3.0's
+      `update.m`, lines 255-259, with chi2inv(1 - 1e-9, 2) = 41.4 from
+      `simulation_setup.m`, lines 196-197; the same gate decides which
+      measurements are associated, step a). For a range-bearing sensor
+      |FoV| = max_range x field-of-view angle [m rad]; PHD-SLAM 3.0 divides
+      its 5 clutter points by the field of view's area, pi 150^2 / 2 [m^2]
+      (`simulation_setup.m`, lines 192-193), and uses that against densities
+      in (range, bearing): 75 times lower than the uniform density in
+      measurement space it simulates (lines 147-151);
    c. particle weight, the likelihood g(Z_k | Z^k-1, X^k) of Eq. 23 for a
       chosen map M_k (any choice is exact for the exact posterior):
       - weighting="empty_map" (M_k = {}, Eqs. 24-28):
@@ -41,9 +63,21 @@ One step (a control and a scan), for every particle (one code path,
         updated map),
             g = exp(-lambda - sum_j P_D,j w_j) prod_z [c(z) + sum_j P_D,j w_j q_j(z)],
         every measurement's likelihood under every predicted component;
-   d. reduction of the updated PHD: prune, greedy merge, cap at C.
+   d. reduction of the updated PHD (`gmphd.reduce`): prune weights <=
+      `prune_threshold`, greedy merge within squared distance
+      `merge_threshold` in the metric `merge_metric`, cap at C. PHD-SLAM
+      3.0's `hypothesisReductionAlgorithm.m` prunes below 1e-6 (line 57,
+      `simulation_setup.m` line 198), merges within 50 measured with the
+      cluster head's covariance (lines 82-88, `simulation_setup.m` line 199)
+      and has no cap; it also gives a merged component whose covariance
+      trace exceeds 50 m^2 the weight 1e-18 (lines 136-138) and reduces only
+      the components near the field of view, neither of which is done here.
 3. Normalise the weights; resample (`jaxslam.particles.adaptive`) when the
-   effective sample size falls below `ess_threshold` N.
+   effective sample size falls below `ess_threshold` N. PHD-SLAM 3.0
+   resamples when ESS <= 0.2 N (`shared m files/resample.m`, line 428,
+   `main.m` line 46, `simulation_setup.m` line 205) by Kitagawa's stratified
+   scheme (one uniform per stratum, u_k = (k + U_k) / N: `resampler=
+   "stratified"`; `resample.m`, lines 432-449, draws the same ancestors).
 
 Estimates (`map_estimate`, `eap_estimate`): the MAP map is the PHD of the
 highest-weight particle; the EAP map is the particle-weighted average PHD
@@ -81,6 +115,10 @@ from jaxslam.types import Gaussian, LandmarkCount, MapEstimate, Observations, Pa
 from jaxslam.validation import check_filter_inputs, check_int, check_noise_covariances, check_positive_number, is_concrete
 
 WEIGHTINGS = ("empty_map", "single_feature", "cluster")
+BIRTHS = ("unassociated", "all")
+"""Which measurements of the previous scan give a birth component: those no in-view component gated, or every one."""
+GATE = -2.0 * math.log(1e-9)
+"""41.4, the chi-square quantile 1 - 1e-9 of 2 degrees of freedom (PHD-SLAM 3.0's gate, `simulation_setup.m`, lines 196-197)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,11 +133,19 @@ class RBPHDConfig:
     empty-map weight only a gate-like term per measurement: on
     `clutter_carpark`, 3 runs of the whole loop, position RMSE 0.51 m
     against 3.62 m empty map, 4.33 m single feature and 3.05 m for odometry
-    alone); prune_threshold: components of weight <= it are
-    dropped; merge_threshold: squared Mahalanobis distance of the greedy
-    merge; resampler: scheme name (`jaxslam.particles.RESAMPLERS`);
-    ess_threshold: resample when ESS < ess_threshold N; stop_gradient:
-    stop-gradient resampling (Scibior and Wood 2021); slots: K, the
+    alone); births: "unassociated" (default) or "all", which measurements
+    of the previous scan give a birth; gate: squared Mahalanobis distance of
+    the gate of the update's measurement-component pairs and of the birth
+    decision (default `GATE`, the chi-square 1 - 1e-9 quantile of 2 degrees
+    of freedom, 41.4, PHD-SLAM 3.0's; inf: no gating);
+    prune_threshold: components of weight <= it are dropped; merge_threshold:
+    squared Mahalanobis distance of the greedy merge; merge_metric:
+    "candidate" (Vo and Ma) or "head" (PHD-SLAM 3.0), whose covariance
+    measures it (`gmphd.MERGE_METRICS`); resampler: scheme name
+    (`jaxslam.particles.RESAMPLERS`); ess_threshold: resample when ESS <
+    ess_threshold N; stop_gradient: stop-gradient resampling (Scibior and
+    Wood 2021); initial_scan: the first step is the scan at t = 0, taken at
+    the prior's poses without applying its control; slots: K, the
     observation slots of the scans to come (the state keeps the last scan
     for the next birth; required).
     """
@@ -110,11 +156,15 @@ class RBPHDConfig:
     num_particles: int = 50
     capacity: int = 40
     weighting: str = "cluster"
+    births: str = "unassociated"
+    gate: float = GATE
     prune_threshold: float = 1e-5
     merge_threshold: float = 4.0
+    merge_metric: str = "candidate"
     resampler: str = "systematic"
     ess_threshold: float = 0.75
     stop_gradient: bool = False
+    initial_scan: bool = False
     slots: int | None = None
 
     def __post_init__(self):
@@ -122,8 +172,11 @@ class RBPHDConfig:
             raise ValueError("RB-PHD-SLAM keeps the last scan for the next birth: give slots, the observation slots K of the scans")
         for name in ("num_particles", "capacity", "slots"):
             check_int(name, getattr(self, name))
-        if self.weighting not in WEIGHTINGS:
-            raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
+        for name, legal in (("weighting", WEIGHTINGS), ("births", BIRTHS), ("merge_metric", gmphd.MERGE_METRICS)):
+            if getattr(self, name) not in legal:
+                raise ValueError(f"{name} must be one of {legal}, got {getattr(self, name)!r}")
+        if isinstance(self.gate, bool) or not isinstance(self.gate, (int, float)) or not self.gate > 0:
+            raise ValueError(f"gate must be a number > 0 (a squared Mahalanobis distance; inf: no gating), got {self.gate!r}")
         check_positive_number("dt", self.dt, "s")
         for name in ("prune_threshold", "merge_threshold"):
             value = getattr(self, name)
@@ -153,28 +206,41 @@ class PHDParticles(NamedTuple):
 
     pose (N, D); scan_pose (N, D): the pose at the last scan, where the next
     birth comes from; phd: GaussianMixture with weights (N, C), means
-    (N, C, 2) [m], covs (N, C, 2, 2).
+    (N, C, 2) [m], covs (N, C, 2, 2); birth (N, K) bool: the slots of the
+    last scan that give this particle a birth at the next scan.
     """
 
     pose: jax.Array
     scan_pose: jax.Array
     phd: GaussianMixture
+    birth: jax.Array
 
 
 class RBPHDState(NamedTuple):
     """particles; log_weights (N,) normalised; map_index () int32: the
-    highest-weight particle; last_z (K, 2), last_valid (K,): the last scan
-    (the next birth); overflow () int32: merged components of weight >= 0.5
-    (`gmphd.LANDMARK_WEIGHT`) dropped by the capacity cap (per step, the most
-    any particle dropped). Lighter components dropped by the cap are part of
-    the GM-PHD reduction and not counted."""
+    highest-weight particle; last_z (K, 2): the last scan (the next birth,
+    with each particle's `birth` slots); overflow () int32: merged
+    components of weight >= 0.5 (`gmphd.LANDMARK_WEIGHT`) dropped by the
+    capacity cap (per step, the most any particle dropped). Lighter
+    components dropped by the cap are part of the GM-PHD reduction and not
+    counted. started () bool: a step has been taken (with `initial_scan`,
+    the first moves nothing)."""
 
     particles: PHDParticles
     log_weights: jax.Array
     map_index: jax.Array
     last_z: jax.Array
-    last_valid: jax.Array
     overflow: jax.Array
+    started: jax.Array
+
+
+class MixtureUse(NamedTuple):
+    """How full the particles' mixtures are after a step: components () int32, the
+    most non-empty components a particle holds (at most C); capped () bool: the
+    cap dropped a merged component of some particle (of any weight)."""
+
+    components: jax.Array
+    capped: jax.Array
 
 
 class RBPHDOutput(NamedTuple):
@@ -187,24 +253,30 @@ class RBPHDOutput(NamedTuple):
     dropped; particles: the highest-weight particle (index into the state
     after resampling), the effective sample size of the updated weights and
     whether they were resampled; cardinality: round(PHD mass) of the MAP
-    particle's map. There is no NIS: the PHD update associates no
-    measurement with a landmark, so there is no innovation to normalise.
+    particle's map; mixture: how full the particles' mixtures are. There is
+    no NIS: the PHD update associates no measurement with a landmark, so
+    there is no innovation to normalise.
     """
 
     core: StepOutput
     particles: ParticleDiagnostics
     cardinality: LandmarkCount
+    mixture: MixtureUse
 
 
 class Correction(NamedTuple):
     """What one particle's map did with one scan: log_weight () log g(Z_k | Z^k-1, X^k);
     predicted_mass (), updated_mass (): m_k|k-1 and m_k|k (before reduction);
-    capped_landmarks () int32: heavy components dropped by the cap."""
+    capped_landmarks () int32: heavy components dropped by the cap; capped ()
+    bool: the cap dropped a component; birth (K,) bool: the slots of this scan
+    that give a birth at the next."""
 
     log_weight: jax.Array
     predicted_mass: jax.Array
     updated_mass: jax.Array
     capped_landmarks: jax.Array
+    capped: jax.Array
+    birth: jax.Array
 
 
 def _check_rates(detection_prob, clutter_rate, birth_weight):
@@ -293,21 +365,21 @@ def correct(
     scan_pose: Float[Array, " D"],
     phd: GaussianMixture,
     last_z: Float[Array, "K_last 2"],
-    last_valid: Bool[Array, " K_last"],
+    birth: Bool[Array, " K_last"],
     obs: Observations,
     config: RBPHDConfig,
 ) -> tuple[GaussianMixture, Correction]:
-    """One particle's map through one scan: birth from the last scan at
-    `scan_pose`, GM-PHD update at `pose`, weight, reduction.
+    """One particle's map through one scan: birth from the `birth` slots of the
+    last scan at `scan_pose`, gated GM-PHD update at `pose`, weight, reduction.
 
-    pose, scan_pose (D,); phd with C components; last_z (K', 2), last_valid
+    pose, scan_pose (D,); phd with C components; last_z (K', 2), birth
     (K',); obs with K slots. Returns (reduced phd (C components), Correction).
     """
     sensor, r = config.sensor, params.meas_cov
-    born = gmphd.birth_mixture(sensor, scan_pose, last_z, last_valid, r, params.birth_weight)
+    born = gmphd.birth_mixture(sensor, scan_pose, last_z, birth, r, params.birth_weight)
     predicted = gmphd.concatenate(phd, born)
     kappa = clutter_intensity(sensor, params.clutter_rate)
-    updated = gmphd.update(sensor, pose, predicted, obs.z, obs.valid, r, params.detection_prob, kappa)
+    updated = gmphd.update(sensor, pose, predicted, obs.z, obs.valid, r, params.detection_prob, kappa, config.gate)
     log_clutter = jnp.log(kappa)
     if config.weighting == "empty_map":
         log_w = empty_map_log_likelihood(jnp.sum(obs.valid), updated.predicted_mass, updated.updated_mass, log_clutter, params.clutter_rate)
@@ -315,8 +387,9 @@ def correct(
         log_w = cluster_log_likelihood(updated, params.clutter_rate)
     else:
         log_w = single_feature_log_likelihood(params, pose, obs, predicted, updated, log_clutter, config)
-    reduced = gmphd.reduce(updated.mixture, config.capacity, config.prune_threshold, config.merge_threshold)
-    return reduced.mixture, Correction(log_w, updated.predicted_mass, updated.updated_mass, reduced.capped_landmarks)
+    reduced = gmphd.reduce(updated.mixture, config.capacity, config.prune_threshold, config.merge_threshold, config.merge_metric)
+    next_birth = obs.valid & ~updated.associated if config.births == "unassociated" else obs.valid
+    return reduced.mixture, Correction(log_w, updated.predicted_mass, updated.updated_mass, reduced.capped_landmarks, reduced.capped_components > 0, next_birth)
 
 
 def init(params: RBPHDParams, prior: Gaussian, config: RBPHDConfig, key: PRNGKeyArray) -> RBPHDState:
@@ -329,9 +402,9 @@ def init(params: RBPHDParams, prior: Gaussian, config: RBPHDConfig, key: PRNGKey
     mean, cov = jnp.asarray(prior.mean, dtype), jnp.asarray(prior.cov, dtype)
     pose = sample_normal(key, mean, cov, n)
     phd = jax.tree.map(lambda leaf: jnp.broadcast_to(leaf, (n,) + leaf.shape), gmphd.empty_mixture(config.capacity, dtype))
-    particles = PHDParticles(pose, pose, phd)
+    particles = PHDParticles(pose, pose, phd, jnp.zeros((n, slots), bool))
     zero = jnp.zeros((), jnp.int32)
-    return RBPHDState(particles, uniform_log_weights(n, dtype), zero, jnp.zeros((slots, 2), dtype), jnp.zeros(slots, bool), zero)
+    return RBPHDState(particles, uniform_log_weights(n, dtype), zero, jnp.zeros((slots, 2), dtype), zero, jnp.zeros((), bool))
 
 
 def step(
@@ -340,22 +413,25 @@ def step(
     """One control (m,) and one scan (z (K, 2), valid (K,); label ignored).
 
     `key` is split into the particles' motion-noise keys and the resampling
-    key. Returns (state, RBPHDOutput).
+    key. With `initial_scan`, the first step keeps the poses (its control is
+    not applied). Returns (state, RBPHDOutput).
     """
     n = config.num_particles
     k_motion, k_resample = jax.random.split(key)
     particles = state.particles
     poses = sample_motions(config.motion, particles.pose, control, params.control_cov, config.dt, k_motion)
+    if config.initial_scan:
+        poses = jnp.where(state.started, poses, particles.pose)
     scan = jnp.any(obs.valid)
     dtype = state.log_weights.dtype
 
     def observe(_):
         per_particle = functools.partial(correct, config=config)
-        return jax.vmap(per_particle, (None, 0, 0, 0, None, None, None))(params, poses, particles.scan_pose, particles.phd, state.last_z, state.last_valid, obs)
+        return jax.vmap(per_particle, (None, 0, 0, 0, None, 0, None))(params, poses, particles.scan_pose, particles.phd, state.last_z, particles.birth, obs)
 
     def skip(_):
         mass = gmphd.mixture_mass(particles.phd)
-        return particles.phd, Correction(jnp.zeros(n, dtype), mass, mass, jnp.zeros(n, jnp.int32))
+        return particles.phd, Correction(jnp.zeros(n, dtype), mass, mass, jnp.zeros(n, jnp.int32), jnp.zeros(n, bool), particles.birth)
 
     phd, correction = lax.cond(scan, observe, skip, None)
     est = weighted_estimate(state.log_weights + correction.log_weight, poses)
@@ -365,18 +441,19 @@ def step(
     resampler = adaptive(get_resampler(config.resampler), config.ess_threshold, config.stop_gradient)
     ancestors, new_log_w, resampled = resampler(k_resample, log_w, n)
     map_index = jnp.argmax(log_w[ancestors]).astype(jnp.int32)
-    particles = PHDParticles(poses, jnp.where(scan, poses, particles.scan_pose), phd)
+    particles = PHDParticles(poses, jnp.where(scan, poses, particles.scan_pose), phd, correction.birth)
     state = RBPHDState(
         resample(particles, ancestors),
         new_log_w,
         map_index,
         jnp.where(scan, obs.z.astype(state.last_z.dtype), state.last_z),
-        jnp.where(scan, obs.valid, state.last_valid),
         state.overflow + jnp.max(correction.capped_landmarks),
+        jnp.ones((), bool),
     )
     core = StepOutput(est.pose_mean, est.pose_cov, est.log_likelihood, jnp.max(correction.capped_landmarks))
     diagnostics = ParticleDiagnostics(map_index, effective_sample_size(log_w), resampled)
-    return state, RBPHDOutput(core, diagnostics, LandmarkCount(landmark_count))
+    use = MixtureUse(jnp.max(jnp.sum(phd.weights > 0, axis=1)).astype(jnp.int32), jnp.any(correction.capped))
+    return state, RBPHDOutput(core, diagnostics, LandmarkCount(landmark_count), use)
 
 
 def _mixture_map(phd: GaussianMixture) -> MapEstimate:
@@ -397,7 +474,7 @@ def eap_estimate(state: RBPHDState, config: RBPHDConfig) -> MapEstimate:
     phd = state.particles.phd
     n, c = phd.weights.shape
     pooled = GaussianMixture((jnp.exp(state.log_weights)[:, None] * phd.weights).reshape(n * c), phd.means.reshape(n * c, 2), phd.covs.reshape(n * c, 2, 2))
-    return _mixture_map(gmphd.reduce(pooled, config.capacity, config.prune_threshold, config.merge_threshold).mixture)
+    return _mixture_map(gmphd.reduce(pooled, config.capacity, config.prune_threshold, config.merge_threshold, config.merge_metric).mixture)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -492,11 +569,15 @@ OPTIONS = (
     Option("clutter_rate", float, None, f"rbphd: the filter's clutter rate [points per scan], > 0 (default: the scenario's, at least {MIN_CLUTTER_RATE}, else 1)", from_scenario=_scenario_clutter),
     Option("birth_weight", float, 0.01, "rbphd: PHD weight of each birth component (default 0.01)"),
     Option("weighting", str, "cluster", "rbphd: the particle weight (default cluster; see jaxslam.filters.rbphd)", choices=WEIGHTINGS),
+    Option("births", str, "unassociated", "rbphd: which measurements of the previous scan give a birth: unassociated (no in-view component gated them; default) or all", choices=BIRTHS),
+    Option("gate", float, GATE, f"rbphd: squared Mahalanobis gate of the measurement-component pairs and of the birth decision (default {GATE:.1f}; inf: none)"),
     Option("prune_threshold", float, 1e-5, "rbphd: mixture components of weight <= this are dropped (default 1e-5)"),
     Option("merge_threshold", float, 4.0, "rbphd: squared Mahalanobis distance of the greedy merge (default 4)"),
+    Option("merge_metric", str, "candidate", "rbphd: whose covariance measures the merge distance: candidate (default) or head (the cluster head's)", choices=gmphd.MERGE_METRICS),
     particle_options.RESAMPLER,
     particle_options.ESS_THRESHOLD,
     particle_options.STOP_GRADIENT,
+    Option("initial_scan", bool, False, "rbphd: the first step is the scan at t = 0, taken at the prior's poses without its control (default: off)"),
 )
 
 
@@ -509,7 +590,8 @@ def _numpy_reference(filt: RBPHD, params: RBPHDParams, data, initial_cov, runs: 
         initial_cov, f64(params.control_cov), f64(params.meas_cov),
         detection_prob=float(params.detection_prob), clutter_rate=float(params.clutter_rate), birth_weight=float(params.birth_weight),
         num_particles=c.num_particles, motion=c.motion, sensor=c.sensor, dt=c.dt, capacity=c.capacity, prune_threshold=c.prune_threshold,
-        merge_threshold=c.merge_threshold, ess_threshold=c.ess_threshold, weighting=c.weighting, seed=seed,
+        merge_threshold=c.merge_threshold, ess_threshold=c.ess_threshold, weighting=c.weighting, births=c.births, gate=c.gate,
+        merge_metric=c.merge_metric, initial_scan=c.initial_scan, seed=seed,
     )  # fmt: skip
 
 

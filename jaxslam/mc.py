@@ -59,7 +59,10 @@ class StudyResult(NamedTuple):
     of landmarks (RB-PHD-SLAM) add landmark_count (R, T); EKF-SLAM with an
     innovation gate adds observations_gated (R,) observations it left out;
     information filters add info_nonzeros and info_entries (R, T), the fill-in
-    of their information matrix (`jaxslam.types.InformationSparsity`).
+    of their information matrix (`jaxslam.types.InformationSparsity`);
+    mixture filters add mixture_capped (R,), the steps at which the capacity
+    cap dropped a component, and mixture_components (R,), the most
+    components a particle held (`jaxslam.types.MixtureUse`).
     """
 
     pose_mean: np.ndarray
@@ -90,6 +93,8 @@ class StudyResult(NamedTuple):
     observations_gated: np.ndarray | None = None
     info_nonzeros: np.ndarray | None = None
     info_entries: np.ndarray | None = None
+    mixture_capped: np.ndarray | None = None
+    mixture_components: np.ndarray | None = None
 
 
 def scenario_source(scenario: Scenario, key: PRNGKeyArray, max_obs: int | None = None) -> RunSource:

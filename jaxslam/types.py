@@ -137,6 +137,15 @@ class LandmarkCount(NamedTuple):
     count: jax.Array
 
 
+class MixtureUse(NamedTuple):
+    """How full a mixture filter's fixed-capacity mixtures are after a step: components ()
+    int32, the most non-empty components a particle holds; capped () bool: the capacity
+    cap dropped a merged component of some particle (of any weight)."""
+
+    components: jax.Array
+    capped: jax.Array
+
+
 class InformationSparsity(NamedTuple):
     """The fill-in of an information filter's information matrix Y at a step.
 

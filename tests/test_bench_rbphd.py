@@ -33,16 +33,18 @@ def scene():
     return SCENARIO, simulate(SCENARIO, 1, jax.random.key(2))
 
 
-def both_filters(control_cov, prior_cov, key, draws, weighting="cluster"):
-    """(final state, outputs) of RB-PHD-SLAM (the generic `run`) and the `RBPHDResult` of the reference on the scene."""
+def both_filters(control_cov, prior_cov, key, draws, **options):
+    """(final state, outputs) of RB-PHD-SLAM (the generic `run`) and the `RBPHDResult` of the reference on the scene;
+    options: `RBPHDConfig` fields the reference has (weighting, births, gate, merge_threshold, merge_metric, initial_scan)."""
     scenario, data = scene()
-    config = dataclasses.replace(CONFIG, weighting=weighting)
+    config = dataclasses.replace(CONFIG, **options)
     params = rbphd.make_params(control_cov, scenario.meas_cov, PD, RATE, BIRTH, config)
     obs = Observations(*(a[0] for a in data.observations))
     final, out = run_jit(rbphd.build(config), params, Gaussian(data.initial_pose[0], prior_cov), data.controls[0], obs, key)
     ref = numpy_rbphd.rbphd(
         data.controls[0], data.z[0], data.valid[0], data.initial_pose[0], prior_cov, control_cov, scenario.meas_cov, PD, RATE, BIRTH, *draws,
-        motion=scenario.motion, sensor=scenario.sensor, dt=scenario.dt, capacity=CAPACITY, weighting=weighting,
+        motion=scenario.motion, sensor=scenario.sensor, dt=scenario.dt, capacity=CAPACITY, weighting=config.weighting, births=config.births,
+        gate=config.gate, merge_threshold=config.merge_threshold, merge_metric=config.merge_metric, initial_scan=config.initial_scan,
     )  # fmt: skip
     return final, out, ref
 
@@ -73,12 +75,19 @@ def test_reference_matches_the_jax_filter_without_control_noise():
     assert not ref.resampled.any()
 
 
-@pytest.mark.parametrize("weighting", ["cluster", "empty_map"])
-def test_reference_matches_the_jax_filter_given_the_same_draws(weighting):
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"weighting": "cluster"},
+        {"weighting": "empty_map"},
+        {"births": "all", "gate": 9.0, "merge_threshold": 50.0, "merge_metric": "head", "initial_scan": True},
+    ],
+)
+def test_reference_matches_the_jax_filter_given_the_same_draws(options):
     # large control noise: the particles' maps and weights differ, and adaptive resampling takes both branches
     scenario, _ = scene()
     key = jax.random.key(5)
-    final, out, ref = both_filters(400.0 * scenario.control_cov, np.diag([0.1, 0.1, 0.01]), key, run_draws(key, STEPS, PARTICLES), weighting)
+    final, out, ref = both_filters(400.0 * scenario.control_cov, np.diag([0.1, 0.1, 0.01]), key, run_draws(key, STEPS, PARTICLES), **options)
     assert 0 < int(ref.resampled.sum()) < STEPS
     masses = ref.weights.sum(1)
     assert np.ptp(masses) > 0.05  # the particles hold different maps

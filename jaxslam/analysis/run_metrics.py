@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from jaxslam.analysis.association import association_accuracy
 from jaxslam.analysis.consistency import chi2_average_test
-from jaxslam.types import AssociationDecisions, GateCount, InformationSparsity, NormalisedInnovation, LandmarkCount, Observations
+from jaxslam.types import AssociationDecisions, GateCount, InformationSparsity, LandmarkCount, MixtureUse, NormalisedInnovation, Observations
 
 
 class RunTruth(NamedTuple):
@@ -58,6 +58,12 @@ def gate_metrics(x: GateCount, truth: RunTruth) -> dict:
 def count_metrics(x: LandmarkCount, truth: RunTruth) -> dict:
     """landmark_count (T,): the estimated number of landmarks at every step."""
     return {"landmark_count": x.count}
+
+
+def mixture_metrics(x: MixtureUse, truth: RunTruth) -> dict:
+    """mixture_capped (): the steps at which the capacity cap dropped a component;
+    mixture_components (): the most components a particle held."""
+    return {"mixture_capped": jnp.sum(x.capped).astype(jnp.int32), "mixture_components": jnp.max(x.components)}
 
 
 def sparsity_metrics(x: InformationSparsity, truth: RunTruth) -> dict:
@@ -130,6 +136,19 @@ def count_rows(s: dict) -> list:
     return [("landmarks estimated / seen", f"{count['estimated']:.1f} / {count['true']:.1f}")]
 
 
+def mixture_summary(r: dict, confidence: float) -> dict:
+    """mixture_capped_fraction: the fraction of the run-steps at which the cap dropped a
+    component; mixture_components_max: the most components a particle held in any run."""
+    steps = r["log_likelihood"].size
+    return {"mixture_capped_fraction": float(r["mixture_capped"].sum() / max(steps, 1)), "mixture_components_max": int(r["mixture_components"].max())}
+
+
+def mixture_rows(s: dict) -> list:
+    if "mixture_capped_fraction" not in s:
+        return []
+    return [("mixture cap bound", f"{100 * s['mixture_capped_fraction']:.2f} % of run-steps (most components {s['mixture_components_max']})")]
+
+
 def sparsity_summary(r: dict, confidence: float) -> dict:
     """info_nonzeros, info_entries: means over runs at the final step; info_fraction: their ratio."""
     nonzeros, entries = float(np.mean(r["info_nonzeros"][:, -1])), float(np.mean(r["info_entries"][:, -1]))
@@ -164,6 +183,7 @@ METRICS: dict[type, Metric] = {
     GateCount: Metric(gate_metrics, "observations_gated", gate_summary, gate_rows),
     LandmarkCount: Metric(count_metrics, "landmark_count", count_summary, count_rows),
     InformationSparsity: Metric(sparsity_metrics, "info_nonzeros", sparsity_summary, sparsity_rows),
+    MixtureUse: Metric(mixture_metrics, "mixture_capped", mixture_summary, mixture_rows),
 }
 """The metric of each extra type."""
 

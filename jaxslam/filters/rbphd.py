@@ -111,7 +111,7 @@ from jaxslam.sim import cluttered_bench
 from jaxslam.particles.estimate import weighted_estimate
 from jaxslam.particles.gaussian import sample_motions, sample_normal
 from jaxslam.particles.resampling import adaptive, effective_sample_size, get_resampler, resample, uniform_log_weights
-from jaxslam.types import Gaussian, LandmarkCount, MapEstimate, Observations, ParticleDiagnostics, StepOutput, Truth
+from jaxslam.types import Gaussian, LandmarkCount, MapEstimate, MixtureUse, Observations, ParticleDiagnostics, StepOutput, Truth
 from jaxslam.validation import check_filter_inputs, check_int, check_noise_covariances, check_positive_number, is_concrete
 
 WEIGHTINGS = ("empty_map", "single_feature", "cluster")
@@ -232,15 +232,6 @@ class RBPHDState(NamedTuple):
     last_z: jax.Array
     overflow: jax.Array
     started: jax.Array
-
-
-class MixtureUse(NamedTuple):
-    """How full the particles' mixtures are after a step: components () int32, the
-    most non-empty components a particle holds (at most C); capped () bool: the
-    cap dropped a merged component of some particle (of any weight)."""
-
-    components: jax.Array
-    capped: jax.Array
 
 
 class RBPHDOutput(NamedTuple):

@@ -124,7 +124,7 @@ def load_phdslam3() -> dict[str, np.ndarray]:
         return {k: np.array(data[k]) for k in ("landmarks", "truth_pose", "controls")}
 
 
-def phdslam3(steps: int | None = None) -> Scenario:
+def phdslam3(steps: int | None = None, initial_scan: bool = False) -> Scenario:
     """`phdslam3`: the synthetic set-up of PHD-SLAM 3.0 (O. Kaltiokallio,
     R. Hostettler, Y. Ge, H. Kim, J. Talvitie, H. Wymeersch, M. Valkama, "A
     Multihypotheses Importance Density for SLAM in Cluttered Scenarios", IEEE
@@ -148,18 +148,29 @@ def phdslam3(steps: int | None = None) -> Scenario:
     integrating the published controls with the arc drifts up to 1.0 m over
     the run, so the published trajectory is the truth here (as the published
     measurements were made from it). The published single measurement
-    realisation (including its scan at t = 0) is not used; each run draws
-    new control noise, detections and clutter.
+    realisation is not used; each run draws new control noise, detections
+    and clutter.
+
+    With `initial_scan` the scenario has a first step for the scan at t = 0
+    (PHD-SLAM 3.0 filters one there, from the exact initial pose): its
+    control is zero and its pose is the initial pose, so 4000 steps; a
+    filter built with `initial_scan` (`jaxslam.filters.rbphd`) takes that
+    scan without applying the step's control, others apply the zero control
+    with its noise.
     """
     data = load_phdslam3()
     published = data["truth_pose"]
-    truth = np.concatenate([published[1:, :2], np.unwrap(published[:, 2])[1:, None]], axis=1)
+    first = 0 if initial_scan else 1
+    truth = np.concatenate([published[first:, :2], np.unwrap(published[:, 2])[first:, None]], axis=1)
+    controls = data["controls"][1:]
+    if initial_scan:
+        controls = np.concatenate([np.zeros((1, controls.shape[1])), controls])
     scenario = Scenario(
         name="phdslam3",
         motion=Unicycle(exact=True),
         sensor=RangeBearing(max_range=150.0, fov_half_angle=0.5 * math.pi),
         landmarks=data["landmarks"],
-        controls=data["controls"][1:],
+        controls=controls,
         truth_pose=truth,
         initial_pose=published[0].copy(),
         initial_cov=np.zeros((3, 3)),

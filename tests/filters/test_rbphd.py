@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from jaxslam import mc
+from jaxslam.baselines import numpy_rbphd
 from jaxslam.filters import gmphd
 from jaxslam.filters import rbphd as rb
 from jaxslam.filters.gmphd import GaussianMixture
@@ -17,12 +18,13 @@ from jaxslam.filters.base import run
 from jaxslam.filters.registry import make_filter
 from jaxslam.models import RandomWalk, RangeBearing, RelativePosition
 from jaxslam.models.sensors import clutter_intensity
+from jaxslam.particles.gaussian import sample_motions
 from jaxslam.sim import get_scenario
 from jaxslam.types import Gaussian, Observations
 
 SENSOR = RangeBearing(max_range=10.0)
 R = np.diag([0.1, math.radians(1.0)]) ** 2
-reduce_jit = jax.jit(gmphd.reduce, static_argnums=1)
+reduce_jit = jax.jit(gmphd.reduce, static_argnums=(1, 4))
 update_jit = jax.jit(gmphd.update, static_argnums=0)
 
 
@@ -39,14 +41,15 @@ def random_mixture(rng, n, spread=3.0, scale=0.05, empty=0):
     return GaussianMixture(jnp.asarray(w), jnp.asarray(mu), jnp.asarray(p))
 
 
-def reference_reduce(mixture, capacity, prune, merge):
-    """Vo and Ma's pruning and merging, written plainly (NumPy): (weights, means, covs) padded to capacity."""
+def reference_reduce(mixture, capacity, prune, merge, metric="candidate"):
+    """Vo and Ma's pruning and merging, written plainly (NumPy): (weights, means, covs) padded to capacity.
+    The merge distance in the candidate's covariance, or the cluster head's (metric="head")."""
     w, mu, p = (np.asarray(a) for a in mixture)
     remaining = [i for i in range(len(w)) if w[i] > prune]
     merged = []
     while remaining:
         j = max(remaining, key=lambda i: (w[i], -i))  # the heaviest, the first on ties
-        close = [i for i in remaining if (mu[i] - mu[j]) @ np.linalg.solve(p[i], mu[i] - mu[j]) <= merge]
+        close = [i for i in remaining if (mu[i] - mu[j]) @ np.linalg.solve(p[j if metric == "head" else i], mu[i] - mu[j]) <= merge]
         weight = w[close].sum()
         mean = (w[close, None] * mu[close]).sum(0) / weight
         dev = mean - mu[close]
@@ -94,17 +97,29 @@ def test_update_weights_follow_the_phd_corrector():
     out = update_jit(SENSOR, pose, GaussianMixture(*map(jnp.asarray, (w, mu, p))), jnp.asarray(z), jnp.ones(3, bool), jnp.asarray(R), pd, kappa)
 
     pds = np.array([pd, pd, 0.0])  # the third component is beyond 10 m
-    q = np.zeros((3, 3))
+    q, maha = np.zeros((3, 3)), np.zeros((3, 3))
     for j in range(3):
         hm = np.asarray(SENSOR.jacobians(pose, jnp.asarray(mu[j]))[1])
         s = hm @ p[j] @ hm.T + R
         for k in range(3):
             nu = np.asarray(SENSOR.residual(jnp.asarray(z[k]), SENSOR.h(pose, jnp.asarray(mu[j]))))
-            q[j, k] = math.exp(-0.5 * nu @ np.linalg.solve(s, nu)) / (2 * math.pi * math.sqrt(np.linalg.det(s)))
+            maha[j, k] = nu @ np.linalg.solve(s, nu)
+            q[j, k] = math.exp(-0.5 * maha[j, k]) / (2 * math.pi * math.sqrt(np.linalg.det(s)))
     detected = (pds * w)[:, None] * q / (kappa + ((pds * w)[:, None] * q).sum(0))
     np.testing.assert_allclose(out.mixture.weights, np.concatenate([(1 - pds) * w, detected.T.ravel()]), rtol=1e-10)
     np.testing.assert_allclose(out.updated_mass, (1 - pds) @ w + detected.sum(), rtol=1e-12)
     assert float(out.predicted_mass) == pytest.approx(w.sum())
+    np.testing.assert_array_equal(out.associated, [True, True, True])  # no gate: every in-view component gates every measurement
+
+    # gated at 9: q = 0 for the pairs farther than 3 sigma; a measurement no in-view component gates is unassociated
+    q_gated = np.where(maha <= 9.0, q, 0.0)
+    assert 0 < np.sum(q_gated[:2] > 0) < 6  # some pairs in view are gated out, some not
+    gated = update_jit(SENSOR, pose, GaussianMixture(*map(jnp.asarray, (w, mu, p))), jnp.asarray(z), jnp.ones(3, bool), jnp.asarray(R), pd, kappa, 9.0)
+    detected = (pds * w)[:, None] * q_gated / (kappa + ((pds * w)[:, None] * q_gated).sum(0))
+    np.testing.assert_allclose(gated.mixture.weights, np.concatenate([(1 - pds) * w, detected.T.ravel()]), rtol=1e-10, atol=1e-300)
+    np.testing.assert_allclose(gated.denominators, kappa + ((pds * w)[:, None] * q_gated).sum(0), rtol=1e-12)
+    np.testing.assert_array_equal(gated.associated, np.any((maha <= 9.0) & (pds > 0)[:, None], axis=0))
+    assert not np.all(gated.associated)
 
 
 def simulate_static_scans(rng, pose, landmarks, pd, rate, scans, slots):
@@ -150,27 +165,29 @@ def test_phd_mass_tracks_the_landmark_count_on_a_static_scene(pd, mean_tol, max_
 
 
 @pytest.mark.parametrize(
-    "seed,size,capacity,empty,loop,capped",
+    "seed,size,capacity,empty,loop,capped,metric",
     [
-        (0, 30, 30, 3, "all", False),
-        (1, 30, 6, 0, "all", True),
-        (2, 200, 60, 10, "all", False),
-        (3, 200, 8, 20, "all", True),
-        (4, 200, 30, 150, "short", False),
-        (5, 200, 12, 170, "short", True),
+        (0, 30, 30, 3, "all", False, "candidate"),
+        (1, 30, 6, 0, "all", True, "candidate"),
+        (2, 200, 60, 10, "all", False, "candidate"),
+        (3, 200, 8, 20, "all", True, "candidate"),
+        (4, 200, 30, 150, "short", False, "candidate"),
+        (5, 200, 12, 170, "short", True, "candidate"),
+        (6, 30, 8, 3, "all", True, "head"),
     ],
 )
-def test_reduce_equals_the_plain_greedy_algorithm(seed, size, capacity, empty, loop, capped):
+def test_reduce_equals_the_plain_greedy_algorithm(seed, size, capacity, empty, loop, capped, metric):
     """Random mixtures (merge threshold 4, prune 1e-3) through both loops: over
     all components (size <= 2 capacity, or more than 2 capacity survivors) and
-    over the survivors alone; with and without the capacity cap; with a tie."""
+    over the survivors alone; with and without the capacity cap; with a tie;
+    the distance in the candidate's or the cluster head's metric."""
     rng = np.random.default_rng(seed)
     mixture = random_mixture(rng, size, empty=empty)
     mixture = mixture._replace(weights=mixture.weights.at[5].set(mixture.weights[9]))  # a tie: the first is picked
     survivors = int(np.sum(np.asarray(mixture.weights) > 1e-3))
     assert (size > 2 * capacity and survivors <= 2 * capacity) == (loop == "short")
-    out = reduce_jit(mixture, capacity, 1e-3, 4.0)
-    want = reference_reduce(mixture, capacity, 1e-3, 4.0)
+    out = reduce_jit(mixture, capacity, 1e-3, 4.0, metric)
+    want = reference_reduce(mixture, capacity, 1e-3, 4.0, metric)
     np.testing.assert_allclose(out.mixture.weights, want[0], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(out.mixture.means, want[1], rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(out.mixture.covs, want[2], rtol=1e-9, atol=1e-12)
@@ -178,6 +195,7 @@ def test_reduce_equals_the_plain_greedy_algorithm(seed, size, capacity, empty, l
     kept_mass = np.asarray(mixture.weights)[np.asarray(mixture.weights) > 1e-3].sum()
     np.testing.assert_allclose(float(out.capped_mass), kept_mass - want[0].sum(), atol=1e-12)
     assert (float(out.capped_mass) > 1e-12) == capped
+    assert int(out.capped_components) == int(np.sum(reference_reduce(mixture, 10 * size, 1e-3, 4.0, metric)[0] > 0)) - int(np.sum(want[0] > 0))
 
 
 def test_merge_preserves_mass_and_moments_and_prune_drops_only_light_components():
@@ -321,10 +339,11 @@ def test_vmap_over_particles_equals_a_loop_and_weights_follow_the_strategies():
         present = np.flatnonzero(w > 0)
         return sum(w[k] * math.exp(-0.5 * d[k] @ np.linalg.solve(c[k], d[k])) / (2 * math.pi * math.sqrt(np.linalg.det(c[k]))) for k in present)
 
+    births = []
     for i in range(SMALL.num_particles):
         born = birth_jit(SMALL_SENSOR, p.scan_pose[i], state.last_z, p.birth[i], SMALL_PARAMS.meas_cov, SMALL_PARAMS.birth_weight)
         predicted = gmphd.concatenate(jax.tree.map(lambda a: a[i], p.phd), born)
-        updated = update_jit(SMALL_SENSOR, poses[i], predicted, obs.z, obs.valid, SMALL_PARAMS.meas_cov, SMALL_PARAMS.detection_prob, kappa).mixture
+        updated = update_jit(SMALL_SENSOR, poses[i], predicted, obs.z, obs.valid, SMALL_PARAMS.meas_cov, SMALL_PARAMS.detection_prob, kappa, rb.GATE).mixture
         m = np.asarray(updated.means[int(np.argmax(updated.weights))])
         pd = 0.9 * bool(sensor_in_view(poses[i], jnp.asarray(m)))
         r = np.asarray(SMALL_PARAMS.meas_cov)
@@ -336,9 +355,10 @@ def test_vmap_over_particles_equals_a_loop_and_weights_follow_the_strategies():
         ratio = math.log(density(predicted, m) / density(updated, m))
         np.testing.assert_allclose(corr.log_weight[i], log_set + ratio + corr.updated_mass[i] - corr.predicted_mass[i], rtol=1e-9)
 
-        # cluster: -lambda - sum_j P_D,j w_j + sum_z log(c + sum_j P_D,j w_j N(z; h(mu_j), H_j P_j H_j^T + R))
+        # cluster: -lambda - sum_j P_D,j w_j + sum_z log(c + sum_j P_D,j w_j N(z; h(mu_j), H_j P_j H_j^T + R)), the pairs
+        # within the gate; the measurements no in-view component gates give the next scan's births
         w, mu, cov = (np.asarray(a) for a in predicted)
-        expected, per_z = 0.0, np.full(n_z, kappa)
+        expected, per_z, gated = 0.0, np.full(n_z, kappa), np.zeros(n_z, bool)
         for j in np.flatnonzero(w > 0):
             pd_j = 0.9 * bool(sensor_in_view(poses[i], jnp.asarray(mu[j])))
             expected += pd_j * w[j]
@@ -346,8 +366,61 @@ def test_vmap_over_particles_equals_a_loop_and_weights_follow_the_strategies():
             s_j = h_m @ cov[j] @ h_m.T + r
             for k, z in enumerate(np.asarray(obs.z)[np.asarray(obs.valid)]):
                 nu = np.asarray(sensor_residual(jnp.asarray(z), sensor_h(poses[i], jnp.asarray(mu[j]))))
-                per_z[k] += pd_j * w[j] * math.exp(-0.5 * nu @ np.linalg.solve(s_j, nu)) / (2 * math.pi * math.sqrt(np.linalg.det(s_j)))
+                maha = nu @ np.linalg.solve(s_j, nu)
+                if maha <= rb.GATE:
+                    per_z[k] += pd_j * w[j] * math.exp(-0.5 * maha) / (2 * math.pi * math.sqrt(np.linalg.det(s_j)))
+                    gated[k] |= pd_j > 0
         np.testing.assert_allclose(cluster.log_weight[i], -rate - expected + np.sum(np.log(per_z)), rtol=1e-9)
+        births.append(np.asarray(corr.birth[i])[np.asarray(obs.valid)])
+        np.testing.assert_array_equal(births[-1], ~gated)
+        np.testing.assert_array_equal(np.asarray(corr.birth[i])[~np.asarray(obs.valid)], False)
+    births = np.array(births)
+    assert births.any() and not births.all()  # some measurements give a birth, some do not
+
+
+def test_a_birth_comes_only_from_a_measurement_no_in_view_component_gates():
+    """A map of one landmark and a scan of it and of a point far from it: only the far
+    point gives a birth at the next scan (births="all": both), at the inverse sensor model
+    of the pose where the scan was taken, weight `birth_weight`."""
+    pose = jnp.array([0.5, -0.2, 0.3])
+    landmark = np.array([4.0, 1.0])
+    phd = GaussianMixture(jnp.zeros(8).at[0].set(1.0), jnp.zeros((8, 2)).at[0].set(landmark), jnp.zeros((8, 2, 2)).at[0].set(0.01 * jnp.eye(2)))
+    z = np.zeros((6, 2))
+    z[0] = np.asarray(sensor_h(pose, jnp.asarray(landmark))) + [0.05, -0.01]
+    z[1] = [6.0, -2.0]  # about 7 m from the landmark
+    scan = Observations(jnp.asarray(z), jnp.arange(6) < 2, jnp.full(6, -1, jnp.int32))
+    nothing = scan._replace(valid=jnp.zeros(6, bool))
+    mixtures = {}
+    for config in (SINGLE, dataclasses.replace(SINGLE, births="all")):
+        mapped, first = correct_one(SMALL_PARAMS, pose, pose, phd, jnp.zeros((6, 2)), jnp.zeros(6, bool), scan, config=config)
+        np.testing.assert_array_equal(first.birth, [config.births == "all", True, False, False, False, False])
+        mixtures[config.births], _ = correct_one(SMALL_PARAMS, pose, pose, mapped, scan.z, first.birth, nothing, config=config)
+    w = np.asarray(mixtures["unassociated"].weights)
+    assert np.count_nonzero(w) == 2  # the landmark and the far point's birth, each missed once (1 - P_D)
+    born = numpy_rbphd.birth(SMALL_SENSOR, np.asarray(pose), z[1:2], R, 0.02)
+    k = int(np.argmin(w[w > 0]))
+    np.testing.assert_allclose(w[k], 0.1 * 0.02, rtol=1e-12)
+    np.testing.assert_allclose(mixtures["unassociated"].means[k], born.means[0], rtol=1e-12)
+    np.testing.assert_allclose(mixtures["unassociated"].covs[k], born.covs[0], rtol=1e-10)
+    # births="all" adds a birth at the landmark too (merged into it): one birth weight more, missed once
+    np.testing.assert_allclose(gmphd.mixture_mass(mixtures["all"]) - w.sum(), 0.1 * 0.02, rtol=1e-9)
+
+
+def test_the_initial_scan_is_taken_at_the_prior_poses_and_gives_the_first_births():
+    config = dataclasses.replace(SMALL, initial_scan=True, ess_threshold=0.0)
+    control, scans = small_scans(2)
+    start = rb.init(SMALL_PARAMS, SMALL_PRIOR, config, jax.random.PRNGKey(0))
+    assert not bool(start.started)
+    first, out = step_jit(SMALL_PARAMS, start, control, scans[0], jax.random.PRNGKey(1), config=config)
+    np.testing.assert_array_equal(first.particles.pose, start.particles.pose)  # the control is not applied
+    np.testing.assert_array_equal(first.particles.scan_pose, start.particles.pose)
+    np.testing.assert_array_equal(first.particles.birth, np.broadcast_to(scans[0].valid, (4, 6)))  # an empty map gates nothing
+    assert bool(first.started) and float(out.core.log_likelihood) != 0.0
+    second, _ = step_jit(SMALL_PARAMS, first, control, scans[1], jax.random.PRNGKey(2), config=config)
+    k_motion, _ = jax.random.split(jax.random.PRNGKey(2))
+    moved = sample_motions(config.motion, start.particles.pose, control, SMALL_PARAMS.control_cov, config.dt, k_motion)
+    np.testing.assert_allclose(second.particles.pose, moved, rtol=0, atol=1e-15)  # the second step moves
+    assert np.all(np.asarray(gmphd.mixture_mass(second.particles.phd)) > 1.0)  # the landmarks of the t = 0 scan, seen again
 
 
 def test_single_feature_weight_of_an_empty_map_is_the_empty_map_weight_and_no_scan_changes_nothing():

@@ -94,6 +94,30 @@ def test_systematic_gives_floor_or_ceil_copies():
     assert np.all((counts == np.floor(expected)) | (counts == np.ceil(expected)))
 
 
+def kitagawa_stratified(weights, uniforms):
+    """Kitagawa's stratified resampling written as a running sum (as PHD-SLAM 3.0's resample.m
+    does): parent i covers [c_{i-1}, c_i) of the n strata, c = n cumsum(w); stratum k takes the
+    parent whose cover holds k + U_k."""
+    n = len(uniforms)
+    ancestors, k, covered = [], 0, 0.0
+    for i, wi in enumerate(weights):
+        covered += n * wi
+        while k < n and k + uniforms[k] < covered:
+            ancestors.append(i)
+            k += 1
+    return np.array(ancestors + [len(weights) - 1] * (n - k))
+
+
+@pytest.mark.parametrize("n", [N, 25])
+def test_stratified_matches_kitagawa_on_a_fixed_key(n):
+    log_w = _random_log_weights(7)
+    key = jax.random.key(11)
+    got = np.asarray(stratified(key, jnp.asarray(log_w), n))
+    uniforms = np.asarray(jax.random.uniform(key, (n,), dtype=jnp.float64))  # the U_k stratified draws from the key
+    np.testing.assert_array_equal(got, kitagawa_stratified(_normalised(log_w), uniforms))
+    assert len(set(got)) > 1
+
+
 def test_residual_keeps_the_deterministic_copies():
     log_w = _random_log_weights(4)
     expected = N * _normalised(log_w)

@@ -75,9 +75,10 @@ One step (a control and a scan), for every particle (one code path,
 3. Normalise the weights; resample (`jaxslam.particles.adaptive`) when the
    effective sample size falls below `ess_threshold` N. PHD-SLAM 3.0
    resamples when ESS <= 0.2 N (`shared m files/resample.m`, line 428,
-   `main.m` line 46, `simulation_setup.m` line 205) by Kitagawa's stratified
-   scheme (one uniform per stratum, u_k = (k + U_k) / N: `resampler=
-   "stratified"`; `resample.m`, lines 432-449, draws the same ancestors).
+   `main.m` line 46, `simulation_setup.m` line 205; ESS < 0.2 N here, the
+   same but at equality) by Kitagawa's stratified scheme (one uniform per
+   stratum, u_k = (k + U_k) / N: `resampler="stratified"`; `resample.m`,
+   lines 432-449, draws the same ancestors from the same uniforms).
 
 Estimates (`map_estimate`, `eap_estimate`): the MAP map is the PHD of the
 highest-weight particle; the EAP map is the particle-weighted average PHD

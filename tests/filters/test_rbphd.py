@@ -529,6 +529,9 @@ def test_make_filter_runs_in_the_monte_carlo_runner_with_clutter():
         ({"detection_prob": 1.5}, "detection_prob"),
         ({"clutter_rate": 0.0}, "clutter_rate"),
         ({"birth_weight": -0.1}, "birth_weight"),
+        ({"births": "some"}, "births"),
+        ({"gate": 0.0}, "gate"),
+        ({"merge_metric": "tail"}, "merge_metric"),
     ],
 )
 def test_bad_options_are_clear_errors(options, match):

@@ -27,7 +27,10 @@ holds the whole map of 160 plus the light birth and clutter components; at
 most 14 landmarks and 38 measurements are in view at once): the table's
 "capped" column is the fraction of run-steps at which the cap dropped a
 component (of any weight), and a heavy component dropped by it is counted
-as overflow. The runs
+as overflow. With the reference settings on runs 0-2 the particles held at
+most 185 components at N = 10 (194 with PHD-SLAM 3.0's clutter intensity)
+and the cap never bound; at N = 1, whose maps diverge with the trajectory,
+it bound at 0.17 % of the run-steps. The runs
 of a chunk are filtered one after the other (`jax.custom_batching.
 sequential_vmap`): a vmapped batch would run every mixture reduction's while
 loop as long as its longest member. RB-PHD-SLAM samples the

@@ -380,8 +380,9 @@ def test_vmap_over_particles_equals_a_loop_and_weights_follow_the_strategies():
 
 def test_a_birth_comes_only_from_a_measurement_no_in_view_component_gates():
     """A map of one landmark and a scan of it and of a point far from it: only the far
-    point gives a birth at the next scan (births="all": both), at the inverse sensor model
-    of the pose where the scan was taken, weight `birth_weight`."""
+    point gives a birth at the next scan, at the inverse sensor model of the pose where
+    the scan was taken, weight `birth_weight` (births="all" against the NumPy reference:
+    tests/test_bench_rbphd.py)."""
     pose = jnp.array([0.5, -0.2, 0.3])
     landmark = np.array([4.0, 1.0])
     phd = GaussianMixture(jnp.zeros(8).at[0].set(1.0), jnp.zeros((8, 2)).at[0].set(landmark), jnp.zeros((8, 2, 2)).at[0].set(0.01 * jnp.eye(2)))
@@ -390,20 +391,16 @@ def test_a_birth_comes_only_from_a_measurement_no_in_view_component_gates():
     z[1] = [6.0, -2.0]  # about 7 m from the landmark
     scan = Observations(jnp.asarray(z), jnp.arange(6) < 2, jnp.full(6, -1, jnp.int32))
     nothing = scan._replace(valid=jnp.zeros(6, bool))
-    mixtures = {}
-    for config in (SINGLE, dataclasses.replace(SINGLE, births="all")):
-        mapped, first = correct_one(SMALL_PARAMS, pose, pose, phd, jnp.zeros((6, 2)), jnp.zeros(6, bool), scan, config=config)
-        np.testing.assert_array_equal(first.birth, [config.births == "all", True, False, False, False, False])
-        mixtures[config.births], _ = correct_one(SMALL_PARAMS, pose, pose, mapped, scan.z, first.birth, nothing, config=config)
-    w = np.asarray(mixtures["unassociated"].weights)
+    mapped, first = correct_one(SMALL_PARAMS, pose, pose, phd, jnp.zeros((6, 2)), jnp.zeros(6, bool), scan, config=SINGLE)
+    np.testing.assert_array_equal(first.birth, [False, True, False, False, False, False])
+    after, _ = correct_one(SMALL_PARAMS, pose, pose, mapped, scan.z, first.birth, nothing, config=SINGLE)
+    w = np.asarray(after.weights)
     assert np.count_nonzero(w) == 2  # the landmark and the far point's birth, each missed once (1 - P_D)
     born = numpy_rbphd.birth(SMALL_SENSOR, np.asarray(pose), z[1:2], R, 0.02)
-    k = int(np.argmin(w[w > 0]))
+    k = int(np.flatnonzero(w > 0)[np.argmin(w[w > 0])])
     np.testing.assert_allclose(w[k], 0.1 * 0.02, rtol=1e-12)
-    np.testing.assert_allclose(mixtures["unassociated"].means[k], born.means[0], rtol=1e-12)
-    np.testing.assert_allclose(mixtures["unassociated"].covs[k], born.covs[0], rtol=1e-10)
-    # births="all" adds a birth at the landmark too (merged into it): one birth weight more, missed once
-    np.testing.assert_allclose(gmphd.mixture_mass(mixtures["all"]) - w.sum(), 0.1 * 0.02, rtol=1e-9)
+    np.testing.assert_allclose(after.means[k], born.means[0], rtol=1e-12)
+    np.testing.assert_allclose(after.covs[k], born.covs[0], rtol=1e-10)
 
 
 def test_the_initial_scan_is_taken_at_the_prior_poses_and_gives_the_first_births():

@@ -116,7 +116,7 @@ def test_remat_gives_the_same_gradient():
     np.testing.assert_allclose(plain, (loss(0.5 + eps, RandomWalk()) - loss(0.5 - eps, RandomWalk())) / (2 * eps), rtol=1e-6)
 
 
-EXTRA_TYPES = {getattr(types, name) for name in ("NormalisedInnovation", "ParticleDiagnostics", "LandmarkMarginals", "AssociationDecisions", "GateCount", "LandmarkCount", "InformationSparsity")}
+EXTRA_TYPES = {getattr(types, name) for name in ("NormalisedInnovation", "ParticleDiagnostics", "LandmarkMarginals", "AssociationDecisions", "GateCount", "LandmarkCount", "InformationSparsity", "MixtureUse")}
 
 
 @pytest.mark.parametrize("name", list(FILTERS))

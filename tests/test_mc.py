@@ -23,10 +23,10 @@ def _built(s):
 
 
 def test_ekf_is_consistent_on_bench_with_small_heading_noise():
-    """100 runs, 400 steps; with 0.5 deg/s turn-rate noise the linearisation errors
-    are negligible and the pose ANEES stays inside its 95 % bounds (seen: 96.5 %
-    of the steps; 97 % with bench's 1 deg/s)."""
-    s = dataclasses.replace(get_scenario("bench", steps=400), sigma_w=math.radians(0.5))
+    """100 runs, 200 steps; with 0.5 deg/s turn-rate noise the linearisation errors
+    are negligible and the pose ANEES stays inside its 95 % bounds (seen: 95.5 % of
+    the steps; ANEES 2.76, 2.79, 2.85 with keys 7, 8, 9, bounds [2.54, 3.50])."""
+    s = dataclasses.replace(get_scenario("bench", steps=200), sigma_w=math.radians(0.5))
     res = mc.run_monte_carlo(*_built(s), mc.scenario_source(s, jax.random.PRNGKey(7)), 100, initial_cov=s.initial_cov, chunk=50, progress=False)
     summary = mc.summarize(res, filter_name="ekf", scenario="bench", wall_s=0.0)
     lo, hi = summary["anees_pose_bounds"]

@@ -110,7 +110,7 @@ FILTER_VARIANTS = {
     "fastslam1": [{"particles": PARTICLES}, {"particles": PARTICLES, "association": "ml"}],
     "fastslam2": [{"particles": PARTICLES}, {"particles": PARTICLES, "association": "ml"}],
     "mhfastslam": [{"particles": PARTICLES}],
-    "rbphd": [{"particles": PARTICLES, "weighting": w} for w in WEIGHTINGS],
+    "rbphd": [{"particles": PARTICLES, "weighting": w} for w in WEIGHTINGS] + [{"particles": PARTICLES, "proposal": "measurement"}],
     "dslam": [{}, {"ci_criterion": "trace"}, {"coordinates": "polar"}],
     "relmap": [{}],
     "dualmap": [{}],

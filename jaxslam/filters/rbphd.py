@@ -11,8 +11,23 @@ capacity, K observation slots.
 
 One step (a control and a scan), for every particle (one code path,
 `jax.vmap` over particles):
-1. Pose prediction: the control perturbed by N(0, Q) is pushed through the
-   motion model (the trajectory is sampled, as in FastSLAM 1.0). With
+1. Pose prediction, by the `proposal`:
+   - "motion" (default): the control perturbed by N(0, Q) is pushed through
+     the motion model (the trajectory is sampled, as in FastSLAM 1.0);
+   - "measurement": the measurement-driven importance density of PHD-SLAM
+     2.0 / 3.0 (`jaxslam.filters.rbphd_proposal`): the predicted pose
+     N(m-, P-), P- = F Q_n F^T + G Q G^T with the small pose noise Q_n
+     (`pose_noise`, PHD-SLAM 3.0's diag(1e-9 m^2, 1e-9 m^2, 1e-18 rad^2),
+     `simulation_setup.m` line 217, which makes P- positive definite when
+     Q is singular in the pose: a sampled pose has no covariance of its
+     own, `predict.m` lines 68-78), the predicted map of step 2a, the J
+     best assignments of its M heaviest in-view components to the scan
+     (Murty, stopped at hypotheses 1e3 times less likely than the best:
+     `kBest2DAssign.m`), their iterated posterior linearisations (at most
+     L passes), and the pose drawn from their mixture with the prior; the
+     particle's weight gains log N(x; m-, P-) - log q(x). A step without a
+     scan draws the pose from N(m-, P-) with no correction (`rbpf_phd.m`,
+     lines 46-51). With
    `initial_scan` the first step is the scan at t = 0: its control is not
    applied and its scan is taken at the prior's poses (PHD-SLAM 3.0 does
    this: its `main.m`, lines 60-71, filters the scan of k = 1 with a single
@@ -101,7 +116,8 @@ from jax import lax
 from jax.scipy.special import logsumexp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 
-from jaxslam.filters import gmphd
+from jaxslam.association.ranked import murty
+from jaxslam.filters import gmphd, rbphd_proposal
 from jaxslam.baselines import numpy_rbphd
 from jaxslam.filters.base import BenchSetup, Built, Family, Option
 from jaxslam.filters import particle_options
@@ -120,6 +136,12 @@ BIRTHS = ("unassociated", "all")
 """Which measurements of the previous scan give a birth component: those no in-view component gated, or every one."""
 GATE = -2.0 * math.log(1e-9)
 """41.4, the chi-square quantile 1 - 1e-9 of 2 degrees of freedom (PHD-SLAM 3.0's gate, `simulation_setup.m`, lines 196-197)."""
+PROPOSALS = ("motion", "measurement")
+"""How a particle's pose is drawn: from the motion model, or from the measurement-driven importance density."""
+POSE_NOISE = (1e-9, 1e-9, 1e-18)
+"""Q_n, the diagonal [m^2, m^2, rad^2] of PHD-SLAM 3.0's pose noise (`simulation_setup.m`, line 217)."""
+HYPOTHESIS_RATIO = 1e3
+"""The ranked assignment stops at hypotheses this many times less likely than the best (`simulation_setup.m`, line 208: DA_threshold = log 1e-3)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,7 +170,15 @@ class RBPHDConfig:
     Wood 2021); initial_scan: the first step is the scan at t = 0, taken at
     the prior's poses without applying its control; slots: K, the
     observation slots of the scans to come (the state keeps the last scan
-    for the next birth; required).
+    for the next birth; required); proposal: "motion" (default) or
+    "measurement" (module docstring); with "measurement": hypotheses J, the
+    ranked assignments per particle and scan (50, PHD-SLAM 3.0's,
+    `simulation_setup.m` line 207), proposal_components M, the heaviest in-view
+    components they assign (10; PHD-SLAM 3.0's `cost_matrix.m` takes every
+    in-view component, a fixed M keeps the shapes fixed), linearisation_passes L, the most
+    linearisation passes per hypothesis (5, line 209), and pose_noise, the diagonal of
+    Q_n (`POSE_NOISE`, one entry per state component; it must be positive:
+    it makes P- positive definite).
     """
 
     motion: MotionModel
@@ -167,6 +197,11 @@ class RBPHDConfig:
     stop_gradient: bool = False
     initial_scan: bool = False
     slots: int | None = None
+    proposal: str = "motion"
+    hypotheses: int = 50
+    proposal_components: int = 10
+    linearisation_passes: int = 5
+    pose_noise: tuple[float, ...] = POSE_NOISE
 
     def __post_init__(self):
         if self.slots is None:
@@ -187,6 +222,28 @@ class RBPHDConfig:
             raise ValueError(f"RB-PHD-SLAM needs a sensor with a clutter model (a measurement-space field of view), got {type(self.sensor).__name__}")
         self.sensor.measurement_space_volume()  # raises for an unbounded range
         adaptive(get_resampler(self.resampler), self.ess_threshold)  # raises on a bad scheme or threshold
+        if self.proposal not in PROPOSALS:
+            raise ValueError(f"proposal must be one of {PROPOSALS}, got {self.proposal!r}")
+        if self.proposal == "measurement":
+            self._check_measurement_proposal()
+
+    def _check_measurement_proposal(self):
+        """The settings of proposal="measurement" (ValueError where it cannot apply)."""
+        for name in ("hypotheses", "proposal_components"):
+            check_int(name, getattr(self, name))
+        check_int("linearisation_passes", self.linearisation_passes, allow_zero=True)
+        if not math.isfinite(self.gate):
+            raise ValueError("proposal='measurement' needs a finite gate (its hypotheses pair only gated measurements), got gate=inf")
+        if self.proposal_components > self.capacity + self.slots:
+            raise ValueError(f"proposal_components M = {self.proposal_components} exceed the predicted map's components, capacity + slots = {self.capacity + self.slots}")
+        noise = self.pose_noise
+        if not isinstance(noise, tuple) or len(noise) != self.motion.dim or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0 for v in noise):
+            raise ValueError(f"pose_noise must be a tuple of {self.motion.dim} finite numbers > 0 (the diagonal of Q_n for {type(self.motion).__name__}), got {noise!r}")
+
+    @property
+    def proposal_config(self) -> rbphd_proposal.ProposalConfig:
+        """The settings of the measurement-driven proposal: M candidates, the update's gate, L passes, the 1e3 ratio."""
+        return rbphd_proposal.ProposalConfig(components=self.proposal_components, gate=self.gate, passes=self.linearisation_passes, hypothesis_ratio=HYPOTHESIS_RATIO)
 
 
 class RBPHDParams(NamedTuple):
@@ -351,6 +408,35 @@ def single_feature_log_likelihood(
     return jnp.where(present, single, empty)
 
 
+def predicted_map(
+    params: RBPHDParams, scan_pose: Float[Array, " D"], phd: GaussianMixture, last_z: Float[Array, "K_last 2"], birth: Bool[Array, " K_last"], config: RBPHDConfig
+) -> GaussianMixture:
+    """v_k|k-1 of one particle (step 2a): its mixture (C components) and the
+    births of the `birth` slots of the last scan (K', 2) at `scan_pose` (D,);
+    C + K' components."""
+    born = gmphd.birth_mixture(config.sensor, scan_pose, last_z, birth, params.meas_cov, params.birth_weight)
+    return gmphd.concatenate(phd, born)
+
+
+def update_map(params: RBPHDParams, pose: Float[Array, " D"], predicted: GaussianMixture, obs: Observations, config: RBPHDConfig) -> tuple[GaussianMixture, Correction]:
+    """The predicted map of one particle through one scan (obs, K slots) at
+    `pose` (D,): gated GM-PHD update, weight, reduction. Returns (reduced phd
+    (C components), Correction)."""
+    sensor, r = config.sensor, params.meas_cov
+    kappa = clutter_intensity(sensor, params.clutter_rate)
+    updated = gmphd.update(sensor, pose, predicted, obs.z, obs.valid, r, params.detection_prob, kappa, config.gate)
+    log_clutter = jnp.log(kappa)
+    if config.weighting == "empty_map":
+        log_w = empty_map_log_likelihood(jnp.sum(obs.valid), updated.predicted_mass, updated.updated_mass, log_clutter, params.clutter_rate)
+    elif config.weighting == "cluster":
+        log_w = cluster_log_likelihood(updated, params.clutter_rate)
+    else:
+        log_w = single_feature_log_likelihood(params, pose, obs, predicted, updated, log_clutter, config)
+    reduced = gmphd.reduce(updated.mixture, config.capacity, config.prune_threshold, config.merge_threshold, config.merge_metric)
+    next_birth = obs.valid & ~updated.associated if config.births == "unassociated" else obs.valid
+    return reduced.mixture, Correction(log_w, updated.predicted_mass, updated.updated_mass, reduced.capped_landmarks, reduced.capped_components > 0, next_birth)
+
+
 def correct(
     params: RBPHDParams,
     pose: Float[Array, " D"],
@@ -367,21 +453,48 @@ def correct(
     pose, scan_pose (D,); phd with C components; last_z (K', 2), birth
     (K',); obs with K slots. Returns (reduced phd (C components), Correction).
     """
-    sensor, r = config.sensor, params.meas_cov
-    born = gmphd.birth_mixture(sensor, scan_pose, last_z, birth, r, params.birth_weight)
-    predicted = gmphd.concatenate(phd, born)
-    kappa = clutter_intensity(sensor, params.clutter_rate)
-    updated = gmphd.update(sensor, pose, predicted, obs.z, obs.valid, r, params.detection_prob, kappa, config.gate)
-    log_clutter = jnp.log(kappa)
-    if config.weighting == "empty_map":
-        log_w = empty_map_log_likelihood(jnp.sum(obs.valid), updated.predicted_mass, updated.updated_mass, log_clutter, params.clutter_rate)
-    elif config.weighting == "cluster":
-        log_w = cluster_log_likelihood(updated, params.clutter_rate)
-    else:
-        log_w = single_feature_log_likelihood(params, pose, obs, predicted, updated, log_clutter, config)
-    reduced = gmphd.reduce(updated.mixture, config.capacity, config.prune_threshold, config.merge_threshold, config.merge_metric)
-    next_birth = obs.valid & ~updated.associated if config.births == "unassociated" else obs.valid
-    return reduced.mixture, Correction(log_w, updated.predicted_mass, updated.updated_mass, reduced.capped_landmarks, reduced.capped_components > 0, next_birth)
+    return update_map(params, pose, predicted_map(params, scan_pose, phd, last_z, birth, config), obs, config)
+
+
+def predicted_pose(params: RBPHDParams, pose: Float[Array, " D"], control: Float[Array, " m"], config: RBPHDConfig) -> Gaussian:
+    """N(m-, P-) of a particle at `pose` (D,) after `control` (m,): P- = F Q_n F^T + G Q G^T (`rbphd_proposal.predict_pose`)."""
+    pose_noise = jnp.diag(jnp.asarray(config.pose_noise, pose.dtype))
+    return rbphd_proposal.predict_pose(config.motion, pose, pose_noise, control, params.control_cov, config.dt)
+
+
+def propose_and_correct(
+    params: RBPHDParams,
+    pose: Float[Array, " D"],
+    scan_pose: Float[Array, " D"],
+    phd: GaussianMixture,
+    last_z: Float[Array, "K_last 2"],
+    birth: Bool[Array, " K_last"],
+    control: Float[Array, " m"],
+    obs: Observations,
+    move: Bool[ArrayLike, ""],
+    key: PRNGKeyArray,
+    config: RBPHDConfig,
+) -> tuple[Float[Array, " D"], GaussianMixture, Correction]:
+    """One particle through one scan with the measurement-driven proposal: the
+    predicted map (`predicted_map`), the pose drawn from
+    `rbphd_proposal.measurement_proposal` of N(m-, P-) (`predicted_pose`) and
+    the scan, the map's update at it (`update_map`); the weight gains the
+    sample's log N(x; m-, P-) - log q(x). Where `move` is false (the scan at
+    t = 0) the pose stays and the weight has no correction.
+
+    Shapes as in `correct`, control (m,). Returns (pose (D,), reduced phd,
+    Correction).
+    """
+    predicted = predicted_map(params, scan_pose, phd, last_z, birth, config)
+    prior = predicted_pose(params, pose, control, config)
+    ranked = functools.partial(murty, count=config.hypotheses, threshold=math.log(HYPOTHESIS_RATIO))
+    kappa = clutter_intensity(config.sensor, params.clutter_rate)
+    sample = rbphd_proposal.measurement_proposal(
+        key, config.sensor, prior, predicted, obs.z, obs.valid, params.meas_cov, params.detection_prob, kappa, ranked, config.proposal_config
+    ).sample
+    new_pose = jnp.where(move, sample.pose, pose)
+    phd, correction = update_map(params, new_pose, predicted, obs, config)
+    return new_pose, phd, correction._replace(log_weight=correction.log_weight + jnp.where(move, sample.log_weight_correction, 0.0))
 
 
 def init(params: RBPHDParams, prior: Gaussian, config: RBPHDConfig, key: PRNGKeyArray) -> RBPHDState:
@@ -404,28 +517,48 @@ def step(
 ) -> tuple[RBPHDState, RBPHDOutput]:
     """One control (m,) and one scan (z (K, 2), valid (K,); label ignored).
 
-    `key` is split into the particles' motion-noise keys and the resampling
-    key. With `initial_scan`, the first step keeps the poses (its control is
+    `key` is split into the particles' proposal keys (motion noise, or the
+    measurement-driven draw) and the resampling key. With `initial_scan`, the first step keeps the poses (its control is
     not applied). Returns (state, RBPHDOutput).
     """
     n = config.num_particles
     k_motion, k_resample = jax.random.split(key)
     particles = state.particles
-    poses = sample_motions(config.motion, particles.pose, control, params.control_cov, config.dt, k_motion)
-    if config.initial_scan:
-        poses = jnp.where(state.started, poses, particles.pose)
+    move = state.started | (not config.initial_scan)
     scan = jnp.any(obs.valid)
     dtype = state.log_weights.dtype
 
-    def observe(_):
-        per_particle = functools.partial(correct, config=config)
-        return jax.vmap(per_particle, (None, 0, 0, 0, None, 0, None))(params, poses, particles.scan_pose, particles.phd, state.last_z, particles.birth, obs)
-
-    def skip(_):
+    def skip_correction():
         mass = gmphd.mixture_mass(particles.phd)
-        return particles.phd, Correction(jnp.zeros(n, dtype), mass, mass, jnp.zeros(n, jnp.int32), jnp.zeros(n, bool), particles.birth)
+        return Correction(jnp.zeros(n, dtype), mass, mass, jnp.zeros(n, jnp.int32), jnp.zeros(n, bool), particles.birth)
 
-    phd, correction = lax.cond(scan, observe, skip, None)
+    if config.proposal == "motion":
+        poses = sample_motions(config.motion, particles.pose, control, params.control_cov, config.dt, k_motion)
+        poses = jnp.where(move, poses, particles.pose)
+
+        def observe(_):
+            per_particle = functools.partial(correct, config=config)
+            return poses, *jax.vmap(per_particle, (None, 0, 0, 0, None, 0, None))(params, poses, particles.scan_pose, particles.phd, state.last_z, particles.birth, obs)
+
+        def skip(_):
+            return poses, particles.phd, skip_correction()
+
+    else:
+        keys = jax.random.split(k_motion, n)
+
+        def observe(_):
+            per_particle = functools.partial(propose_and_correct, config=config)
+            in_axes = (None, 0, 0, 0, None, 0, None, None, None, 0)
+            return jax.vmap(per_particle, in_axes)(params, particles.pose, particles.scan_pose, particles.phd, state.last_z, particles.birth, control, obs, move, keys)
+
+        def skip(_):
+            def draw(pose, k):
+                prior = predicted_pose(params, pose, control, config)
+                return jnp.where(move, sample_normal(k, prior.mean, prior.cov, 1)[0], pose)
+
+            return jax.vmap(draw)(particles.pose, keys), particles.phd, skip_correction()
+
+    poses, phd, correction = lax.cond(scan, observe, skip, None)
     est = weighted_estimate(state.log_weights + correction.log_weight, poses)
     log_w = est.log_weights
     landmark_count = jnp.round(gmphd.mixture_mass(jax.tree.map(lambda leaf: leaf[est.best], phd))).astype(jnp.int32)
@@ -570,6 +703,10 @@ OPTIONS = (
     particle_options.ESS_THRESHOLD,
     particle_options.STOP_GRADIENT,
     Option("initial_scan", bool, False, "rbphd: the first step is the scan at t = 0, taken at the prior's poses without its control (default: off)"),
+    Option("proposal", str, "motion", "rbphd: how a particle's pose is drawn: motion (the motion model; default) or measurement (PHD-SLAM 3.0's importance density from the scan)", choices=PROPOSALS),
+    Option("hypotheses", int, 50, "rbphd with --proposal measurement: ranked assignments J per particle and scan (default 50)"),
+    Option("proposal_components", int, 10, "rbphd with --proposal measurement: the heaviest in-view components M the assignments are about (default 10)"),
+    Option("linearisation_passes", int, 5, "rbphd with --proposal measurement: most iterated-linearisation passes L per hypothesis (default 5)"),
 )
 
 

@@ -256,13 +256,14 @@ SMALL = rb.RBPHDConfig(RandomWalk(), SMALL_SENSOR, 1.0, num_particles=4, capacit
 SMALL_PARAMS = rb.make_params(np.diag([0.05, 0.05, 0.01]) ** 2, R, 0.9, 1.0, 0.02, SMALL)
 
 
-def small_scans(steps=4, slots=6, seed=0):
-    """Observations of MAP from a random walk at (0.5, -0.2, 0.3) + t (0.2, 0.1, 0.05) with noise and one clutter point."""
+def small_scans(steps=4, slots=6, seed=0, first=1):
+    """Observations of MAP from a random walk at (0.5, -0.2, 0.3) + t (0.2, 0.1, 0.05), t = first, first + 1, ...,
+    with noise and one clutter point."""
     rng = np.random.default_rng(seed)
     control = np.array([0.2, 0.1, 0.05])
     out = []
     for t in range(steps):
-        pose = np.array([0.5, -0.2, 0.3]) + (t + 1) * control
+        pose = np.array([0.5, -0.2, 0.3]) + (t + first) * control
         seen = [m for m in MAP if rng.random() < 0.9 and bool(SMALL_SENSOR.in_view(jnp.asarray(pose), jnp.asarray(m)))][: slots - 1]
         z = [np.asarray(SMALL_SENSOR.h(jnp.asarray(pose), jnp.asarray(m))) + rng.normal(0.0, np.sqrt(np.diag(R))) for m in seen]
         z.append([rng.uniform(0.0, 8.0), rng.uniform(-math.pi, math.pi)])
@@ -485,6 +486,40 @@ def test_gradients_of_the_log_likelihood_are_finite():
     assert np.all(np.isfinite(grad)) and np.all(grad != 0.0)
 
 
+NOISY_ODOMETRY = rb.make_params(np.diag([0.3, 0.3, 0.05]) ** 2, R, 0.9, 1.0, 0.02, SMALL)
+
+
+@functools.partial(jax.jit, static_argnames="config")
+def position_errors(params, keys, controls, obs, truth, *, config):
+    """(B, T) position error of the filter's pose estimate in runs with the keys (B,), and the log likelihoods (B, T)."""
+    filt = rb.build(config)
+    out = jax.vmap(lambda k: run(filt, params, SMALL_PRIOR, controls, obs, k)[1])(keys)
+    return jnp.linalg.norm(out.core.pose_mean[..., :2] - truth[..., :2], axis=-1), out.core.log_likelihood
+
+
+def test_the_measurement_proposal_tracks_the_pose_better_than_the_motion_proposal():
+    """N = 3 particles, 6 steps from the scan at t = 0 at the prior, odometry noise 0.3 m and 0.05 rad per
+    step; the fifth step has an empty scan (the pose from N(m-, P-), no weight correction). 8 runs each."""
+    steps = 6
+    control, scans = small_scans(steps, first=0)
+    scans[4] = scans[4]._replace(valid=jnp.zeros_like(scans[4].valid))
+    obs = jax.tree.map(lambda *a: jnp.stack(a), *scans)
+    controls = jnp.broadcast_to(control, (steps, 3))
+    truth = jnp.asarray(np.asarray(SMALL_PRIOR.mean) + np.arange(steps)[:, None] * np.asarray(control))
+    keys = jax.random.split(jax.random.PRNGKey(0), 8)
+    config = dataclasses.replace(SMALL, num_particles=3, initial_scan=True)
+    motion, _ = position_errors(NOISY_ODOMETRY, keys, controls, obs, truth, config=config)
+    measured = dataclasses.replace(config, proposal="measurement", hypotheses=8, proposal_components=6, linearisation_passes=3)
+    errors, log_lik = (np.asarray(a) for a in position_errors(NOISY_ODOMETRY, keys, controls, obs, truth, config=measured))
+    assert np.all(np.isfinite(errors)) and np.all(np.isfinite(log_lik))
+    np.testing.assert_allclose(log_lik[:, 4], 0.0, atol=1e-12)  # no scan: no likelihood, no correction
+    assert np.all(log_lik[:, [1, 2, 3, 5]] != 0.0)
+    motion = np.asarray(motion)
+    np.testing.assert_allclose(errors[:, 0], motion[:, 0], rtol=1e-12)  # the scan at t = 0 moves nothing
+    assert errors[:, -1].mean() < 0.6 * motion[:, -1].mean()
+    assert errors[:, 1:].mean() < 0.6 * motion[:, 1:].mean()
+
+
 @functools.lru_cache(maxsize=None)
 def cluttered_bench():
     return dataclasses.replace(get_scenario("bench", steps=40), detection_prob=0.9, clutter_rate=2.0)
@@ -529,6 +564,11 @@ def test_make_filter_runs_in_the_monte_carlo_runner_with_clutter():
         ({"births": "some"}, "births"),
         ({"gate": 0.0}, "gate"),
         ({"merge_metric": "tail"}, "merge_metric"),
+        ({"proposal": "bootstrap"}, "proposal for rbphd must be one of"),
+        ({"proposal": "measurement", "gate": math.inf}, "needs a finite gate"),
+        ({"proposal": "measurement", "proposal_components": 100}, "exceed the predicted map's components"),
+        ({"proposal": "measurement", "hypotheses": 0}, "hypotheses"),
+        ({"proposal": "measurement", "linearisation_passes": -1}, "linearisation_passes"),
     ],
 )
 def test_bad_options_are_clear_errors(options, match):
@@ -543,6 +583,10 @@ def test_bad_models_and_inputs_are_clear_errors():
         rb.make("rbphd", sc.motion, RangeBearing(), 20, sc.dt, sc.control_cov, sc.meas_cov, slots=sc.max_obs)
     with pytest.raises(ValueError, match="clutter model"):
         rb.make("rbphd", sc.motion, RelativePosition(), 20, sc.dt, sc.control_cov, sc.meas_cov, slots=sc.max_obs)
+    with pytest.raises(ValueError, match=r"pose_noise must be a tuple of 3 finite numbers > 0"):
+        dataclasses.replace(SMALL, proposal="measurement", pose_noise=(1e-9, 0.0, 1e-18))
+    with pytest.raises(ValueError, match=r"pose_noise must be a tuple of 3"):
+        dataclasses.replace(SMALL, proposal="measurement", pose_noise=(1e-9, 1e-9))
     with pytest.raises(ValueError, match="unknown RB-PHD variant"):
         rb.make("phd", sc.motion, sc.sensor, 20, sc.dt, sc.control_cov, sc.meas_cov, slots=sc.max_obs)
     with pytest.raises(ValueError, match="meas_cov"):
@@ -571,3 +615,5 @@ def test_command_line_weighting(tmp_path, capsys):
     assert summaries["cluster"]["log_likelihood_per_run"] != summaries["empty_map"]["log_likelihood_per_run"]  # the two weights
     assert main([*common, "--filter", "fastslam1", "--weighting", "cluster", "--out", str(tmp_path / "bad")]) == 2
     assert "--weighting applies to --filter rbphd only, not fastslam1" in capsys.readouterr().err
+    assert main([*common, "--filter", "ekf", "--proposal", "measurement", "--out", str(tmp_path / "bad")]) == 2
+    assert "--proposal applies to --filter rbphd only, not ekf" in capsys.readouterr().err

@@ -34,8 +34,9 @@ it bound at 0.17 % of the run-steps. The runs
 of a chunk are filtered one after the other (`jax.custom_batching.
 sequential_vmap`): a vmapped batch would run every mixture reduction's while
 loop as long as its longest member. RB-PHD-SLAM samples the
-trajectory from the motion model (as FastSLAM 1.0); PHD-SLAM 3.0 draws it
-from an importance density built from the measurements.
+trajectory from the motion model (as FastSLAM 1.0) by default; PHD-SLAM 3.0
+draws it from an importance density built from the measurements, which
+`--set proposal=measurement` selects (`jaxslam.filters.rbphd_proposal`).
 
 Metrics as published: position RMSE [m] and heading RMSE [deg] over all runs
 and steps, GOSPA of the final map (c = 20 m, p = 2, alpha = 2, against the

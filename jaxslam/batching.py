@@ -67,7 +67,8 @@ def map_runs(fn: Callable[..., PyTree], *batched_args: PyTree, chunk: int = 50, 
     program, sharding = _compiled(fn, devices)
     parts = []
     for start in range(0, runs, per_dispatch):
-        part = jax.tree.map(lambda a: _pad_runs(np.asarray(a[start : start + per_dispatch]), per_dispatch), batched_args)
+        window = slice(start, start + per_dispatch)
+        part = jax.tree.map(lambda a, window=window: _pad_runs(np.asarray(a[window]), per_dispatch), batched_args)
         parts.append(program(*jax.device_put(part, sharding)))
     return jax.tree.map(lambda *p: jnp.concatenate(p)[:runs], *parts)
 

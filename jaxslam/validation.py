@@ -93,7 +93,7 @@ def check_filter_inputs(
         as_finite_array("prior mean", prior.mean)
     if is_concrete(prior.cov):
         check_covariance("prior cov", prior.cov, allow_semidefinite=True)
-    for name, (cov, dim) in covariances.items():
+    for name, (cov, _) in covariances.items():
         if is_concrete(cov):
             check_covariance(name, cov, allow_semidefinite=name == "control_cov")
 

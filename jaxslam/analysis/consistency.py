@@ -209,7 +209,7 @@ def chi2_bounds(
     return lo, hi
 
 
-def average_over_runs(x: Float[ArrayLike, "R *batch"], mask: Bool[ArrayLike, "R *batch"] | None = None) -> Float[Array, "*batch"]:
+def average_over_runs(x: Float[ArrayLike, " R *batch"], mask: Bool[ArrayLike, " R *batch"] | None = None) -> Float[Array, "*batch"]:
     """Average over the leading (runs) axis, ignoring NaN and masked entries.
 
     x (R, ...), mask (R, ...) bool or None (True = use). Entries with no

@@ -147,7 +147,7 @@ def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_c
         written.append(os.path.join(args.out, "summary.json"))
         write_json(written[-1], summary)
     if not args.no_figures:
-        summary["figures"] = mc.write_figures(result, args.out, dt=dt, label=args.filter)
+        summary["figures"] = mc.write_figures(result, args.out, dt=dt, label=args.filter, scenario=scenario)
     if summary.get("overflow_observations"):
         print(f"warning: {summary['overflow_observations']} observations did not fit the map capacity", file=sys.stderr)
     _print_summary(summary)

@@ -201,7 +201,7 @@ def run_monte_carlo(
     store = _ChunkStore(out_dir, fingerprint) if out_dir else None
     parts, truths, lms = [], [], []
     starts = range(0, runs, chunk)
-    for start in tqdm(starts, desc="runs", unit="chunk", disable=not progress, leave=False):
+    for start in tqdm(starts, desc=f"chunks of {chunk} runs", unit="chunk", disable=not progress, leave=False):
         count = min(chunk, runs - start)
         data = source(start, count)
         truths.append(data.truth_pose)
@@ -376,10 +376,14 @@ def _consistency(result: StudyResult, confidence: float) -> dict:
     return consistency_summary(nees, nis, dof, confidence=confidence)
 
 
-def write_figures(result: StudyResult, out_dir: str, *, dt: float, label: str, confidence: float = 0.95) -> list[str]:
-    """Trajectory-and-map of run 0, ANEES/ANIS over time, RMSE over time (PNG paths)."""
+def write_figures(result: StudyResult, out_dir: str, *, dt: float, label: str, scenario: str | None = None, confidence: float = 0.95) -> list[str]:
+    """Trajectory-and-map of run 0, ANEES/ANIS over time, RMSE over time (PNG paths), titled with the
+    filter `label`, the `scenario` and the run count."""
     from jaxslam import plotting
 
+    runs = result.pose_mean.shape[0]
+    study = f"{label} on {scenario}" if scenario else label
+    title = f"{study}, {runs} run{'s' if runs != 1 else ''}"
     t = dt * np.arange(1, result.pose_mean.shape[1] + 1)
     paths = []
     if result.truth_pose is not None and result.landmarks is not None:
@@ -393,7 +397,7 @@ def write_figures(result: StudyResult, out_dir: str, *, dt: float, label: str, c
                 result.map_covs[0],
                 result.map_active[0],
                 pose_covs=result.pose_cov[0],
-                title=f"{label}: run 0",
+                title=f"{study}: run 0 of {runs}",
             )
         )
     cons = _consistency(result, confidence)
@@ -408,10 +412,13 @@ def write_figures(result: StudyResult, out_dir: str, *, dt: float, label: str, c
                 anis=None if nis_test is None else nis_test.normalised,
                 anis_bounds=None if nis_test is None else (nis_test.normalised_lower, nis_test.normalised_upper),
                 label=label,
+                title=title,
+                bounds_label=f"{100 * confidence:g} % chi-square bounds",
             )
         )
         rm = rmse_over_time(result.pose_mean, result.truth_pose)
-        paths.append(plotting.plot_rmse(os.path.join(out_dir, "rmse.png"), t, np.asarray(rm["pos_rmse"]), np.rad2deg(np.asarray(rm["heading_rmse"]))))
+        rmse_path = os.path.join(out_dir, "rmse.png")
+        paths.append(plotting.plot_rmse(rmse_path, t, np.asarray(rm["pos_rmse"]), np.rad2deg(np.asarray(rm["heading_rmse"])), label=label, title=title))
     return paths
 
 

@@ -1,14 +1,23 @@
 """Figures for SLAM studies: trajectory and map, consistency curves, RMSE.
 
-Each function takes plain arrays (NumPy or JAX) and a file path, writes a
-PNG there (atomically, see `jaxslam.files`) and returns the path. Figures
-are drawn on matplotlib's Agg canvas directly, so no window is opened, no
-global backend is changed and no figure is left open.
+Each `plot_*` function takes plain arrays (NumPy or JAX) and a file path,
+writes a PNG there (atomically, see `jaxslam.files`) and returns the path.
+Figures are drawn on matplotlib's Agg canvas directly, so no window is
+opened, no global backend is changed and no figure is left open.
+
+The drawing helpers are shared by the command line and the experiments, so
+every figure follows the same rules: `new_figure` / `save_png` (constrained
+layout), `draw_series` (a series longer than `MAX_POINTS` is drawn as the
+median of equal bins of steps with a 5-95 % band, not as a solid block of
+lines), `draw_bounds` (chi-square bounds as a shaded band), `log_scale` (a
+logarithmic axis named in its label) and `legend_outside` (the legend to
+the right of the axes, never over the data).
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 from jaxtyping import Bool, Float
@@ -18,15 +27,26 @@ from matplotlib.figure import Figure
 from jaxslam.files import atomic_write
 
 __all__ = [
+    "MAX_POINTS",
+    "new_figure",
+    "save_png",
+    "draw_series",
+    "draw_bounds",
+    "log_scale",
+    "legend_outside",
     "covariance_ellipse",
     "plot_trajectory_map",
     "plot_consistency",
     "plot_anees_comparison",
     "plot_rmse",
+    "plot_tuning",
     "plot_bounds_against_landmarks",
 ]
 
 _LOG_RANGE = 100.0
+MAX_POINTS = 2000
+"""The most points a drawn series has: longer ones are binned (`draw_series`)."""
+BAND_PERCENTILES = (5.0, 95.0)
 
 
 def covariance_ellipse(mean: Float[np.ndarray, " 2"], cov: Float[np.ndarray, "2 2"], n_sigma: float = 3.0, num_points: int = 64) -> Float[np.ndarray, "num_points 2"]:
@@ -54,18 +74,75 @@ def _ellipse_path(means, covs, n_sigma):
     return np.concatenate(pieces) if pieces else np.zeros((0, 2))
 
 
-def _figure(figsize, nrows=1):
-    fig = Figure(figsize=figsize)
+def new_figure(width: float, height: float, rows: int = 1, cols: int = 1) -> tuple[Figure, list]:
+    """(figure, its rows x cols axes row by row) of width x height inches on an Agg canvas, constrained layout
+    (room is made for titles and for legends outside the axes)."""
+    fig = Figure(figsize=(width, height), layout="constrained")
     FigureCanvasAgg(fig)
-    axes = [fig.add_subplot(nrows, 1, i + 1) for i in range(nrows)]
-    return fig, axes
+    return fig, [fig.add_subplot(rows, cols, i + 1) for i in range(rows * cols)]
 
 
-def _save(fig, path, dpi):
-    fig.tight_layout()
+def save_png(fig: Figure, path: str | os.PathLike, dpi: int = 120) -> str | os.PathLike:
+    """Write the figure to `path` as PNG (atomically) and return the path."""
     with atomic_write(path) as f:
         fig.savefig(f, dpi=dpi, format="png")
     return path
+
+
+def _binned(x: np.ndarray, y: np.ndarray, max_points: int, q: tuple[float, ...]) -> tuple[np.ndarray, int, np.ndarray]:
+    """(centres (B,) of B <= max_points bins of `width` consecutive steps (the last one may be shorter),
+    width, percentiles q of y per bin (len(q), B)), NaN ignored (a bin of NaN only stays NaN)."""
+    width = -(-x.shape[0] // max_points)
+    pad = -x.shape[0] % width
+    x_bins, y_bins = (np.concatenate([v, np.full(pad, np.nan)]).reshape(-1, width) for v in (x, y))
+    with warnings.catch_warnings():  # a bin of NaN only (no observation there)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(x_bins, axis=1), width, np.nanpercentile(y_bins, q, axis=1)
+
+
+def draw_series(ax, x: Float[np.ndarray, " T"], y: Float[np.ndarray, " T"], label: str | None = None, color: str = "C0", ls: str = "-", lw: float = 1.0, max_points: int = MAX_POINTS) -> None:
+    """Draw y (T,) over x (T,) as a line; where T > max_points, as the median of bins of consecutive steps
+    (at most max_points bins) with the bins' 5-95 % band, so a long run stays readable."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if x.shape[0] <= max_points:
+        ax.plot(x, y, color=color, ls=ls, lw=lw, label=label)
+        return
+    centres, width, (low, median, high) = _binned(x, y, max_points, (BAND_PERCENTILES[0], 50.0, BAND_PERCENTILES[1]))
+    ax.plot(centres, median, color=color, ls=ls, lw=lw, label=None if label is None else f"{label} (median of {width} steps)")
+    lo_q, hi_q = BAND_PERCENTILES
+    ax.fill_between(centres, low, high, color=color, alpha=0.25, lw=0, label=None if label is None else f"{label}, {lo_q:g}-{hi_q:g} % of {width} steps")
+
+
+def draw_bounds(ax, x: Float[np.ndarray, " T"], bounds: tuple, label: str = "95 % chi-square bounds", max_points: int = MAX_POINTS) -> None:
+    """Shade the band between bounds (lo, hi): scalars (a horizontal band) or (T,) arrays over x (T,), the
+    arrays' per-bin medians where T > max_points. NaN (no test at a step) leaves a gap."""
+    if len(bounds) != 2:
+        raise ValueError(f"bounds must be a pair (lo, hi), got {len(bounds)} entries")
+    x = np.asarray(x, dtype=float)
+    lo, hi = (np.asarray(b, dtype=float) for b in bounds)
+    style = dict(color="0.5", alpha=0.3, lw=0, label=label, zorder=0)
+    if lo.ndim == 0 and hi.ndim == 0:
+        ax.axhspan(float(lo), float(hi), **style)
+        return
+    lo, hi = (np.broadcast_to(b, x.shape) if b.ndim == 0 else b for b in (lo, hi))
+    _check_shape("bounds", lo, x.shape)
+    _check_shape("bounds", hi, x.shape)
+    if x.shape[0] > max_points:
+        centres, _, (lo,) = _binned(x, lo, max_points, (50.0,))
+        _, _, (hi,) = _binned(x, hi, max_points, (50.0,))
+        x = centres
+    ax.fill_between(x, lo, hi, **style)
+
+
+def log_scale(ax, ylabel: str) -> None:
+    """A logarithmic y axis, said in the label: `ylabel` (log scale)."""
+    ax.set_yscale("log")
+    ax.set_ylabel(f"{ylabel} (log scale)")
+
+
+def legend_outside(ax, **kwargs) -> None:
+    """The axes' legend to the right of the axes, top-aligned, outside the data (small font unless given)."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **{"fontsize": "small", **kwargs})
 
 
 def _check_shape(name, x, shape):
@@ -118,7 +195,7 @@ def plot_trajectory_map(
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
 
-    fig, (ax,) = _figure(figsize)
+    fig, (ax,) = new_figure(*figsize)
     ax.plot(truth_pose[:, 0], truth_pose[:, 1], "k-", lw=1.2, label="true trajectory")
     ax.plot(est_pose[:, 0], est_pose[:, 1], "C0--", lw=1.2, label="estimated trajectory")
     ax.plot(landmarks_true[:, 0], landmarks_true[:, 1], "k+", ms=8, label="true landmarks")
@@ -138,8 +215,8 @@ def plot_trajectory_map(
     ax.set_ylabel("y [m]")
     if title:
         ax.set_title(title)
-    ax.legend(loc="best", fontsize="small")
-    return _save(fig, path, dpi)
+    legend_outside(ax)
+    return save_png(fig, path, dpi)
 
 
 def _as_curve(name, x, T):
@@ -148,45 +225,43 @@ def _as_curve(name, x, T):
     return x
 
 
-def _bound_lines(ax, t, bounds, label):
-    """Draw (lo, hi) as horizontal lines (scalars) or as step curves (arrays (T,))."""
-    if len(bounds) != 2:
-        raise ValueError(f"bounds must be a pair (lo, hi), got {len(bounds)} entries")
-    for value, name in zip(bounds, ("lower", "upper")):
-        value = np.asarray(value, dtype=float)
-        text = f"{label} bounds" if name == "lower" else None
-        if value.ndim == 0:
-            ax.axhline(float(value), color="k", ls=":", lw=1.0, label=text)
-        else:
-            _check_shape("bounds", value, t.shape)
-            ax.plot(t, value, "k:", lw=1.0, label=text)
-
-
-def _maybe_log(ax, *arrays):
+def _log_if_wide(ax, ylabel, *arrays):
+    """`log_scale` where the positive finite values span more than a factor of 100, else a linear `ylabel`."""
     values = np.concatenate([np.ravel(np.asarray(a, dtype=float)) for a in arrays])
     values = values[np.isfinite(values) & (values > 0)]
     if values.size and values.max() / values.min() > _LOG_RANGE:
-        ax.set_yscale("log")
+        log_scale(ax, ylabel)
+    else:
+        ax.set_ylabel(ylabel)
+
+
+Bounds = tuple[float | Float[np.ndarray, " T"], float | Float[np.ndarray, " T"]]
 
 
 def plot_consistency(
     path: str | os.PathLike,
     t: Float[np.ndarray, " T"],
     anees: Float[np.ndarray, " T"],
-    bounds: tuple[float | Float[np.ndarray, " T"], float | Float[np.ndarray, " T"]],
+    bounds: Bounds,
     anis: Float[np.ndarray, " T"] | None = None,
-    anis_bounds: tuple[float | Float[np.ndarray, " T"], float | Float[np.ndarray, " T"]] | None = None,
-    label: str = "filter",
+    anis_bounds: Bounds | None = None,
+    label: str | None = None,
+    title: str | None = None,
+    bounds_label: str = "95 % chi-square bounds",
     xlabel: str = "time [s]",
-    figsize: tuple[float, float] = (7.0, 5.0),
+    figsize: tuple[float, float] = (8.0, 5.0),
     dpi: int = 120,
 ) -> str | os.PathLike:
-    """ANEES (and optionally ANIS) over time with their chi-square bounds.
+    """ANEES (and optionally ANIS) over time with their chi-square bounds as a band.
 
     t (T,) [s or steps]; anees (T,); bounds (lo, hi) as scalars or (T,)
     arrays; anis (T,) or None with anis_bounds (lo, hi) likewise (for the
-    dof-normalised ANIS pass normalised bounds). The y axis is logarithmic
-    where the plotted values span more than a factor of 100. Returns path.
+    dof-normalised ANIS pass normalised bounds); label names the curves (the
+    filter), title the figure (e.g. filter, scenario and run count),
+    bounds_label the band. The y
+    axis is logarithmic, and says so, where the plotted values span more than
+    a factor of 100; series longer than `MAX_POINTS` are binned
+    (`draw_series`). Returns path.
     """
     t = np.asarray(t, dtype=float)
     if t.ndim != 1:
@@ -194,58 +269,57 @@ def plot_consistency(
     anees = _as_curve("anees", anees, t.shape[0])
     if anis is not None and anis_bounds is None:
         raise ValueError("anis_bounds must be given with anis")
-    fig, axes = _figure(figsize, nrows=1 if anis is None else 2)
-    ax = axes[0]
-    ax.plot(t, anees, "C0-", lw=1.0, label=label)
-    _bound_lines(ax, t, bounds, "chi-square")
-    _maybe_log(ax, anees, *bounds)
-    ax.set_ylabel("ANEES")
-    ax.legend(loc="best", fontsize="small")
+    panels = [("ANEES (pose)", anees, bounds, "C0")]
     if anis is not None:
-        anis = _as_curve("anis", anis, t.shape[0])
-        ax = axes[1]
-        ax.plot(t, anis, "C1-", lw=1.0, label=label)
-        _bound_lines(ax, t, anis_bounds, "chi-square")
-        _maybe_log(ax, anis, *anis_bounds)
-        ax.set_ylabel("ANIS")
-        ax.legend(loc="best", fontsize="small")
+        panels.append(("ANIS (per dof)", _as_curve("anis", anis, t.shape[0]), anis_bounds, "C1"))
+    fig, axes = new_figure(*figsize, rows=len(panels))
+    for ax, (ylabel, curve, curve_bounds, color) in zip(axes, panels):
+        draw_bounds(ax, t, curve_bounds, label=bounds_label)
+        draw_series(ax, t, curve, label=label, color=color)
+        _log_if_wide(ax, ylabel, curve, *curve_bounds)
+        legend_outside(ax)
+    if title:
+        axes[0].set_title(title)
     axes[-1].set_xlabel(xlabel)
-    return _save(fig, path, dpi)
+    return save_png(fig, path, dpi)
 
 
 def plot_anees_comparison(
     path: str | os.PathLike,
     t: Float[np.ndarray, " T"],
     curves: dict[str, Float[np.ndarray, " T"]],
-    bounds: tuple[float | Float[np.ndarray, " T"], float | Float[np.ndarray, " T"]],
+    bounds: Bounds,
     ylabel: str = "ANEES",
+    title: str | None = None,
+    bounds_label: str = "95 % chi-square bounds",
     xlabel: str = "time [s]",
-    figsize: tuple[float, float] = (7.0, 4.0),
+    figsize: tuple[float, float] = (8.0, 4.0),
     dpi: int = 120,
 ) -> str | os.PathLike:
-    """Several filters' ANEES curves on one axis with shared bounds.
+    """Several filters' ANEES curves on one axis with their shared bounds as a band.
 
     t (T,); curves: dict label -> (T,); bounds (lo, hi) scalars or (T,)
-    arrays. Logarithmic y axis where the values span more than a factor of
-    100. Returns path.
+    arrays, labelled bounds_label. Logarithmic y axis, named, where the values span more than a
+    factor of 100; long series binned (`draw_series`). Returns path.
     """
     t = np.asarray(t, dtype=float)
     if t.ndim != 1:
         raise ValueError(f"t must have shape (T,), got {t.shape}")
     if not curves:
         raise ValueError("curves must hold at least one labelled curve")
-    fig, (ax,) = _figure(figsize)
+    fig, (ax,) = new_figure(*figsize)
+    draw_bounds(ax, t, bounds, label=bounds_label)
     values = []
     for i, (name, curve) in enumerate(curves.items()):
         curve = _as_curve(f"curves[{name!r}]", curve, t.shape[0])
-        ax.plot(t, curve, f"C{i % 10}-", lw=1.0, label=str(name))
+        draw_series(ax, t, curve, label=str(name), color=f"C{i % 10}")
         values.append(curve)
-    _bound_lines(ax, t, bounds, "chi-square")
-    _maybe_log(ax, *values, *bounds)
+    _log_if_wide(ax, ylabel, *values, *bounds)
     ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.legend(loc="best", fontsize="small")
-    return _save(fig, path, dpi)
+    if title:
+        ax.set_title(title)
+    legend_outside(ax)
+    return save_png(fig, path, dpi)
 
 
 def plot_rmse(
@@ -253,34 +327,44 @@ def plot_rmse(
     t: Float[np.ndarray, " T"],
     pos_rmse: Float[np.ndarray, " T"],
     heading_rmse_deg: Float[np.ndarray, " T"],
-    label: str = "filter",
+    label: str,
+    title: str | None = None,
     xlabel: str = "time [s]",
-    figsize: tuple[float, float] = (7.0, 5.0),
+    figsize: tuple[float, float] = (8.0, 5.0),
     dpi: int = 120,
 ) -> str | os.PathLike:
     """Position RMSE [m] and heading RMSE [deg] over time, two panels.
 
-    t (T,), pos_rmse (T,) [m], heading_rmse_deg (T,) [deg]. Returns path.
+    t (T,), pos_rmse (T,) [m], heading_rmse_deg (T,) [deg]; label names the
+    curves (the filter), title the figure; long series binned
+    (`draw_series`). Returns path.
     """
     t = np.asarray(t, dtype=float)
     if t.ndim != 1:
         raise ValueError(f"t must have shape (T,), got {t.shape}")
     pos_rmse = _as_curve("pos_rmse", pos_rmse, t.shape[0])
     heading_rmse_deg = _as_curve("heading_rmse_deg", heading_rmse_deg, t.shape[0])
-    fig, (ax_pos, ax_head) = _figure(figsize, nrows=2)
-    ax_pos.plot(t, pos_rmse, "C0-", lw=1.0, label=label)
-    ax_pos.set_ylabel("position RMSE [m]")
-    ax_pos.legend(loc="best", fontsize="small")
-    ax_head.plot(t, heading_rmse_deg, "C0-", lw=1.0, label=label)
-    ax_head.set_ylabel("heading RMSE [deg]")
-    ax_head.set_xlabel(xlabel)
-    return _save(fig, path, dpi)
+    fig, axes = new_figure(*figsize, rows=2)
+    for ax, curve, ylabel in zip(axes, (pos_rmse, heading_rmse_deg), ("position RMSE [m]", "heading RMSE [deg]")):
+        draw_series(ax, t, curve, label=label)
+        ax.set_ylabel(ylabel)
+        legend_outside(ax)
+    if title:
+        axes[0].set_title(title)
+    axes[-1].set_xlabel(xlabel)
+    return save_png(fig, path, dpi)
 
 
 def plot_tuning(
-    path: str | os.PathLike, history: Float[np.ndarray, " S"] | list[float], trajectory: list, truth: dict | None = None, figsize: tuple[float, float] = (7.0, 6.0), dpi: int = 120
+    path: str | os.PathLike,
+    history: Float[np.ndarray, " S"] | list[float],
+    trajectory: list,
+    truth: dict | None = None,
+    title: str | None = None,
+    figsize: tuple[float, float] = (8.0, 6.0),
+    dpi: int = 120,
 ) -> str | os.PathLike:
-    """Loss per optimisation step and the trainable parameters' trajectories.
+    """Loss per optimisation step and the trainable parameters' trajectories (log scale).
 
     history (S,) losses; trajectory: S dicts name -> value (natural units);
     truth: optional reference values drawn as dotted lines. Returns path.
@@ -288,21 +372,22 @@ def plot_tuning(
     history = np.asarray(history, dtype=float)
     if history.ndim != 1 or len(trajectory) != history.shape[0]:
         raise ValueError("history must be (S,) with one trajectory entry per step")
-    fig, (ax_loss, ax_par) = _figure(figsize, nrows=2)
-    ax_loss.plot(np.arange(history.shape[0]), history, "C0-", lw=1.0)
+    fig, (ax_loss, ax_par) = new_figure(*figsize, rows=2)
+    draw_series(ax_loss, np.arange(history.shape[0]), history)
     ax_loss.set_ylabel("loss")
     names = sorted(trajectory[0]) if trajectory else []
     for i, name in enumerate(names):
         values = np.array([float(step[name]) for step in trajectory])
-        ax_par.plot(values, f"C{i}-", lw=1.0, label=name)
+        draw_series(ax_par, np.arange(values.shape[0]), values, label=name, color=f"C{i % 10}")
         if truth and name in truth:
-            ax_par.axhline(truth[name], color=f"C{i}", ls=":", lw=1.0)
-    ax_par.set_yscale("log")
+            ax_par.axhline(truth[name], color=f"C{i % 10}", ls=":", lw=1.0, label=f"{name} (simulated)")
+    log_scale(ax_par, "value (natural units)")
     ax_par.set_xlabel("optimisation step")
-    ax_par.set_ylabel("value (natural units)")
+    if title:
+        ax_loss.set_title(title)
     if names:
-        ax_par.legend(loc="best", fontsize="small")
-    return _save(fig, path, dpi)
+        legend_outside(ax_par)
+    return save_png(fig, path, dpi)
 
 
 def plot_bounds_against_landmarks(
@@ -312,21 +397,24 @@ def plot_bounds_against_landmarks(
     orientation_std: Float[np.ndarray, " n"],
     position_std: Float[np.ndarray, " n"],
     chosen: int | None = None,
+    title: str | None = None,
     dpi: int = 120,
 ) -> str:
     """The guaranteed accuracy of SLAM against the number of landmarks (`jaxslam.analysis.dualmap_bounds`):
     map and position std bounds [m] (top), orientation std bound [deg] (bottom), over counts (n,); `chosen`
     marks one count."""
-    fig, (ax_m, ax_o) = _figure((6.5, 5.5), nrows=2)
+    fig, (ax_m, ax_o) = new_figure(7.5, 5.5, rows=2)
     ax_m.plot(counts, map_std, "C0.-", lw=1.0, label="map (sqrt trace, a landmark)")
     ax_m.plot(counts, position_std, "C1.-", lw=1.0, label="robot position (sqrt trace)")
     ax_o.plot(counts, np.degrees(orientation_std), "C2.-", lw=1.0, label="robot orientation")
     for ax in (ax_m, ax_o):
         if chosen is not None:
             ax.axvline(chosen, color="k", ls=":", lw=1.0, label=f"N = {chosen}")
-        ax.legend(loc="best", fontsize="small")
+        legend_outside(ax)
         ax.grid(True, alpha=0.3)
     ax_m.set_ylabel("std bound [m]")
     ax_o.set_ylabel("std bound [deg]")
     ax_o.set_xlabel("landmarks N")
-    return _save(fig, path, dpi)
+    if title:
+        ax_m.set_title(title)
+    return save_png(fig, path, dpi)

@@ -2,7 +2,9 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
+from jaxslam import plotting
 from jaxslam.plotting import (
+    MAX_POINTS,
     covariance_ellipse,
     plot_anees_comparison,
     plot_consistency,
@@ -11,7 +13,7 @@ from jaxslam.plotting import (
 )
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-TINY = dict(figsize=(2.0, 2.0), dpi=40)
+TINY = dict(figsize=(5.0, 4.0), dpi=40)  # room for the legends beside the axes
 
 
 def assert_png(path, returned):
@@ -19,7 +21,7 @@ def assert_png(path, returned):
     data = path.read_bytes()
     assert data[:8] == PNG_SIGNATURE
     image = imread(path)
-    assert image.shape[0] == image.shape[1] == 80  # 2 in x 40 dpi
+    assert image.shape[:2] == (160, 200)  # (4 in, 5 in) x 40 dpi
     assert np.ptp(image[..., :3]) > 0  # something was drawn
 
 
@@ -80,4 +82,46 @@ def test_plot_anees_comparison_writes_png(tmp_path):
 def test_plot_rmse_writes_png(tmp_path):
     t = np.arange(40) * 0.1
     path = tmp_path / "rmse.png"
-    assert_png(path, plot_rmse(path, t, np.sqrt(t), np.degrees(0.01 * t), **TINY))
+    assert_png(path, plot_rmse(path, t, np.sqrt(t), np.degrees(0.01 * t), label="EKF", **TINY))
+
+
+def drawn_figure(monkeypatch, plot, *args, **kwargs):
+    """The figure a plot_* function would have written (nothing is written)."""
+    figures = []
+    monkeypatch.setattr(plotting, "save_png", lambda fig, path, dpi=120: figures.append(fig) or path)
+    plot("unused.png", *args, **kwargs)
+    (fig,) = figures
+    return fig
+
+
+def test_a_long_run_is_drawn_as_binned_median_and_band(monkeypatch):
+    T = 100_000
+    t = 0.1 * np.arange(1, T + 1)
+    anees = 3.0 + np.sin(np.arange(T))  # a per-step oscillation that would fill the axes as a solid block
+    anees[0] = np.nan  # no NEES at the first step
+    lo, hi = np.full(T, 2.5), np.full(T, 3.5)
+    fig = drawn_figure(monkeypatch, plot_consistency, t, anees, (lo, hi), label="ekf", title="ekf on bench, 3 runs")
+    (ax,) = fig.axes
+    (line,) = ax.lines
+    x, y = line.get_xdata(), line.get_ydata()
+    width = -(-T // MAX_POINTS)
+    assert x.size == y.size == T // width <= MAX_POINTS
+    np.testing.assert_allclose(x, t.reshape(-1, width).mean(-1))
+    np.testing.assert_allclose(y[1:], np.median(anees.reshape(-1, width), -1)[1:])
+    assert np.isclose(y[0], np.nanmedian(anees[:width]))
+    band, bounds = sorted(ax.collections, key=lambda c: c.get_zorder())[::-1]
+    assert all(len(path.vertices) <= 2 * MAX_POINTS + 3 for c in (band, bounds) for path in c.get_paths())
+    assert line.get_label() == f"ekf (median of {width} steps)"
+    assert ax.get_title() == "ekf on bench, 3 runs"
+    legend = ax.get_legend()
+    assert legend.get_bbox_to_anchor().x0 > ax.get_window_extent().x1  # beside the axes, not over the data
+    assert "filter" not in {text.get_text() for text in legend.get_texts()}
+
+
+def test_a_short_series_is_drawn_as_is_and_a_wide_one_on_a_named_log_scale(monkeypatch):
+    t = np.arange(50.0)
+    anees = np.linspace(2.0, 400.0, 50)
+    fig = drawn_figure(monkeypatch, plot_consistency, t, anees, (2.5, 3.5), label="ekf")
+    (ax,) = fig.axes
+    np.testing.assert_array_equal(ax.lines[0].get_ydata(), anees)
+    assert ax.get_yscale() == "log" and ax.get_ylabel().endswith("(log scale)")

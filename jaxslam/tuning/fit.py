@@ -114,7 +114,7 @@ def fit(
     best = (np.inf, free)
     history, val_history, trajectory = [], [], []
     since_best = 0
-    bar = tqdm(range(steps), desc="tune", disable=not progress, leave=False)
+    bar = tqdm(range(steps), desc="tune", unit="step", disable=not progress, leave=False)
     for i in bar:
         pick = train_idx if batch_runs == len(train_idx) else np.sort(np.asarray(jax.random.choice(jax.random.fold_in(k_batch, i), train_idx, (batch_runs,), replace=False)))
         free, opt_state, value = update(free, opt_state, make_batch(data, pick, k_filter))

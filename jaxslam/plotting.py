@@ -44,8 +44,8 @@ __all__ = [
 ]
 
 _LOG_RANGE = 100.0
-MAX_POINTS = 2000
-"""The most points a drawn series has: longer ones are binned (`draw_series`)."""
+MAX_POINTS = 500
+"""The most points a drawn series has (about one per pixel of a figure's axes at 120 dpi): longer ones are binned (`draw_series`)."""
 BAND_PERCENTILES = (5.0, 95.0)
 
 

@@ -29,7 +29,7 @@ import time
 
 import jax
 import numpy as np
-from study_output import new_figure, save_png, write_study
+from study_output import draw_bounds, draw_series, legend_outside, log_scale, new_figure, save_png, write_study
 
 from jaxslam import mc, plotting
 from jaxslam.analysis import chi2_bounds, consistency_summary, rmse_over_time, rmse_overall
@@ -73,32 +73,32 @@ def summarise(result, confidence=0.95):
     return row, cons["pose_test"].average, np.asarray(curves["pos_rmse"]), np.rad2deg(np.asarray(curves["heading_rmse"]))
 
 
-def plot_rmse_comparison(path, t, pos, head):
+def plot_rmse_comparison(path, t, pos, head, title):
     """Position and heading RMSE of several filters, two panels."""
-    fig, (ax_p, ax_h) = new_figure(7.0, 5.0, rows=2)
+    fig, (ax_p, ax_h) = new_figure(8.0, 5.0, rows=2)
     for i, name in enumerate(pos):
-        ax_p.plot(t, pos[name], f"C{i}-", lw=1.0, label=name)
-        ax_h.plot(t, head[name], f"C{i}-", lw=1.0, label=name)
+        draw_series(ax_p, t, pos[name], label=name, color=f"C{i}")
+        draw_series(ax_h, t, head[name], label=name, color=f"C{i}")
     ax_p.set_ylabel("position RMSE [m]")
     ax_h.set_ylabel("heading RMSE [deg]")
     ax_h.set_xlabel("time [s]")
-    ax_p.legend(loc="best", fontsize="small")
+    ax_p.set_title(title)
+    legend_outside(ax_p)
     return save_png(fig, path)
 
 
-def plot_sweep(path, sigmas_deg, anees, bounds, threshold, xlabel):
-    fig, (ax,) = new_figure(6.0, 4.0)
+def plot_sweep(path, sigmas_deg, anees, bounds, threshold, xlabel, title):
+    fig, (ax,) = new_figure(7.5, 4.0)
+    draw_bounds(ax, sigmas_deg, bounds)
     for i, (name, values) in enumerate(anees.items()):
         ax.plot(sigmas_deg, values, f"C{i}o-", lw=1.0, label=name)
-    ax.axhline(bounds[0], color="k", ls=":", lw=1.0, label="95 % bounds")
-    ax.axhline(bounds[1], color="k", ls=":", lw=1.0)
     if threshold is not None:
         ax.axvline(threshold, color="C3", ls="--", lw=1.0, label=f"ekf leaves its bounds: {threshold:.3g}")
     ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("time-averaged pose ANEES")
-    ax.legend(loc="best", fontsize="small")
+    ax.set_xlabel(f"{xlabel} (log scale)")
+    log_scale(ax, "time-averaged pose ANEES")
+    ax.set_title(title)
+    legend_outside(ax)
     return save_png(fig, path)
 
 
@@ -149,8 +149,8 @@ def main(argv=None):
         print(f"  {name}: done in {wall:.1f} s", flush=True)
     bounds = chi2_bounds(runs, 3)
     figures = [
-        plotting.plot_anees_comparison(os.path.join(args.out, f"anees_{scenario.name}.png"), t, anees, bounds),
-        plot_rmse_comparison(os.path.join(args.out, f"rmse_{scenario.name}.png"), t, pos, head),
+        plotting.plot_anees_comparison(os.path.join(args.out, f"anees_{scenario.name}.png"), t, anees, bounds, title=f"{', '.join(FILTERS)} on {scenario.name}, {runs} runs"),
+        plot_rmse_comparison(os.path.join(args.out, f"rmse_{scenario.name}.png"), t, pos, head, title=f"{', '.join(FILTERS)} on {scenario.name}, {runs} runs"),
     ]
 
     print(f"{scenario.name}: {runs} runs x {scenario.steps} steps; pose ANEES 95 % bounds [{bounds[0]:.3f}, {bounds[1]:.3f}] (dof 3)")
@@ -182,7 +182,7 @@ def main(argv=None):
         threshold = float(np.degrees(sigmas[outside[0]])) if outside else None
         unit = "deg/s" if scenario.name == "huang_circle" else "deg"
         what = "turn-rate noise std" if scenario.name == "huang_circle" else "steering-angle noise std"
-        figures.append(plot_sweep(os.path.join(args.out, f"sweep_{scenario.name}.png"), np.degrees(sigmas), sweep, s_bounds, threshold, f"{what} [{unit}]"))
+        figures.append(plot_sweep(os.path.join(args.out, f"sweep_{scenario.name}.png"), np.degrees(sigmas), sweep, s_bounds, threshold, f"{what} [{unit}]", f"ekf, fej on {scenario.name}, {sweep_runs} runs a point"))
         out["sweep"] = {
             "quantity": f"{what} [{unit}]",
             "runs": sweep_runs,

@@ -49,7 +49,7 @@ import time
 import jax
 import numpy as np
 from step_timing import ms_per_step
-from study_output import filtering_time, new_figure, save_png, write_study
+from study_output import draw_series, filtering_time, legend_outside, log_scale, new_figure, save_png, write_study
 
 from jaxslam import mc, plotting
 from jaxslam.analysis import rmse_over_time, rmse_overall
@@ -111,15 +111,15 @@ def odometry_runs(scenario, runs: int, key) -> np.ndarray:
     return np.stack([integrate(scenario.motion, data.initial_pose[i], data.controls[i], scenario.dt) for i in range(runs)])
 
 
-def plot_rmse(path, t, curves: dict):
-    """Position RMSE over time [m], one curve per label."""
-    fig, (ax,) = new_figure(7.0, 4.0)
+def plot_rmse(path, t, curves: dict, title: str):
+    """Position RMSE over time [m], one curve per label (binned: 3999 steps)."""
+    fig, (ax,) = new_figure(8.5, 4.0)
     for i, (label, y) in enumerate(curves.items()):
-        ax.plot(t, y, f"C{i}-", lw=1.0, label=label)
-    ax.set_yscale("log")
+        draw_series(ax, t, y, label=label, color=f"C{i % 10}")
+    log_scale(ax, "position RMSE [m]")
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("position RMSE [m]")
-    ax.legend(loc="best", fontsize="small")
+    ax.set_title(title)
+    legend_outside(ax)
     return save_png(fig, path)
 
 
@@ -205,8 +205,8 @@ def main(argv=None):
     largest = max(counts)
     res = results[largest]
     t = scenario.dt * np.arange(1, scenario.steps + 1)
-    curves = {f"RB-PHD-SLAM N = {n}": np.asarray(rmse_over_time(results[n].pose_mean, results[n].truth_pose)["pos_rmse"]) for n in counts}
-    curves["odometry only"] = np.asarray(rmse_over_time(odometry, np.broadcast_to(truth[:1], odometry.shape))["pos_rmse"])
+    curves = {f"RB-PHD-SLAM N = {n} ({table[n]['runs']} runs)": np.asarray(rmse_over_time(results[n].pose_mean, results[n].truth_pose)["pos_rmse"]) for n in counts}
+    curves[f"odometry only ({reference['runs']} runs)"] = np.asarray(rmse_over_time(odometry, np.broadcast_to(truth[:1], odometry.shape))["pos_rmse"])
     figures = [
         plotting.plot_trajectory_map(
             os.path.join(args.out, f"trajectory_N{largest}.png"),
@@ -216,10 +216,10 @@ def main(argv=None):
             res.map_means[0],
             res.map_covs[0],
             res.map_active[0],
-            title=f"phdslam3, RB-PHD-SLAM N = {largest}: run 0",
+            title=f"RB-PHD-SLAM N = {largest} on {scenario.name}: run 0 of {table[largest]['runs']}",
             figsize=(8.0, 8.0),
         ),
-        plot_rmse(os.path.join(args.out, "rmse.png"), t, curves),
+        plot_rmse(os.path.join(args.out, "rmse.png"), t, curves, f"RB-PHD-SLAM ({args.weighting} weight) on {scenario.name}"),
     ]
     out = {
         "scenario": scenario.name,

@@ -73,7 +73,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from step_timing import ms_per_step
-from study_output import filtering_time, new_figure, save_png, write_study
+from study_output import filtering_time, legend_outside, log_scale, new_figure, save_png, write_study
 
 from jaxslam import mc
 from jaxslam.analysis import gospa_batch, rmse_overall
@@ -271,23 +271,26 @@ def plot_final_maps(path, scenario, truths, results):
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(LABELS[name])
         ax.set_xlabel("x [m]")
-        ax.legend(loc="lower left", fontsize="x-small")
     axes[0].set_ylabel("y [m]")
+    legend_outside(axes[-1], fontsize="x-small")
+    fig.suptitle(f"{scenario.name}: run 0 of each filter")
     return save_png(fig, path)
 
 
-def plot_curves(path, x, curves: dict, xlabel, ylabel, reference=None, log=False, marker=None):
+def plot_curves(path, x, curves: dict, xlabel, ylabel, title, reference=None, log=False, marker=None):
     """One curve per filter over x; reference (x, y, label) drawn dashed black."""
-    fig, (ax,) = new_figure(7.0, 4.0)
+    fig, (ax,) = new_figure(8.5, 4.0)
     for i, (name, y) in enumerate(curves.items()):
         ax.plot(x, y, f"C{i}-", marker=marker, ms=4, lw=1.0, label=LABELS[name])
     if reference is not None:
         ax.plot(*reference[:2], "k--", lw=1.0, label=reference[2])
     if log:
-        ax.set_yscale("log")
+        log_scale(ax, ylabel)
+    else:
+        ax.set_ylabel(ylabel)
     ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.legend(loc="best", fontsize="small")
+    ax.set_title(title)
+    legend_outside(ax)
     return save_png(fig, path)
 
 
@@ -377,11 +380,18 @@ def main(argv=None):
         )
     print(f"  {'odometry only':<19}{most:>5d}{reference['pos_rmse_m']:>13.3f}{reference['heading_rmse_deg']:>11.3f}")
 
+    title = f"{scenario.name}, runs: " + ", ".join(f"{LABELS[name]} {runs_for.get(name, runs)}" for name in names)
     figures = [
         plot_final_maps(os.path.join(args.out, "final_maps.png"), scenario, first.truth_pose, results),
-        plot_curves(os.path.join(args.out, "gospa.png"), scenario.dt * (at + 1), gospa_t, "time [s]", f"map GOSPA [m] (c = {GOSPA['c']:g} m, p = {GOSPA['p']})", marker="o"),
+        plot_curves(os.path.join(args.out, "gospa.png"), scenario.dt * (at + 1), gospa_t, "time [s]", f"map GOSPA [m] (c = {GOSPA['c']:g} m, p = {GOSPA['p']})", title, marker="o"),
         plot_curves(
-            os.path.join(args.out, "landmark_count.png"), t_axis, counts, "time [s]", "landmarks in the map (mean over runs)", reference=(t_axis, first.true_count_seen.mean(0), "true (observed so far)")
+            os.path.join(args.out, "landmark_count.png"),
+            t_axis,
+            counts,
+            "time [s]",
+            "landmarks in the map (mean over runs)",
+            title,
+            reference=(t_axis, first.true_count_seen.mean(0), "true (observed so far)"),
         ),
     ]
     out = {
@@ -417,7 +427,7 @@ def main(argv=None):
         for name in names:
             print(f"  {LABELS[name]:<19}" + "".join(f"{v:>12.2f}" for v in timing[name]))
         out["timing_ms_per_step"] = {"clutter_rates": rates, "steps": t_steps, "runs": t_runs, "ms": timing}
-        figures.append(plot_curves(os.path.join(args.out, "timing.png"), rates, timing, "clutter rate [points per scan]", "computation time per step [ms]", log=True, marker="o"))
+        figures.append(plot_curves(os.path.join(args.out, "timing.png"), rates, timing, "clutter rate [points per scan]", "computation time per step [ms]", f"{scenario.name}, {t_steps} steps, {t_runs} runs a point", log=True, marker="o"))
 
     return write_study(args.out, "rbphd_comparison.json", out, figures)
 

@@ -1,6 +1,7 @@
 """What the experiment scripts write into their output folder: PNG figures, the study's JSON and the filtering time of their chunk stores.
 
-Figures are drawn on matplotlib's Agg canvas directly (no window, no global backend, no figure left open).
+Figures are drawn with `jaxslam.plotting`'s helpers (re-exported here): `new_figure` and `save_png` (Agg canvas,
+constrained layout, atomic write), `draw_series` (long series binned), `draw_bounds`, `log_scale`, `legend_outside`.
 """
 
 from __future__ import annotations
@@ -8,25 +9,10 @@ from __future__ import annotations
 import json
 import os
 
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-
 from jaxslam import files
+from jaxslam.plotting import draw_bounds, draw_series, legend_outside, log_scale, new_figure, save_png
 
-
-def new_figure(width: float, height: float, rows: int = 1, cols: int = 1):
-    """(figure, list of its rows x cols axes, row by row) of width x height inches on an Agg canvas."""
-    fig = Figure(figsize=(width, height))
-    FigureCanvasAgg(fig)
-    return fig, [fig.add_subplot(rows, cols, i + 1) for i in range(rows * cols)]
-
-
-def save_png(fig, path, dpi: int = 120):
-    """Lay the figure out tightly, write it to `path` as PNG and return the path."""
-    fig.tight_layout()
-    with files.atomic_write(path) as f:
-        fig.savefig(f, dpi=dpi, format="png")
-    return path
+__all__ = ["draw_bounds", "draw_series", "legend_outside", "log_scale", "new_figure", "save_png", "write_json", "write_study", "filtering_time"]
 
 
 def write_json(path, data) -> str:

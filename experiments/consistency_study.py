@@ -94,8 +94,7 @@ def plot_sweep(path, sigmas_deg, anees, bounds, threshold, xlabel, title):
         ax.plot(sigmas_deg, values, f"C{i}o-", lw=1.0, label=name)
     if threshold is not None:
         ax.axvline(threshold, color="C3", ls="--", lw=1.0, label=f"ekf leaves its bounds: {threshold:.3g}")
-    ax.set_xscale("log")
-    ax.set_xlabel(f"{xlabel} (log scale)")
+    log_scale(ax, xlabel, axis="x")
     log_scale(ax, "time-averaged pose ANEES")
     ax.set_title(title)
     legend_outside(ax)

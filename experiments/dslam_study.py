@@ -49,7 +49,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from study_output import new_figure, save_png, write_study
+from study_output import draw_bounds, draw_series, legend_outside, log_scale, new_figure, save_png, write_study
 from tqdm.auto import tqdm
 
 from jaxslam import files, plotting
@@ -284,7 +284,7 @@ def _map_panel(ax, truth, estimate, title):
     ax.set_title(title, fontsize="small")
     ax.set_xlabel("x [m] (common frame)")
     ax.set_ylabel("y [m]")
-    ax.legend(loc="best", fontsize="x-small")
+    legend_outside(ax, fontsize="x-small")
 
 
 def plot_fig3(path, truth, destimate, eestimate, y, checks, t, std, closure):
@@ -299,11 +299,10 @@ def plot_fig3(path, truth, destimate, eestimate, y, checks, t, std, closure):
                 ax.plot(t, std[name][:, i], f"C{i}{style}", lw=1.0, label=f"feature {f}" if style == "-" else None)
         if closure is not None:
             ax.axvline(t[closure], color="k", ls=":", lw=1.0, label="loop closure")
-        ax.set_yscale("log")
+        log_scale(ax, "std sqrt(trace P / 2) [m]")
         ax.set_xlabel("time [s]")
-        ax.set_ylabel("std sqrt(trace P / 2) [m]")
         ax.set_title(f"{title}: feature standard deviations", fontsize="x-small")
-        ax.legend(loc="best", fontsize="x-small")
+        legend_outside(ax, fontsize="x-small")
     for i, f in enumerate(checks["features"]):
         axes[5].plot(t, std["dslam"][:, i] / std["ekf"][:, i], f"C{i}-", lw=1.0, label=f"feature {f}")
     axes[5].axhline(1.0, color="k", lw=0.8)
@@ -337,14 +336,14 @@ def noise_ratio_sweep(scenario, factors, runs, seed, chunk, progress, options) -
     return {"runs": runs, "rows": rows}
 
 
-def plot_noise_ratio(path, sweep):
+def plot_noise_ratio(path, sweep, scenario_name):
     fig, (ax,) = new_figure(6.0, 4.0)
     k = [r["factor"] for r in sweep["rows"]]
     ax.plot(k, [r["variance_ratio"] for r in sweep["rows"]], "C0o-")
-    ax.set_xscale("log")
-    ax.set_xlabel("process / observation noise: sigma_v / sigma_r = sigma_w / sigma_b [1/s]")
+    log_scale(ax, "process / observation noise: sigma_v / sigma_r = sigma_w / sigma_b [1/s]", axis="x")
     ax.set_ylabel("D-SLAM / EKF-SLAM final map variance")
     ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_title(f"dslam and ekf on {scenario_name}, {sweep['runs']} runs a point")
     return save_png(fig, path)
 
 
@@ -384,29 +383,26 @@ def timing(sizes, steps, variants, options) -> list[dict]:
 
 
 def plot_timing(path, rows):
-    fig, (ax,) = new_figure(6.0, 4.0)
+    fig, (ax,) = new_figure(7.5, 4.0)
     for i, name in enumerate(dict.fromkeys(r["filter"] for r in rows)):
         mine = [r for r in rows if r["filter"] == name]
         ax.plot([r["landmarks"] for r in mine], [r["ms_per_step"] for r in mine], f"C{i}o-", label=name)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("map size L [features]")
-    ax.set_ylabel("time per step [ms] (one run)")
-    ax.legend(loc="best", fontsize="small")
+    log_scale(ax, "map size L [features]", axis="x")
+    log_scale(ax, "time per step [ms]")
+    ax.set_title("bench with L landmarks, one run")
+    legend_outside(ax)
     return save_png(fig, path)
 
 
-def plot_pose_anees(path, t, table, runs):
-    fig, (ax,) = new_figure(7.0, 4.0)
+def plot_pose_anees(path, t, table, runs, scenario_name):
+    fig, (ax,) = new_figure(8.0, 4.0)
+    draw_bounds(ax, t, chi2_bounds(runs, 3))
     for i, (name, row) in enumerate(table.items()):
-        ax.plot(t, row["anees_pose_curve"], f"C{i}-", lw=1.0, label=name)
-    lo, hi = chi2_bounds(runs, 3)
-    ax.axhline(lo, color="k", ls=":", lw=1.0, label="95 % bounds")
-    ax.axhline(hi, color="k", ls=":", lw=1.0)
-    ax.set_yscale("log")
+        draw_series(ax, t, row["anees_pose_curve"], label=name, color=f"C{i % 10}")
+    log_scale(ax, "pose ANEES (3 dof)")
     ax.set_xlabel("time [s]")
-    ax.set_ylabel("pose ANEES (3 dof)")
-    ax.legend(loc="best", fontsize="small")
+    ax.set_title(f"{', '.join(table)} on {scenario_name}, {runs} runs")
+    legend_outside(ax)
     return save_png(fig, path)
 
 
@@ -464,7 +460,7 @@ def main(argv=None):
         print(f"Monte Carlo: {runs} runs of {scenario.steps} steps; map in the common frame, 95 % two-sided chi-square bounds", flush=True)
         table, results = monte_carlo(scenario, data, variants, args.chunk, progress, dslam_options)
         t = scenario.dt * np.arange(1, scenario.steps + 1)
-        figures.append(plot_pose_anees(os.path.join(args.out, "dslam_montecarlo.png"), t, table, runs))
+        figures.append(plot_pose_anees(os.path.join(args.out, "dslam_montecarlo.png"), t, table, runs, scenario.name))
         study["montecarlo"] = {"runs": runs, "table": {k: {n: v for n, v in row.items() if n != "anees_pose_curve"} for k, row in table.items()}}
         arrays.update({f"mc_{variant}_{k}": v for variant, r in results.items() for k, v in r.items() if k not in ("pose_cov",)})
         arrays.update({f"mc_{variant}_anees_pose_curve": row["anees_pose_curve"] for variant, row in table.items()})
@@ -472,7 +468,7 @@ def main(argv=None):
         sweep_runs = args.sweep_runs or (1 if args.quick else 3)
         print(f"Information loss against process / observation noise ({sweep_runs} runs each):", flush=True)
         study["noise_ratio"] = noise_ratio_sweep(scenario, factors, sweep_runs, args.seed, args.chunk, progress, dslam_options)
-        figures.append(plot_noise_ratio(os.path.join(args.out, "dslam_noise_ratio.png"), study["noise_ratio"]))
+        figures.append(plot_noise_ratio(os.path.join(args.out, "dslam_noise_ratio.png"), study["noise_ratio"], scenario.name))
     if "timing" in parts:
         steps = args.timing_steps or (10 if args.quick else 40)
         print(f"Time per step against map size (bench scenario, {steps} steps, one run):", flush=True)

@@ -40,7 +40,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from study_output import new_figure, save_png, write_study
+from study_output import legend_outside, log_scale, new_figure, save_png, write_study
 
 from jaxslam import files
 from jaxslam.analysis import dualmap_bounds as bounds
@@ -108,11 +108,10 @@ def figure_1(out_dir, seed):
     for i, name in enumerate(("x [m^2]", "y [m^2]", "heading [rad^2]")):
         ax_p.plot(t, pose["ekf"][:, i], f"C{i}-", lw=2.5, alpha=0.35, label=f"EKF-SLAM {name}")
         ax_p.plot(t, pose["dualmap"][:, i], f"C{i}-", lw=0.8, label=f"dual map (Eq. 32) {name}")
-    for ax in (ax_m, ax_p):
-        ax.set_yscale("log")
-        ax.legend(loc="best", fontsize="x-small")
-    ax_m.set_ylabel("landmark variances [m^2]")
-    ax_p.set_ylabel("pose variances")
+    for ax, label in ((ax_m, "landmark variances [m^2]"), (ax_p, "pose variances")):
+        log_scale(ax, label)
+        legend_outside(ax, fontsize="x-small")
+    ax_m.set_title(f"EKF-SLAM and dual map on {base.name}, one run")
     ax_p.set_xlabel("time [s]")
     return study, save_png(fig, os.path.join(out_dir, "fig1.png"))
 
@@ -268,12 +267,13 @@ def figure_3(out_dir, runs, steps, seed, chunk):
             rax.plot(t[transient:], steady[key] / mcs[transient:], f"C{i + 2}-", lw=1.0, label=f"bound ({key.replace('_', ', ')}) / MC std")
         step_key = keys[-1]
         ax.plot(t, step[step_key], "k:", lw=1.0, label="bound at each step")
-        ax.set_ylabel(label)
-        ax.set_yscale("log")
-        ax.legend(loc="best", fontsize="x-small")
+        log_scale(ax, label)
+        legend_outside(ax, fontsize="x-small")
         rax.axhline(1.0, color="k", lw=0.8)
         rax.set_ylabel(f"{name}: bound / MC")
-        rax.legend(loc="best", fontsize="x-small")
+        legend_outside(rax, fontsize="x-small")
+    axes[0].set_title(f"dual map on {s.name}, {runs} runs, against the bounds")
+    ratio_axes[0].set_title(f"dual map on {s.name}, {runs} runs: bound / Monte-Carlo std")
     axes[-1].set_xlabel("time [s]")
     ratio_axes[-1].set_xlabel("time [s]")
     figures = [save_png(fig, os.path.join(out_dir, "fig3.png")), save_png(ratio_fig, os.path.join(out_dir, "fig3_ratio.png"))]
@@ -316,7 +316,7 @@ def sweep(out_dir, runs, steps, seed, chunk):
                 if r["worst_mc_std_over_bound"] > worst["ratio"]:
                     worst = {"ratio": r["worst_mc_std_over_bound"], "quantity": key, "landmarks": count, "noise": noise}
             print(f"  N = {count:2d}, noise {noise}: worst MC std / bound " + ", ".join(f"{k} {r['worst_mc_std_over_bound']:.3f}" for k, r in table.items()), flush=True)
-    fig, axes = new_figure(7.0, 4.5)
+    fig, axes = new_figure(9.0, 4.5)
     (ax,) = axes
     for i, key in enumerate(("map", "orientation_eq37", "position_eq37", "orientation_eq38", "position_eq38")):
         for j, noise in enumerate(SWEEP_NOISE):
@@ -325,7 +325,8 @@ def sweep(out_dir, runs, steps, seed, chunk):
     ax.axhline(1.0, color="k", lw=1.0)
     ax.set_xlabel("landmarks N")
     ax.set_ylabel("worst MC std / steady-state bound")
-    ax.legend(loc="best", fontsize="xx-small", ncol=3)
+    ax.set_title(f"dualmap_pioneer's area with N landmarks, {runs} runs a point")
+    legend_outside(ax, fontsize="xx-small", ncol=2)
     return {"runs": runs, "steps": steps, "landmarks": list(SWEEP_LANDMARKS), "noise": SWEEP_NOISE, "rows": rows, "worst": worst}, save_png(fig, os.path.join(out_dir, "sweep.png"))
 
 

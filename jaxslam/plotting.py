@@ -134,10 +134,12 @@ def draw_bounds(ax, x: Float[np.ndarray, " T"], bounds: tuple, label: str = "95 
     ax.fill_between(x, lo, hi, **style)
 
 
-def log_scale(ax, ylabel: str) -> None:
-    """A logarithmic y axis, said in the label: `ylabel` (log scale)."""
-    ax.set_yscale("log")
-    ax.set_ylabel(f"{ylabel} (log scale)")
+def log_scale(ax, label: str, axis: str = "y") -> None:
+    """A logarithmic `axis` ("x" or "y"), said in its label: `label` (log scale)."""
+    if axis not in ("x", "y"):
+        raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")
+    getattr(ax, f"set_{axis}scale")("log")
+    getattr(ax, f"set_{axis}label")(f"{label} (log scale)")
 
 
 def legend_outside(ax, **kwargs) -> None:

@@ -29,14 +29,13 @@ import time
 
 import jax
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from jaxslam import files, mc
 from jaxslam.analysis import rigid_alignment
 from jaxslam.datasets.victoria_park import load_victoria_park
 from jaxslam.filters.ekf_association import AssociationConfig
 from jaxslam.filters.registry import make_filter
+from jaxslam.plotting import legend_outside, new_figure, save_png
 from jaxslam.sim import get_scenario
 
 METHODS = ("known", "nn", "jcbb")
@@ -101,9 +100,7 @@ def victoria_park(methods, *, capacity, steps, confirm_after, out):
     tentative until matched `confirm_after` times (0: no tentative stage)."""
     data, meta, gps = load_victoria_park(steps=steps)
     results = {}
-    fig = Figure(figsize=(8.0, 8.0))
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
+    fig, (ax,) = new_figure(10.0, 8.0)
     for i, method in enumerate(methods):
         acfg = AssociationConfig(method=method, confirm_after=confirm_after)
         filt, params = make_filter("ekf", meta.motion, meta.sensor, capacity, data.dt, np.diag(np.square([meta.noise["sigma_v"], meta.noise["sigma_w"]])), np.diag(np.square([meta.noise["sigma_r"], meta.noise["sigma_b"]])), association=acfg)
@@ -133,11 +130,9 @@ def victoria_park(methods, *, capacity, steps, confirm_after, out):
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"Victoria Park: {data.steps} steps, {meta.extra['scans_kept']} scans")
-    ax.legend(loc="best", fontsize=8)
-    path = os.path.join(out, "victoria_park.png")
-    with files.atomic_write(path) as f:
-        fig.savefig(f, format="png", dpi=150)
+    ax.set_title(f"EKF-SLAM {' / '.join(methods)} on Victoria Park, one run: {data.steps} steps, {meta.extra['scans_kept']} scans")
+    legend_outside(ax, fontsize=8)
+    path = save_png(fig, os.path.join(out, "victoria_park.png"), dpi=150)
     info = {"steps": data.steps, "scans": meta.extra["scans_kept"], "capacity": capacity, "noise": meta.noise, "gps_fixes": int(gps.step.size), "results": results, "figure": path}
     files.write_json(os.path.join(out, "victoria_park.json"), info)
     return info

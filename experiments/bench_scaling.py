@@ -18,14 +18,11 @@ import json
 import os
 
 import jax
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from jaxslam import files  # noqa: E402
-from jaxslam.bench import bench  # noqa: E402
+from jaxslam import files
+from jaxslam.bench import bench
+from jaxslam.plotting import legend_outside, log_scale, new_figure, save_png
 
 FULL = {
     "runs": dict(values=[1, 4, 16, 64, 256, 1024, 4096], steps=200, landmarks=20),
@@ -72,7 +69,7 @@ def main(argv=None) -> dict:
     # what each panel plots: total filtering time for runs and steps, time per step and run for landmarks
     measures = {"runs": ("wall_s", "numpy_wall_s", "filtering time [s]"), "landmarks": ("us_per_step_run", "numpy_us_per_step_run", "time per step and run [us]"), "steps": ("wall_s", "numpy_wall_s", "filtering time [s]")}
     exponents = {}
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    fig, axes = new_figure(20.0, 4.5, cols=3)
     for ax, (name, rows) in zip(axes, table.items()):
         jax_key, numpy_key, ylabel = measures[name]
         x = np.array([r[name] for r in rows], float)
@@ -80,18 +77,14 @@ def main(argv=None) -> dict:
             y = np.array([r[key] for r in rows], float)
             k = growth_exponent(x, y)
             exponents[f"{name}:{key}"] = k
-            ax.loglog(x, y, style, label=f"{label}, exponent {k:.2f}")
+            ax.plot(x, y, style, label=f"{label}, exponent {k:.2f}")
         fixed = ", ".join(f"{SYMBOL[k]}={v}" for k, v in plan[name].items() if k != "values")
-        ax.set(xlabel=f"{name} {SYMBOL[name]}", ylabel=ylabel, title=f"EKF-SLAM on bench ({fixed})")
+        log_scale(ax, f"{name} {SYMBOL[name]}", axis="x")
+        log_scale(ax, ylabel)
+        ax.set_title(f"EKF-SLAM on bench ({fixed})")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend()
-    fig.tight_layout()
-    png = os.path.join(args.out, "bench_scaling.png")
-    try:
-        with files.atomic_write(png) as f:
-            fig.savefig(f, format="png", dpi=120)
-    finally:
-        plt.close(fig)
+        legend_outside(ax)
+    png = save_png(fig, os.path.join(args.out, "bench_scaling.png"))
     summary = {"dtype": args.dtype, "quick": args.quick, "plan": plan, "exponents": exponents, "points": table}
     files.write_json(os.path.join(args.out, "bench_scaling.json"), summary, indent=1)
     print("growth exponents:", json.dumps({k: round(v, 3) for k, v in exponents.items()}))

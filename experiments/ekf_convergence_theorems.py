@@ -37,14 +37,12 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from jaxslam import files
 from jaxslam.analysis import bounds
 from jaxslam.filters import ekf, ekf_linearisation
 from jaxslam.models import RangeBearing, Unicycle
-from jaxslam.plotting import covariance_ellipse
+from jaxslam.plotting import covariance_ellipse, legend_outside, new_figure, save_png
 from jaxslam.sim import get_scenario, simulate
 from jaxslam.sim.builders import integrate
 from jaxslam.types import Gaussian, Scenario
@@ -109,10 +107,8 @@ def ellipse(ax, mean, cov, style, label=None, lw=1.0):
     ax.plot(pts[:, 0], pts[:, 1], style, lw=lw, label=label)
 
 
-def figure(ncols, nrows, title_size=(11.0, 9.0)):
-    fig = Figure(figsize=title_size)
-    FigureCanvasAgg(fig)
-    return fig, [fig.add_subplot(nrows, ncols, i + 1) for i in range(ncols * nrows)]
+def figure(ncols, nrows, size=(13.0, 9.0)):
+    return new_figure(*size, rows=nrows, cols=ncols)
 
 
 def finish(fig, axes, path):
@@ -120,11 +116,8 @@ def finish(fig, axes, path):
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-        ax.legend(loc="upper left", fontsize="x-small")
-    fig.tight_layout()
-    with files.atomic_write(path) as f:
-        fig.savefig(f, dpi=110, format="png")
-    return path
+        legend_outside(ax, fontsize="x-small")
+    return save_png(fig, path, dpi=110)
 
 
 def estimated_jacobians(out, run=0):
@@ -336,21 +329,15 @@ def part_monotonicity(n, steps, bench_steps, out_dir):
     params = ekf.EKFParams(jnp.asarray(b.control_cov), jnp.asarray(b.meas_cov))
     mono = ekf_linearisation.covariance_monotonicity(params, Gaussian(jnp.asarray(b.initial_pose), jnp.asarray(b.initial_cov)), jnp.asarray(data.controls[0]), obs, config)
     res["bench_ekf"] = _monotonicity_summary(mono)
-    fig = Figure(figsize=(7.0, 4.0))
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
+    fig, (ax,) = new_figure(8.5, 4.0)
     t = np.arange(1, bench_steps + 1)
     ax.plot(t, mono.map_logdet_before, "C0-", lw=1.0, label="before the step")
     ax.plot(t, mono.map_logdet_after, "C3--", lw=1.0, label="after predict + update")
     ax.set_xlabel("step")
     ax.set_ylabel("log det of the map covariance\n(landmarks mapped before the step)")
-    ax.set_title("bench, EKF: prediction keeps and updates shrink the map covariance", fontsize="small")
-    ax.legend(loc="best", fontsize="small")
-    fig.tight_layout()
-    path = os.path.join(out_dir, "fig_monotonicity.png")
-    with files.atomic_write(path) as f:
-        fig.savefig(f, dpi=110, format="png")
-    return res, path
+    ax.set_title("EKF on bench, one run: prediction keeps and updates shrink the map covariance", fontsize="small")
+    legend_outside(ax)
+    return res, save_png(fig, os.path.join(out_dir, "fig_monotonicity.png"), dpi=110)
 
 
 def _monotonicity_summary(mono):

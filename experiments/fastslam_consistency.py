@@ -37,11 +37,10 @@ import time
 
 import jax
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from jaxslam import files, mc
 from jaxslam.analysis import chi2_bounds, departure_time
+from jaxslam.plotting import draw_bounds, draw_series, legend_outside, log_scale, new_figure, save_png
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim import get_scenario
 
@@ -83,33 +82,32 @@ def summarise(nees, variance, dt, persist_steps, confidence=0.95):
     }
 
 
-def plot(results, dt, bounds, path):
+def plot(results, dt, bounds, path, scenario_name, runs):
     """Four panels: known association, ML association, particle counts
     (known; ANEES, then position variance against the EKF's)."""
-    fig = Figure(figsize=(8, 13), constrained_layout=True)
-    FigureCanvasAgg(fig)
     panels = [("known association, 100 particles", "main", "known"), ("ML association, 100 particles", "main", "ml"), ("particle count (known association)", "particles", "known")]
-    for i, (title, group, association) in enumerate(panels):
-        ax = fig.add_subplot(len(panels) + 1, 1, i + 1)
-        for label, row in results[group].items():
+    fig, axes = new_figure(9.0, 13.0, rows=len(panels) + 1)
+    for ax, (title, group, association) in zip(axes, panels):
+        for i, (label, row) in enumerate(results[group].items()):
             if row["association"] != association:
                 continue
             anees = np.array([np.nan if a is None else a for a in row["anees"]])
-            ax.semilogy(dt * np.arange(1, len(anees) + 1), anees, lw=1.0, label=label)
-        for b in bounds:
-            ax.axhline(b, color="k", ls="--", lw=0.8)
-        ax.set(title=title, xlabel="time [s]", ylabel="pose ANEES")
-        ax.legend(fontsize=8)
-    ax = fig.add_subplot(len(panels) + 1, 1, len(panels) + 1)
+            t = dt * np.arange(1, len(anees) + 1)
+            draw_series(ax, t, anees, label=label, color=f"C{i % 10}")
+        draw_bounds(ax, t, bounds)
+        log_scale(ax, "pose ANEES")
+        ax.set(title=f"{title}: {scenario_name}, {runs} runs", xlabel="time [s]")
+        legend_outside(ax, fontsize=8)
+    ax = axes[-1]
     rows = results["particles"] | {"ekf known": results["main"]["ekf known"]}
     horizon = max(len(row["anees"]) for row in results["particles"].values())
-    for label, row in rows.items():
+    for i, (label, row) in enumerate(rows.items()):
         variance = np.asarray(row["position_variance"])[:horizon]
-        ax.semilogy(dt * np.arange(1, len(variance) + 1), variance, lw=1.0, color="k" if label.startswith("ekf") else None, label=label)
-    ax.set(title="the filters' own position variance (mean over runs)", xlabel="time [s]", ylabel="trace of position covariance [m$^2$]")
-    ax.legend(fontsize=8)
-    with files.atomic_write(path) as f:
-        fig.savefig(f, format="png", dpi=120)
+        draw_series(ax, dt * np.arange(1, len(variance) + 1), variance, label=label, color="k" if label.startswith("ekf") else f"C{i % 10}")
+    log_scale(ax, "trace of position covariance [m$^2$]")
+    ax.set(title="the filters' own position variance (mean over runs)", xlabel="time [s]")
+    legend_outside(ax, fontsize=8)
+    return save_png(fig, path)
 
 
 def main(argv=None):
@@ -150,7 +148,7 @@ def main(argv=None):
         print(f"{label:<22} ANEES {row['anees_mean']:9.2f}  inside {row['frac_inside']:.2f}  leaves bounds at {depart:>9}  ({row['wall_s']:.0f} s)")
 
     bounds = chi2_bounds(runs, POSE_DOF)
-    plot(results, scenario.dt, bounds, os.path.join(args.out, "fastslam_anees.png"))
+    plot(results, scenario.dt, bounds, os.path.join(args.out, "fastslam_anees.png"), "webmap", runs)
     meta = {"scenario": "webmap", "runs": runs, "steps": len(scenario.controls), "sweep_steps": len(sweep_scenario.controls), "dt": scenario.dt, "persist_s": args.persist, "confidence": 0.95, "seed": args.seed}
     files.write_json(os.path.join(args.out, "fastslam_consistency.json"), meta | results, indent=None)
     return results

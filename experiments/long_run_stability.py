@@ -85,7 +85,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from study_output import new_figure, save_png, write_json, write_study
+from study_output import legend_outside, log_scale, new_figure, save_png, write_json, write_study
 
 from jaxslam.files import write_npz
 from jaxslam.filters.rbphd import MIN_CLUTTER_RATE
@@ -395,7 +395,7 @@ def _row(c: dict) -> str:
 def figure(configurations: dict, dt: float, path: str) -> str:
     """Smallest eigenvalue and smallest lambda_min / lambda_max over time (window minima over the watched
     covariances), one line per configuration, on symlog axes; the ratio panel marks -eps of both precisions."""
-    fig, axes = new_figure(9.0, 7.5, rows=2)
+    fig, axes = new_figure(10.5, 7.5, rows=2)
     colours = dict(zip(FILTERS, ("C0", "C1", "C2", "C3")))
     for ax, key, label in zip(axes, ("min_eigenvalue_series", "min_eigenvalue_ratio_series"), ("smallest eigenvalue", "smallest lambda_min / lambda_max")):
         values = []
@@ -410,12 +410,12 @@ def figure(configurations: dict, dt: float, path: str) -> str:
             for dtype, ls in (("f64", ":"), ("f32", "-.")):
                 ax.axhline(-np.finfo(np.dtype({"f64": "float64", "f32": "float32"}[dtype])).eps, color="grey", ls=ls, lw=0.8, label=f"-eps {dtype}")
         smallest = np.min(np.abs(np.concatenate(values))) if values and np.concatenate(values).size else 1e-20
-        ax.set_yscale("symlog", linthresh=10.0 ** np.floor(np.log10(smallest)))
+        linthresh = 10.0 ** np.floor(np.log10(smallest))
+        ax.set_yscale("symlog", linthresh=linthresh)
         ax.axhline(0.0, color="black", lw=0.5)
-        ax.set_xscale("log")
-        ax.set_xlabel("time [s] (step t ends at (t + 1) dt)")
-        ax.set_ylabel(label + " (window minimum)")
-        ax.legend(fontsize=7, ncol=3)
+        log_scale(ax, "time [s] (step t ends at (t + 1) dt)", axis="x")
+        ax.set_ylabel(f"{label} (window minimum; symmetric log scale, linear within +-{linthresh:.0e})")
+        legend_outside(ax, fontsize=7)
     axes[0].set_title("bench, one run: smallest eigenvalue of the watched covariances")
     return save_png(fig, path)
 

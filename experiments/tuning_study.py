@@ -67,7 +67,7 @@ def recovery(args, out, previous=None):
         wall = time.perf_counter() - t0
         rel = {k: res.params[k] / truth[k] - 1.0 for k in truth}
         rows[f"x{scale:g}"] = {"initial": init, "tuned": res.params, "relative_error": rel, "max_abs_relative_error": max(abs(v) for v in rel.values()), "evaluation": _evaluate(s.motion, s.sensor, len(s.landmarks), data, res.params, s.initial_cov), "wall_s": wall, "steps": len(res.history)}
-        plotting.plot_tuning(os.path.join(out, f"recovery_x{scale:g}.png"), res.history, res.trajectory, truth=truth)
+        plotting.plot_tuning(os.path.join(out, f"recovery_x{scale:g}.png"), res.history, res.trajectory, truth=truth, title=f"ekf nll on {s.name}, {args.runs} runs, from {scale:g}x the simulated sigmas")
         print(f"recovery from {scale:g}x: " + ", ".join(f"{k} {res.params[k]:.4g} ({100 * rel[k]:+.1f} %)" for k in truth) + f"; {wall:.0f} s")
     return {"truth": truth, "runs": args.runs, "steps": args.steps, "fits": rows}
 
@@ -120,7 +120,7 @@ def mrclam(args, out):
     t0 = time.perf_counter()
     res = fit(lambda p, b: objective(p, b), noise_parameterisation(), meta.noise, train, key=jax.random.PRNGKey(12), steps=args.mrclam_fit_steps, learning_rate=0.05, progress=not args.no_progress)
     wall = time.perf_counter() - t0
-    plotting.plot_tuning(os.path.join(out, "mrclam_tuning.png"), res.history, res.trajectory)
+    plotting.plot_tuning(os.path.join(out, "mrclam_tuning.png"), res.history, res.trajectory, title=f"ekf nll on MRCLAM, robots {'+'.join(map(str, train_robots))}")
     result = {
         "folder": os.path.basename(os.path.normpath(args.mrclam)),
         "hand_set": meta.noise,
@@ -150,7 +150,7 @@ def mrclam(args, out):
             result[name]["after_ungated"] = _mrclam_summaries(meta.motion, meta.sensor, L, data, res.params, meta.initial_cov, robots, None)[0]
         lo, hi = before["all"]["anees_pose_bounds"]
         t = data.dt * np.arange(1, data.steps + 1)
-        plotting.plot_anees_comparison(os.path.join(out, f"mrclam_anees_{name}.png"), t, {"hand-set": anees_before, "tuned": anees_after}, (lo, hi), ylabel=f"pose ANEES, robots {'+'.join(map(str, robots))}")
+        plotting.plot_anees_comparison(os.path.join(out, f"mrclam_anees_{name}.png"), t, {"hand-set": anees_before, "tuned": anees_after}, (lo, hi), ylabel="pose ANEES", title=f"ekf on MRCLAM {name}, robots {'+'.join(map(str, robots))} ({len(robots)} runs)")
     print(f"MRCLAM: hand-set {meta.noise} -> tuned {res.params} ({len(res.history)} steps, {wall:.0f} s)")
     for name in ("train", "test"):
         for when in result[name]:

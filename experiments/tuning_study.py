@@ -150,7 +150,7 @@ def mrclam(args, out):
             result[name]["after_ungated"] = _mrclam_summaries(meta.motion, meta.sensor, L, data, res.params, meta.initial_cov, robots, None)[0]
         lo, hi = before["all"]["anees_pose_bounds"]
         t = data.dt * np.arange(1, data.steps + 1)
-        plotting.plot_anees_comparison(os.path.join(out, f"mrclam_anees_{name}.png"), t, {"hand-set": anees_before, "tuned": anees_after}, (lo, hi), ylabel="pose ANEES", title=f"ekf on MRCLAM {name}, robots {'+'.join(map(str, robots))} ({len(robots)} runs)")
+        plotting.plot_anees_comparison(os.path.join(out, f"mrclam_anees_{name}.png"), t, {"hand-set": anees_before, "tuned": anees_after}, (lo, hi), ylabel="pose ANEES", title=f"ekf on MRCLAM {name}, robots {'+'.join(map(str, robots))} ({data.runs} runs)")
     print(f"MRCLAM: hand-set {meta.noise} -> tuned {res.params} ({len(res.history)} steps, {wall:.0f} s)")
     for name in ("train", "test"):
         for when in result[name]:

@@ -18,9 +18,11 @@ from __future__ import annotations
 
 import os
 import warnings
+from typing import Any
 
 import numpy as np
 from jaxtyping import Bool, Float
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -47,6 +49,8 @@ _LOG_RANGE = 100.0
 MAX_POINTS = 500
 """The most points a drawn series has (about one per pixel of a figure's axes at 120 dpi): longer ones are binned (`draw_series`)."""
 BAND_PERCENTILES = (5.0, 95.0)
+Bounds = tuple[float | Float[np.ndarray, " T"], float | Float[np.ndarray, " T"]]
+"""(lower, upper): scalars, or one value per step (T,)."""
 
 
 def covariance_ellipse(mean: Float[np.ndarray, " 2"], cov: Float[np.ndarray, "2 2"], n_sigma: float = 3.0, num_points: int = 64) -> Float[np.ndarray, "num_points 2"]:
@@ -74,7 +78,7 @@ def _ellipse_path(means, covs, n_sigma):
     return np.concatenate(pieces) if pieces else np.zeros((0, 2))
 
 
-def new_figure(width: float, height: float, rows: int = 1, cols: int = 1) -> tuple[Figure, list]:
+def new_figure(width: float, height: float, rows: int = 1, cols: int = 1) -> tuple[Figure, list[Axes]]:
     """(figure, its rows x cols axes row by row) of width x height inches on an Agg canvas, constrained layout
     (room is made for titles and for legends outside the axes)."""
     fig = Figure(figsize=(width, height), layout="constrained")
@@ -100,7 +104,7 @@ def _binned(x: np.ndarray, y: np.ndarray, max_points: int, q: tuple[float, ...])
         return np.nanmean(x_bins, axis=1), width, np.nanpercentile(y_bins, q, axis=1)
 
 
-def draw_series(ax, x: Float[np.ndarray, " T"], y: Float[np.ndarray, " T"], label: str | None = None, color: str = "C0", ls: str = "-", lw: float = 1.0, max_points: int = MAX_POINTS) -> None:
+def draw_series(ax: Axes, x: Float[np.ndarray, " T"], y: Float[np.ndarray, " T"], label: str | None = None, color: str = "C0", ls: str = "-", lw: float = 1.0, max_points: int = MAX_POINTS) -> None:
     """Draw y (T,) over x (T,) as a line; where T > max_points, as the median of bins of consecutive steps
     (at most max_points bins) with the bins' 5-95 % band, so a long run stays readable."""
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
@@ -113,7 +117,7 @@ def draw_series(ax, x: Float[np.ndarray, " T"], y: Float[np.ndarray, " T"], labe
     ax.fill_between(centres, low, high, color=color, alpha=0.25, lw=0, label=None if label is None else f"{label}, {lo_q:g}-{hi_q:g} % of {width} steps")
 
 
-def draw_bounds(ax, x: Float[np.ndarray, " T"], bounds: tuple, label: str = "95 % chi-square bounds", max_points: int = MAX_POINTS) -> None:
+def draw_bounds(ax: Axes, x: Float[np.ndarray, " T"], bounds: Bounds, label: str = "95 % chi-square bounds", max_points: int = MAX_POINTS) -> None:
     """Shade the band between bounds (lo, hi): scalars (a horizontal band) or (T,) arrays over x (T,), the
     arrays' per-bin medians where T > max_points. NaN (no test at a step) leaves a gap."""
     if len(bounds) != 2:
@@ -134,7 +138,7 @@ def draw_bounds(ax, x: Float[np.ndarray, " T"], bounds: tuple, label: str = "95 
     ax.fill_between(x, lo, hi, **style)
 
 
-def log_scale(ax, label: str, axis: str = "y") -> None:
+def log_scale(ax: Axes, label: str, axis: str = "y") -> None:
     """A logarithmic `axis` ("x" or "y"), said in its label: `label` (log scale)."""
     if axis not in ("x", "y"):
         raise ValueError(f"axis must be 'x' or 'y', got {axis!r}")
@@ -142,7 +146,7 @@ def log_scale(ax, label: str, axis: str = "y") -> None:
     getattr(ax, f"set_{axis}label")(f"{label} (log scale)")
 
 
-def legend_outside(ax, **kwargs) -> None:
+def legend_outside(ax: Axes, **kwargs: Any) -> None:
     """The axes' legend to the right of the axes, top-aligned, outside the data (small font unless given)."""
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **{"fontsize": "small", **kwargs})
 
@@ -235,9 +239,6 @@ def _log_if_wide(ax, ylabel, *arrays):
         log_scale(ax, ylabel)
     else:
         ax.set_ylabel(ylabel)
-
-
-Bounds = tuple[float | Float[np.ndarray, " T"], float | Float[np.ndarray, " T"]]
 
 
 def plot_consistency(

@@ -16,8 +16,10 @@ Models: `Unicycle` and `Bicycle` motion (`numpy_ekf.motion_step`), `RangeBearing
 
 from __future__ import annotations
 
+import functools
+
 import math
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 from jaxtyping import Bool, Float, Int
@@ -26,6 +28,7 @@ from scipy.linalg import solve_triangular
 from jaxslam.baselines.numpy_ekf import initialise, motion_step, observe, wrap_angle
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import RangeBearing, SensorModel
+from jaxslam.baselines.runs import each_run
 
 GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
 
@@ -300,16 +303,5 @@ def dslam(
     return DSLAMRun(pose_mean, pose_cov, rel, info, vec, active, anchors)
 
 
-def filter_runs(
-    controls: Float[np.ndarray, "R T 2"],
-    z: Float[np.ndarray, "R T K 2"],
-    valid: Bool[np.ndarray, "R T K"],
-    label: Int[np.ndarray, "R T K"],
-    prior_means: Float[np.ndarray, "R 3"],
-    prior_cov: Float[np.ndarray, "3 3"],
-    control_cov: Float[np.ndarray, "2 2"],
-    meas_cov: Float[np.ndarray, "2 2"],
-    **config: Any,
-) -> list[DSLAMRun]:
-    """`dslam` on each run in turn: inputs with a leading run axis R, prior_means (R, 3); config: `dslam`'s keywords."""
-    return [dslam(controls[i], z[i], valid[i], label[i], prior_means[i], prior_cov, control_cov, meas_cov, **config) for i in range(len(controls))]
+filter_runs = functools.partial(each_run, dslam)
+"""`dslam` on each run in turn (`jaxslam.baselines.runs.each_run`): the run inputs with a leading run axis R, prior_means (R, 3), then `dslam`'s keywords."""

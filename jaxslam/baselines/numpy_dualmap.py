@@ -13,6 +13,8 @@ landmarks the pose is dead-reckoned (the EKF's vehicle prediction).
 
 from __future__ import annotations
 
+import functools
+
 from typing import NamedTuple
 
 import numpy as np
@@ -22,6 +24,7 @@ from jaxslam.baselines.numpy_ekf import motion_step
 from jaxslam.baselines.numpy_relmap import K_ROT, displacement, observe, predict, rot, scan_points
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import SensorModel
+from jaxslam.baselines.runs import each_run
 
 class PoseFit(NamedTuple):
     """pose (3,), cov (3, 3) and gain (3, n): the pose error is gain times the state error."""
@@ -143,21 +146,5 @@ def dualmap_slam(
     return DualMapRun(pose_mean, pose_cov, x, p, active, anchored)
 
 
-def filter_runs(
-    controls: Float[np.ndarray, "R T 2"],
-    z: Float[np.ndarray, "R T K 2"],
-    valid: Bool[np.ndarray, "R T K"],
-    label: Int[np.ndarray, "R T K"],
-    prior_means: Float[np.ndarray, "R 3"],
-    prior_cov: Float[np.ndarray, "3 3"],
-    control_cov: Float[np.ndarray, "2 2"],
-    meas_cov: Float[np.ndarray, "2 2"],
-    *,
-    motion: MotionModel,
-    sensor: SensorModel,
-    num_landmarks: int,
-    dt: float,
-) -> list[DualMapRun]:
-    """`dualmap_slam` on each run in turn: inputs with a leading run axis R, prior_means (R, 3)."""
-    settings = dict(motion=motion, sensor=sensor, num_landmarks=num_landmarks, dt=dt)
-    return [dualmap_slam(controls[i], z[i], valid[i], label[i], prior_means[i], prior_cov, control_cov, meas_cov, **settings) for i in range(len(controls))]
+filter_runs = functools.partial(each_run, dualmap_slam)
+"""`dualmap_slam` on each run in turn (`jaxslam.baselines.runs.each_run`): the run inputs with a leading run axis R, prior_means (R, 3), then `dualmap_slam`'s keywords."""

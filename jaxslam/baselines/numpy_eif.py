@@ -16,6 +16,8 @@ Gz R Gz^T. The motion and sensor formulas are those of
 
 from __future__ import annotations
 
+import functools
+
 from typing import NamedTuple
 
 import numpy as np
@@ -24,6 +26,7 @@ from jaxtyping import Bool, Float, Int
 from jaxslam.baselines.numpy_ekf import initialise, motion_step, observe, wrap_angle
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import RangeBearing, SensorModel
+from jaxslam.baselines.runs import each_run
 
 
 class EIFRun(NamedTuple):
@@ -117,22 +120,5 @@ def eif_slam(
     return EIFRun(pose_mean, pose_cov, y, info, x, active)
 
 
-def filter_runs(
-    controls: Float[np.ndarray, "R T 2"],
-    z: Float[np.ndarray, "R T K 2"],
-    valid: Bool[np.ndarray, "R T K"],
-    label: Int[np.ndarray, "R T K"],
-    prior_means: Float[np.ndarray, "R 3"],
-    prior_cov: Float[np.ndarray, "3 3"],
-    control_cov: Float[np.ndarray, "2 2"],
-    meas_cov: Float[np.ndarray, "2 2"],
-    *,
-    motion: MotionModel,
-    sensor: SensorModel,
-    num_landmarks: int,
-    dt: float,
-    prior_floor: float = 1e-6,
-) -> list[EIFRun]:
-    """`eif_slam` on each run in turn: inputs with a leading run axis R, prior_means (R, 3)."""
-    settings = dict(motion=motion, sensor=sensor, num_landmarks=num_landmarks, dt=dt, prior_floor=prior_floor)
-    return [eif_slam(controls[i], z[i], valid[i], label[i], prior_means[i], prior_cov, control_cov, meas_cov, **settings) for i in range(len(controls))]
+filter_runs = functools.partial(each_run, eif_slam)
+"""`eif_slam` on each run in turn (`jaxslam.baselines.runs.each_run`): the run inputs with a leading run axis R, prior_means (R, 3), then `eif_slam`'s keywords."""

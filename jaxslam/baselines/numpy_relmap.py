@@ -13,6 +13,8 @@ robot-frame points by its inverse model at the zero pose.
 
 from __future__ import annotations
 
+import functools
+
 import math
 from typing import NamedTuple
 
@@ -22,6 +24,7 @@ from jaxtyping import Bool, Float, Int
 from jaxslam.baselines.numpy_ekf import initialise, motion_step
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import RangeBearing, RelativePosition, SensorModel
+from jaxslam.baselines.runs import each_run
 
 K_ROT = np.array([[0.0, -1.0], [1.0, 0.0]])
 """d C(a) / da = C(a) K_ROT for the rotation C(a) = [[cos a, -sin a], [sin a, cos a]]."""
@@ -157,21 +160,5 @@ def relmap_slam(
     return RelMapRun(pose_mean, pose_cov, x, p, active)
 
 
-def filter_runs(
-    controls: Float[np.ndarray, "R T 2"],
-    z: Float[np.ndarray, "R T K 2"],
-    valid: Bool[np.ndarray, "R T K"],
-    label: Int[np.ndarray, "R T K"],
-    prior_means: Float[np.ndarray, "R 3"],
-    prior_cov: Float[np.ndarray, "3 3"],
-    control_cov: Float[np.ndarray, "2 2"],
-    meas_cov: Float[np.ndarray, "2 2"],
-    *,
-    motion: MotionModel,
-    sensor: SensorModel,
-    num_landmarks: int,
-    dt: float,
-) -> list[RelMapRun]:
-    """`relmap_slam` on each run in turn: inputs with a leading run axis R, prior_means (R, 3)."""
-    settings = dict(motion=motion, sensor=sensor, num_landmarks=num_landmarks, dt=dt)
-    return [relmap_slam(controls[i], z[i], valid[i], label[i], prior_means[i], prior_cov, control_cov, meas_cov, **settings) for i in range(len(controls))]
+filter_runs = functools.partial(each_run, relmap_slam)
+"""`relmap_slam` on each run in turn (`jaxslam.baselines.runs.each_run`): the run inputs with a leading run axis R, prior_means (R, 3), then `relmap_slam`'s keywords."""

@@ -5,6 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from stonesoup.metricgenerator.ospametric import GOSPAMetric, OSPAMetric
+from stonesoup.types.state import State
 
 from jaxslam.analysis.metrics import (
     gospa,
@@ -97,7 +99,7 @@ def test_gospa_known_values():
 
 def test_gospa_and_ospa_equal_brute_force():
     rng = np.random.default_rng(0)
-    for trial in range(40):
+    for _ in range(40):
         c, p = rng.choice([0.5, 1.0, 2.5]), rng.choice([1, 2, 3])
         X, xm = padded(rng, 5, rng.integers(0, 5))
         Y, ym = padded(rng, 5, rng.integers(0, 5))
@@ -168,10 +170,6 @@ def test_metric_arguments_are_checked():
 
 
 def test_against_stonesoup():
-    pytest.importorskip("stonesoup")
-    from stonesoup.metricgenerator.ospametric import GOSPAMetric, OSPAMetric
-    from stonesoup.types.state import State
-
     rng = np.random.default_rng(3)
     stamp = datetime.datetime(2020, 1, 1)
 

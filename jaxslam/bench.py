@@ -18,17 +18,15 @@ matrices) filters the first `numpy_runs` runs of the same data;
 from __future__ import annotations
 
 import argparse
-import contextlib
-import ctypes
 import functools
 import json
 import resource
 import time
-from collections.abc import Iterator
 
 import jax
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, PyTree, UInt32
+from threadpoolctl import threadpool_limits
 
 from jaxslam.batching import map_runs
 from jaxslam.filters.base import Filter, run
@@ -96,44 +94,13 @@ def filter_runs(
     return map_runs(_pose_track_fn(filt), batched_params, Gaussian(priors.mean, prior_covs), controls, observations, keys, chunk=chunk)
 
 
-def openblas_thread_controls() -> list:
-    """(get, set) thread-count functions of every OpenBLAS library loaded in this process.
-
-    Found through /proc/self/maps (empty where that or the OpenBLAS thread
-    controls are missing).
-    """
-    try:
-        with open("/proc/self/maps") as maps:
-            paths = sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and ".so" in line})
-    except OSError:
-        return []
-    controls = []
-    for path in paths:
-        lib = ctypes.CDLL(path)
-        for suffix in ("64_", ""):
-            get = getattr(lib, f"scipy_openblas_get_num_threads{suffix}", None) or getattr(lib, f"openblas_get_num_threads{suffix}", None)
-            set_ = getattr(lib, f"scipy_openblas_set_num_threads{suffix}", None) or getattr(lib, f"openblas_set_num_threads{suffix}", None)
-            if get is not None and set_ is not None:
-                controls.append((get, set_))
-                break
-    return controls
-
-
-@contextlib.contextmanager
-def single_threaded_blas() -> Iterator[None]:
-    """Limit the loaded OpenBLAS libraries to one thread for the duration (then restore their setting).
+def single_threaded_blas() -> threadpool_limits:
+    """A context that limits every loaded BLAS library to one thread (threadpoolctl; their setting is restored on exit).
 
     NumPy filtering one small run at a time gains nothing from BLAS threads:
     they only add synchronisation, badly so on a busy machine.
     """
-    saved = [(set_, get()) for get, set_ in openblas_thread_controls()]
-    for set_, _ in saved:
-        set_(1)
-    try:
-        yield
-    finally:
-        for set_, threads in saved:
-            set_(threads)
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _simulate_in_chunks(scenario, runs: int, key, chunk: int = 100) -> SimData:

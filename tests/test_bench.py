@@ -9,10 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_info
 
 from jaxslam.baselines import numpy_ekf
 from jaxslam.batching import map_runs
-from jaxslam.bench import BENCH_KEYS, bench, filter_runs, format_table, openblas_thread_controls, single_threaded_blas
+from jaxslam.bench import BENCH_KEYS, bench, filter_runs, format_table, single_threaded_blas
 from jaxslam.filters import ekf
 from jaxslam.models import Bicycle, RangeBearing, Unicycle
 from jaxslam.sim import get_scenario, simulate
@@ -131,15 +132,17 @@ def test_float32_filter_stays_close_to_float64(bench_f64):
 
 
 def test_single_threaded_blas_sets_one_thread_and_restores_the_setting():
-    controls = openblas_thread_controls()
-    if not controls:
-        pytest.skip("no OpenBLAS thread controls in this process")
-    before = [get() for get, _ in controls]
+    def blas_threads():
+        return [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+
+    before = blas_threads()
+    if not before:
+        pytest.skip("no BLAS library with thread controls in this process")
     a = np.random.default_rng(0).normal(size=(64, 64))
     with single_threaded_blas():
-        assert [get() for get, _ in controls] == [1] * len(controls)
+        assert blas_threads() == [1] * len(before)
         inside = a @ a
-    assert [get() for get, _ in controls] == before
+    assert blas_threads() == before
     np.testing.assert_allclose(inside, a @ a)
 
 

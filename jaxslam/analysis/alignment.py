@@ -1,14 +1,13 @@
 """Least-squares rigid alignment of 2-D point sets (Kabsch; Umeyama without scale).
 
 The rotation R and translation t minimising sum_i w_i |R p_i + t - q_i|^2 over
-proper rotations (det R = +1): with the weighted centroids p_bar, q_bar and the
-SVD U S V^T of the cross-covariance sum_i w_i (p_i - p_bar)(q_i - q_bar)^T,
-
-    R = V diag(1, sign det(V U^T)) U^T,   t = q_bar - R p_bar,
-
-so a mirrored reference gets the best rotation, never a reflection. Used to
-set an estimated map or trajectory in a reference frame (or GPS fixes in the
-filter's frame) before an error is measured. NumPy, host side.
+proper rotations (det R = +1): t = q_bar - R p_bar with the weighted centroids
+p_bar, q_bar, and R the best rotation of the centred pairs, found by SciPy's
+Kabsch solver (`scipy.spatial.transform.Rotation.align_vectors`) on the pairs
+lifted to 3-D, so a mirrored reference gets the best rotation, never a
+reflection. Used to set an estimated map or trajectory in a reference frame
+(or GPS fixes in the filter's frame) before an error is measured. NumPy and
+SciPy, host side.
 """
 
 from __future__ import annotations
@@ -17,6 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 from jaxtyping import ArrayLike, Float
+from scipy.spatial.transform import Rotation
 
 __all__ = ["Alignment", "rigid_alignment"]
 
@@ -58,12 +58,16 @@ def rigid_alignment(points: Float[ArrayLike, "N 2"], reference: Float[ArrayLike,
     if np.count_nonzero(w) < 2:
         raise ValueError(f"a rigid alignment needs at least 2 pairs of positive weight, got {np.count_nonzero(w)}")
     mu_p, mu_q = (w[:, None] * p).sum(0) / w.sum(), (w[:, None] * q).sum(0) / w.sum()
-    cross = (w[:, None] * (p - mu_p)).T @ (q - mu_q)
-    u, s, vt = np.linalg.svd(cross)
-    scale = np.sqrt(np.sum(w[:, None] * p**2) * np.sum(w[:, None] * q**2))
-    if not s[0] > 1e-12 * scale:
+    a, b = p - mu_p, q - mu_q
+    largest = np.linalg.norm((w[:, None] * a).T @ b, 2)  # the largest singular value of the cross-covariance
+    if not largest > 1e-12 * np.sqrt(np.sum(w[:, None] * p**2) * np.sum(w[:, None] * q**2)):
         raise ValueError("the rotation is undetermined: the cross-covariance of the points and the reference vanishes (do the points, or the reference, all coincide?)")
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rotation = vt.T @ np.diag([1.0, d]) @ u.T
+    # Lifted to a common height h, every centred pair gains the vertical cross-covariance
+    # h^2 sum w; above the plane's (sum w |a|^2 sum w |b|^2)^(1/2) >= `largest`, it makes the
+    # best 3-D rotation one about the vertical axis, not one that turns the plane over
+    # (which in the plane is a reflection).
+    height = np.sqrt(2.0 * np.sqrt(np.sum(w[:, None] * a**2) * np.sum(w[:, None] * b**2)) / w.sum())
+    lift = lambda v: np.c_[v, np.full(len(v), height)]  # noqa: E731
+    rotation = Rotation.align_vectors(lift(b), lift(a), weights=w)[0].as_matrix()[:2, :2]
     translation = mu_q - rotation @ mu_p
     return Alignment(rotation, translation, p @ rotation.T + translation)

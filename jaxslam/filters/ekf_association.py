@@ -27,12 +27,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, PyTree
 
-from jaxslam.association import BAILEY_GATE_AUGMENT, NEW, jcbb, nearest_neighbour, pairwise_mahalanobis_sq, unpaired_labels
+from jaxslam.association import BAILEY_GATE_AUGMENT, NEW, chi2_gate, jcbb, nearest_neighbour, pairwise_mahalanobis_sq, unpaired_labels
 from jaxslam.models.sensors import SensorModel
 from jaxslam.types import Observations
 
-GATE_ACCEPT_99 = 9.210340371976184
-"""chi2.ppf(0.99, 2): the default pairing gate."""
+GATE_ACCEPT_99 = chi2_gate(0.99)
+"""chi2.ppf(0.99, 2) = 9.21: the default pairing gate."""
 
 
 @dataclasses.dataclass(frozen=True)

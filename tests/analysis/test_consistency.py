@@ -144,6 +144,22 @@ def test_chi2_bounds_match_scipy_and_contain_dof():
         chi2_bounds(0, 3)
 
 
+def test_chi2_bounds_hold_the_confidence_of_scipys_chi2_distribution():
+    """Each tail of N ANEES ~ chi2(N dof) beyond the bounds has mass (1 - c) / 2 (scipy's cdf),
+    and averages of N draws of scipy's chi2(dof) fall inside with frequency c."""
+    rng = np.random.default_rng(4)
+    for runs, dof, confidence in [(1, 2, 0.95), (50, 3, 0.95), (10, 6.5, 0.99), (200, 2, 0.9)]:
+        lo, hi = chi2_bounds(runs, dof, confidence)
+        tail = 0.5 * (1.0 - confidence)
+        assert chi2.cdf(runs * lo, runs * dof) == pytest.approx(tail, rel=1e-9)
+        assert chi2.sf(runs * hi, runs * dof) == pytest.approx(tail, rel=1e-9)
+        averages = chi2.rvs(dof, size=(20000, runs), random_state=rng).mean(axis=1)
+        inside = np.mean((averages >= lo) & (averages <= hi))
+        assert abs(inside - confidence) < 4 * np.sqrt(confidence * (1 - confidence) / 20000)
+    test = chi2_average_test(chi2.rvs([2, 4, 6], size=(20000, 3), random_state=rng).T, np.array([[2.0], [4.0], [6.0]]), 0.95)
+    assert test.dof == pytest.approx(4.0) and abs(test.fraction_inside - 0.95) < 4 * np.sqrt(0.95 * 0.05 / 20000)
+
+
 def test_average_over_runs_ignores_nan_and_mask():
     x = np.array([[1.0, np.nan, 5.0], [3.0, np.nan, 7.0], [100.0, 2.0, 9.0]])
     mask = np.array([[True, True, True], [True, True, True], [False, True, True]])

@@ -55,8 +55,8 @@ def test_localisation_on_a_known_map_equals_dynamax_ekf(monkeypatch):
     is F P F^T + G Q G^T (dynamax takes F and G by jacfwd). dynamax filters from the
     prediction of step 0 (it updates before it predicts), so that one is jaxslam's.
     Bearings stay far from +-pi, where dynamax's unwrapped residual y - h would differ."""
-    # dynamax adds 1e-9 I to S in its gain (psd_solve's diagonal_boost): a regularisation of
-    # the gain alone, off by 1e-7 relative here, that the EKF does not have
+    # dynamax adds 1e-9 I to S in its gain (psd_solve's diagonal_boost), a regularisation that
+    # the EKF does not have: here it moves the pose means by 3e-7 and the log-likelihood by 4e-5
     monkeypatch.setattr(inference_ekf, "psd_solve", lambda a, b: psd_solve(a, b, diagonal_boost=0.0))
     rng = np.random.default_rng(0)
     motion, sensor = Unicycle(), RangeBearing()

@@ -39,7 +39,7 @@ from jaxslam.filters.rbphd import WEIGHTINGS
 from jaxslam.linalg import BLOCKED_MIN, CHOLESKY_BLOCK, cho_solve, cholesky, inverse_2x2, inverse_lower_2x2, is_full_rank, log_det_chol, safe_inverse_2x2, whiten_2x2
 from jaxslam.sim import get_scenario, observation_slots, simulate
 from jaxslam.sim.simulate import _padded_arrays, _simulate_batch
-from jaxslam.tuning import OBJECTIVES, noise_parameterisation
+from jaxslam.tuning import OBJECTIVES, noise_parameterisation, objective_values
 from jaxslam.tuning.fit import value_and_grad_forward
 from jaxslam.tuning.objectives import make_batch
 from jaxslam.types import Gaussian, Observations, Truth
@@ -170,7 +170,7 @@ def test_tuning_objective_and_gradient_have_no_lapack_call(bench, name, options,
     filt, params = _built(s, name, options)
     parameterisation = noise_parameterisation()
     free, frozen = parameterisation.unconstrain(s.noise())
-    loss = lambda free, batch: sum(OBJECTIVES[o](filt, params, parameterisation.constrain(free, frozen), batch, s.initial_cov) for o in objectives)  # noqa: E731
+    loss = lambda free, batch: sum(objective_values(filt, params, parameterisation.constrain(free, frozen), batch, s.initial_cov, objectives).values())  # noqa: E731
     value_and_grad = value_and_grad_forward if mode == "forward" else jax.value_and_grad
     traced = jax.make_jaxpr(value_and_grad(loss))(free, make_batch(data, np.arange(RUNS), jax.random.PRNGKey(2)))
     assert_no_solver_primitives(traced, f"value and gradient of {'+'.join(objectives)} for {name} {options} ({mode} mode)")

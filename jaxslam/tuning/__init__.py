@@ -1,7 +1,7 @@
 """Gradient-based noise tuning: parameterisations, objectives, optax fitting."""
 
 from jaxslam.tuning.fit import FitResult, fit
-from jaxslam.tuning.objectives import OBJECTIVES, Batch, get_objective, make_batch
+from jaxslam.tuning.objectives import OBJECTIVES, Batch, get_objective, make_batch, objective_values
 from jaxslam.tuning.parameters import (
     NOISE_NAMES,
     CholeskyLogDiag,
@@ -28,4 +28,5 @@ __all__ = [
     "make_batch",
     "noise_covariances",
     "noise_parameterisation",
+    "objective_values",
 ]

@@ -16,6 +16,7 @@ outputs to a scalar:
   needs no ground truth);
 - `nees`: log(ANEES / 3)^2 of the pose (needs truth);
 - `rmse`: position RMSE [m] (needs truth).
+`objective_values` gives several of them from one pass of the filter.
 """
 
 from __future__ import annotations
@@ -67,42 +68,63 @@ def filter_outputs(filt: Filter, params: PyTree, natural: dict, batch: Batch, in
     return jax.vmap(one)(batch.initial_pose, batch.controls, batch.observations, batch.keys)
 
 
-def nll(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
-    out = filter_outputs(filt, params, natural, batch, initial_cov)
+def _nll(out: PyTree, batch: Batch) -> Float[Array, ""]:
     return -jnp.mean(jnp.sum(out.core.log_likelihood, axis=-1))
 
 
-def nis(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
-    out = filter_outputs(filt, params, natural, batch, initial_cov)
-    innovation = next((extra for extra in out[1:] if type(extra) is NormalisedInnovation), None)
-    if innovation is None:
-        raise ValueError(f"the nis objective needs a filter with an innovation; {filt.name} has none")
+def _innovation(out: PyTree) -> NormalisedInnovation | None:
+    return next((extra for extra in out[1:] if type(extra) is NormalisedInnovation), None)
+
+
+def _nis(out: PyTree, batch: Batch) -> Float[Array, ""]:
+    innovation = _innovation(out)
     return jnp.log(jnp.sum(innovation.nis) / jnp.maximum(jnp.sum(innovation.nis_dof), 1.0)) ** 2
 
 
-def _require_truth(batch: Batch, name: str):
-    if batch.truth_pose is None:
-        raise ValueError(f"the {name} objective needs ground truth (truth_pose) in the data")
-
-
-def nees(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
-    _require_truth(batch, "nees")
-    out = filter_outputs(filt, params, natural, batch, initial_cov).core
-    cov = out.pose_cov[..., :3, :3]
+def _nees(out: PyTree, batch: Batch) -> Float[Array, ""]:
+    cov = out.core.pose_cov[..., :3, :3]
     usable = jax.lax.stop_gradient(is_full_rank(cov))  # NEES undefined for a singular covariance
     safe_cov = jnp.where(usable[..., None, None], cov, jnp.eye(3))
-    e = pose_nees(out.pose_mean[..., :3], safe_cov, batch.truth_pose)
+    e = pose_nees(out.core.pose_mean[..., :3], safe_cov, batch.truth_pose)
     anees = jnp.sum(jnp.where(usable, e, 0.0)) / jnp.maximum(jnp.sum(usable), 1)
     return jnp.log(anees / 3.0) ** 2
 
 
-def rmse(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
-    _require_truth(batch, "rmse")
-    out = filter_outputs(filt, params, natural, batch, initial_cov).core
-    err = pose_error(out.pose_mean[..., :3], batch.truth_pose)
+def _rmse(out: PyTree, batch: Batch) -> Float[Array, ""]:
+    err = pose_error(out.core.pose_mean[..., :3], batch.truth_pose)
     return jnp.sqrt(jnp.mean(jnp.sum(err[..., :2] ** 2, axis=-1)))
 
 
+_REDUCTIONS = {"nll": _nll, "nis": _nis, "nees": _nees, "rmse": _rmse}
+_NEED_TRUTH = ("nees", "rmse")
+
+
+def objective_values(
+    filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"], names: tuple[str, ...]
+) -> dict[str, Float[Array, ""]]:
+    """The objectives `names` (keys of OBJECTIVES) of one pass of the filter over the batch:
+    {name: scalar}. Cheaper than calling each objective, which runs the filter every time."""
+    for name in names:
+        if name not in _REDUCTIONS:
+            raise ValueError(f"unknown objective {name!r}; known: {', '.join(_REDUCTIONS)}")
+        if name in _NEED_TRUTH and batch.truth_pose is None:
+            raise ValueError(f"the {name} objective needs ground truth (truth_pose) in the data")
+    out = filter_outputs(filt, params, natural, batch, initial_cov)
+    if "nis" in names and _innovation(out) is None:
+        raise ValueError(f"the nis objective needs a filter with an innovation; {filt.name} has none")
+    return {name: _REDUCTIONS[name](out, batch) for name in names}
+
+
+def _objective(name: str) -> Callable[[Filter, PyTree, dict, Batch, Float[ArrayLike, "D D"]], Float[Array, ""]]:
+    def objective(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
+        return objective_values(filt, params, natural, batch, initial_cov, (name,))[name]
+
+    objective.__name__ = objective.__qualname__ = name
+    objective.__doc__ = f"The {name} objective (module docstring) of the filter over the batch: a scalar."
+    return objective
+
+
+nll, nis, nees, rmse = (_objective(name) for name in _REDUCTIONS)
 OBJECTIVES = {"nll": nll, "nis": nis, "nees": nees, "rmse": rmse}
 
 

@@ -10,7 +10,7 @@ from jaxslam.cli import main
 from jaxslam.filters.base import run
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim import get_scenario, simulate
-from jaxslam.tuning import CholeskyLogDiag, Log, Logit, Softplus, fit, get_objective, make_batch, noise_parameterisation
+from jaxslam.tuning import CholeskyLogDiag, Log, Logit, Softplus, fit, get_objective, make_batch, noise_parameterisation, objective_values
 
 
 def test_parameterisations_round_trip_and_reject_invalid_values():
@@ -45,10 +45,10 @@ def test_objective_values_match_the_filter_outputs(problem):
     natural = {k: jnp.asarray(v) for k, v in s.noise().items()}
     from jaxslam.tuning.objectives import filter_outputs
 
-    # the filter outputs and every objective, in one compiled program
+    # the filter outputs and every objective (from one pass), in one compiled program
     out, objectives = jax.jit(lambda natural: (
         filter_outputs(*built, natural, batch, s.initial_cov),
-        {name: get_objective(name)(*built, natural, batch, s.initial_cov) for name in ("nll", "nis", "nees", "rmse")},
+        objective_values(*built, natural, batch, s.initial_cov, ("nll", "nis", "nees", "rmse")),
     ))(natural)
     np.testing.assert_allclose(objectives["nll"], -np.mean(np.sum(np.asarray(out.core.log_likelihood), -1)), rtol=1e-12)
     np.testing.assert_allclose(objectives["nis"], np.log(np.sum(out.innovation.nis) / np.sum(out.innovation.nis_dof)) ** 2, rtol=1e-12)

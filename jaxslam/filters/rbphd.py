@@ -66,9 +66,9 @@ One step (a control and a scan), for every particle (one code path,
         lambda = clutter_rate = int c(z) dz, m_k|k-1 and m_k|k the predicted
         and updated PHD masses (Eq. 29: the relative weight is
         exp(m_k|k - m_k|k-1), the clutter factor is common to all particles);
-      - weighting="single_feature" (M_k = {m*}, m* the mean of the heaviest
+      - weighting="single_feature" (M_k = {m_1}, m_1 the mean of the heaviest
         updated component):
-            g = g(Z | {m*}) v_k|k-1(m*) / v_k|k(m*) exp(m_k|k - m_k|k-1),
+            g = g(Z | {m_1}) v_k|k-1(m_1) / v_k|k(m_1) exp(m_k|k - m_k|k-1),
             g(Z | {m}) = exp(-lambda) prod_z c(z) [1 - P_D(m) + P_D(m) sum_z g(z | m) / c(z)],
         with v the PHD densities before reduction; a particle whose PHD is
         empty uses the empty map;
@@ -383,7 +383,7 @@ def single_feature_log_likelihood(
     log_clutter: Float[ArrayLike, ""],
     config: RBPHDConfig,
 ) -> Float[Array, ""]:
-    """log g(Z | Z^k-1, X^k) with the one-feature map {m*}, m* the mean of the
+    """log g(Z | Z^k-1, X^k) with the one-feature map {m_1}, m_1 the mean of the
     heaviest updated component (the empty map when the PHD is empty).
 
     predicted: the J predicted components; updated: their GM-PHD update;

@@ -41,8 +41,8 @@ from the scan. Per particle and scan:
     The log weight of a hypothesis (`hypothesis_weight`):
       - "posterior" (gmiplid.m l. 119-139, the reference's): the cost-matrix
         terms of its pairs and misses evaluated again at the final
-        linearisation (m*, P*): sum over pairs of log P_D + log w - log c +
-        log N(z; h(m*, mu_i), Hl P_i Hl^T + Hx P* Hx^T + R), plus the miss
+        linearisation (m_f, P_f): sum over pairs of log P_D + log w - log c +
+        log N(z; h(m_f, mu_i), Hl P_i Hl^T + Hx P_f Hx^T + R), plus the miss
         terms. The assignment's own weight (the cost) only ranks and
         thresholds; the pair likelihoods are independent factors at the
         posterior, not the marginal likelihood of the scan.

@@ -313,7 +313,7 @@ def random_motion_in_box(
     width: float, height: float, steps: int, dt: float, *, speeds: tuple[float, float], max_turn_rate: float, segment: tuple[float, float], margin: float, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Controls (T, 2) = (v [m/s], w [rad/s]) of a robot moving at random inside the box
-    [0, width] x [0, height] [m], and its start pose (3,): the centre, heading 0.
+    0 <= x <= width, 0 <= y <= height [m], and its start pose (3,): the centre, heading 0.
 
     Euler unicycle (x' = x + v dt cos th, th' = th + w dt). The motion is a sequence of segments,
     each lasting a duration uniform in `segment` [s] with a speed uniform in `speeds` [m/s] and a

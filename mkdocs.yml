@@ -1,0 +1,78 @@
+site_name: jaxslam
+site_description: Differentiable, batched SLAM filters in JAX
+repo_name: jaxslam
+docs_dir: docs
+exclude_docs: hooks.py
+strict: true
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.indexes
+    - content.code.copy
+    - toc.follow
+
+hooks:
+  - docs/hooks.py
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - def_list
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.arithmatex:
+      generic: true
+  - pymdownx.superfences
+  - pymdownx.highlight
+  - pymdownx.inlinehilite
+
+extra_javascript:
+  - javascripts/mathjax.js
+  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+
+plugins:
+  - search
+  - autorefs
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: null
+            show_root_heading: true
+            show_root_full_path: true
+            heading_level: 2
+            members_order: source
+            show_source: false
+            show_signature_annotations: true
+            separate_signature: true
+            signature_crossrefs: true
+            show_symbol_type_heading: true
+            show_symbol_type_toc: true
+            merge_init_into_class: true
+            filters: ["!^_"]
+
+nav:
+  - Home: index.md
+  - API reference:
+      - api/index.md
+      - Types, linear algebra, validation: api/core.md
+      - Models: api/models.md
+      - Simulation: api/sim.md
+      - Filters: api/filters.md
+      - Particles: api/particles.md
+      - Association: api/association.md
+      - Analysis: api/analysis.md
+      - Tuning: api/tuning.md
+      - Datasets: api/datasets.md
+      - NumPy references: api/baselines.md
+      - Runner, files, command line: api/runner.md

@@ -63,6 +63,23 @@ plugins:
 
 nav:
   - Home: index.md
+  - Getting started: getting-started.md
+  - The filter protocol: protocol.md
+  - Filters:
+      - filters/index.md
+      - EKF-SLAM: filters/ekf.md
+      - EIF-SLAM: filters/eif.md
+      - D-SLAM: filters/dslam.md
+      - Relative and dual map: filters/relative-map.md
+      - FastSLAM: filters/fastslam.md
+      - MH-FastSLAM: filters/mh-fastslam.md
+      - RB-PHD-SLAM: filters/rbphd.md
+  - Models: models.md
+  - Data format: data-format.md
+  - Scenarios and data sets: datasets.md
+  - Command line: cli.md
+  - Monte-Carlo runner: monte-carlo.md
+  - Tuning: tuning.md
   - API reference:
       - api/index.md
       - Types, linear algebra, validation: api/core.md

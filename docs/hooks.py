@@ -2,7 +2,7 @@
 
 A page may hold two kinds of marker, each on a line of its own:
 
-    <!-- options: jaxslam.filters.ekf -->   the Option table of that module's FAMILY
+    <!-- options: jaxslam.filters.ekf -->   the filter names and the Option table of that module's FAMILY
     <!-- cli: run -->                        `jaxslam run --help` (`<!-- cli -->`: `jaxslam --help`)
 
 so the option tables and the command-line help are the ones the code
@@ -13,6 +13,7 @@ parser does not have, stops the build.
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import os
 import re
@@ -39,30 +40,39 @@ def _escape(text: str) -> str:
 
 
 def options_table(module_name: str) -> str:
-    """A Markdown table of the options declared by `module_name`'s FAMILY: keyword, flag, type, default, filters, help."""
+    """The filter names of `module_name`'s FAMILY (a list) and its options (a table: keyword, flag, type, default, filters, help)."""
     module = importlib.import_module(module_name)
     family = getattr(module, "FAMILY", None)
     if family is None:
         raise ValueError(f"{module_name} declares no FAMILY")
+    names = "Filter names:\n\n" + "".join(f"- `{name}`: {_escape(description)}\n" for name, description in family.names.items())
+    if not family.options:
+        return names + "\nNo options of its own: it takes only the models, the map capacity and the noise.\n"
     rows = ["| keyword | command line | type | default | filters | meaning |", "|---|---|---|---|---|---|"]
     for option in family.options:
         flag = option.cli_flag if option.type is not bool else option.cli_flag + " (flag)"
         choices = f" ({' / '.join(option.choices)})" if option.choices else ""
         default = "see meaning" if option.default is None else f"`{option.default!r}`"
-        names = ", ".join(f"`{n}`" for n in (option.variants or family.names))
-        rows.append(f"| `{option.name}` | `{flag}` | {option.type.__name__}{choices} | {default} | {names} | {_escape(option.help)} |")
-    return "\n".join(rows) + "\n"
+        filters = ", ".join(f"`{n}`" for n in (option.variants or family.names))
+        rows.append(f"| `{option.name}` | `{flag}` | {option.type.__name__}{choices} | {default} | {filters} | {_escape(option.help.replace('%%', '%'))} |")
+    return names + "\nOptions, by their keyword of `make_filter` and their flag of the command line:\n\n" + "\n".join(rows) + "\n"
 
 
 def command_help(command: str | None) -> str:
     """The help text of `jaxslam COMMAND` (of `jaxslam` itself for None), as argparse prints it."""
-    os.environ["COLUMNS"] = HELP_WIDTH
-    from jaxslam.cli import build_parser
-
-    parser = build_parser()
+    parser = _parser()
     if command is None:
         return parser.format_help()
     subcommands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     if command not in subcommands.choices:
         raise ValueError(f"jaxslam has no command {command!r}; it has {', '.join(subcommands.choices)}")
     return subcommands.choices[command].format_help()
+
+
+@functools.cache
+def _parser() -> argparse.ArgumentParser:
+    """jaxslam's parser, with the help wrapped at HELP_WIDTH columns."""
+    os.environ["COLUMNS"] = HELP_WIDTH
+    from jaxslam.cli import build_parser
+
+    return build_parser()

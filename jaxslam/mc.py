@@ -44,7 +44,7 @@ class StudyResult(NamedTuple):
     pose_mean (R, T, 3), pose_cov (R, T, 3, 3), log_likelihood (R, T), map_means (R, L, 2), map_covs (R, L, 2, 2), map_active (R, L),
     overflow (R,) dropped observations, nees_pose (R, T) and nees_map_final
     (R,) (NaN without truth), truth_pose (R, T, 3) or None, landmarks (R, L, 2) or None.
-    Filters with an innovation (`jaxslam.types.Innovation`) add nis, nis_dof (R, T).
+    Filters with an innovation (`jaxslam.types.NormalisedInnovation`) add nis, nis_dof (R, T).
     Filters with unknown association add (None otherwise) association_right and
     association_observations, association_mispaired (R,): observations
     labelled right (see `jaxslam.analysis.association`; needs labelled

@@ -400,6 +400,7 @@ def _add_dtype_option(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `jaxslam` parser: one subcommand per command, the filter options from the families' declarations."""
     from jaxslam.filters.registry import FILTERS
     from jaxslam.sim import SCENARIOS
 
@@ -549,6 +550,7 @@ def _message(err: Exception) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command in `argv` (default sys.argv[1:]); a bad input is a one-line error with exit status 2."""
     args = build_parser().parse_args(argv)
     try:
         args.dtype = _precision(args)

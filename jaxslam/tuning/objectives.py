@@ -68,11 +68,13 @@ def filter_outputs(filt: Filter, params: PyTree, natural: dict, batch: Batch, in
 
 
 def nll(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
+    """Negative log marginal likelihood: minus the sum over steps of the filter's log-likelihoods, averaged over the B runs."""
     out = filter_outputs(filt, params, natural, batch, initial_cov)
     return -jnp.mean(jnp.sum(out.core.log_likelihood, axis=-1))
 
 
 def nis(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
+    """NIS calibration log(sum NIS / sum dof)^2 over the batch (zero when the NIS matches its dof); needs a `NormalisedInnovation`."""
     out = filter_outputs(filt, params, natural, batch, initial_cov)
     innovation = next((extra for extra in out[1:] if type(extra) is NormalisedInnovation), None)
     if innovation is None:
@@ -86,6 +88,7 @@ def _require_truth(batch: Batch, name: str):
 
 
 def nees(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
+    """Pose consistency log(ANEES / 3)^2 over the batch's steps with a full-rank pose covariance; needs truth_pose."""
     _require_truth(batch, "nees")
     out = filter_outputs(filt, params, natural, batch, initial_cov).core
     cov = out.pose_cov[..., :3, :3]
@@ -97,6 +100,7 @@ def nees(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov:
 
 
 def rmse(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
+    """Position RMSE [m] over the batch's runs and steps; needs truth_pose."""
     _require_truth(batch, "rmse")
     out = filter_outputs(filt, params, natural, batch, initial_cov).core
     err = pose_error(out.pose_mean[..., :3], batch.truth_pose)
@@ -107,6 +111,7 @@ OBJECTIVES = {"nll": nll, "nis": nis, "nees": nees, "rmse": rmse}
 
 
 def get_objective(name: str) -> Callable[[Filter, PyTree, dict, Batch, Float[ArrayLike, "D D"]], Float[Array, ""]]:
+    """The objective `name` of `OBJECTIVES` (nll, nis, nees, rmse); a ValueError naming them otherwise."""
     if name not in OBJECTIVES:
         raise ValueError(f"unknown objective {name!r}; known: {', '.join(OBJECTIVES)}")
     return OBJECTIVES[name]

@@ -2,7 +2,9 @@ site_name: jaxslam
 site_description: Differentiable, batched SLAM filters in JAX
 repo_name: jaxslam
 docs_dir: docs
-exclude_docs: hooks.py
+exclude_docs: |
+  hooks.py
+  docstring_lists.py
 strict: true
 validation:
   omitted_files: warn
@@ -48,6 +50,8 @@ plugins:
           paths: [.]
           options:
             docstring_style: null
+            extensions:
+              - docs/docstring_lists.py:DocstringLists
             show_root_heading: true
             show_root_full_path: true
             heading_level: 2

@@ -33,6 +33,18 @@ def test_api_reference_names_every_module():
     assert documented - modules == set(), "docs/api/*.md names modules that do not exist"
 
 
+def test_docstring_lists_become_markdown_lists():
+    sys.path.insert(0, str(DOCS))
+    try:
+        from docstring_lists import as_markdown_lists
+    finally:
+        sys.path.remove(str(DOCS))
+    text = "One step:\n1. predict,\n   here:\n   - a\n     wrapped\n   - b\n2. update.\nAfter.\n\n    code"
+    expected = "One step:\n\n1. predict,\n    here:\n    - a\n        wrapped\n    - b\n2. update.\n\nAfter.\n\n    code"
+    assert as_markdown_lists(text) == expected
+    assert as_markdown_lists("No list here,\n  an indented line - and a dash.") == "No list here,\n  an indented line - and a dash."
+
+
 def examples(page: Path) -> list[str]:
     return PYTHON_BLOCK.findall(page.read_text())
 

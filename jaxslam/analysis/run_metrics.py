@@ -39,7 +39,7 @@ def innovation_metrics(x: NormalisedInnovation, truth: RunTruth) -> dict:
 
 
 def association_metrics(x: AssociationDecisions, truth: RunTruth) -> dict:
-    """The run's association counts (`association_accuracy`, summed over T) as association_<count>,
+    """The run's association counts (`association_accuracy`, summed over T) as `association_<count>`,
     landmarks_created and association_truncated (scans whose search stopped at its bound)."""
     obs = truth.observations
     counts = association_accuracy(obs.label, obs.valid, x.labels, x.created, truth.true_landmarks, truth.capacity)

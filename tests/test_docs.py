@@ -43,6 +43,7 @@ def test_docstring_lists_become_markdown_lists():
     expected = "One step:\n\n1. predict,\n    here:\n    - a\n        wrapped\n    - b\n2. update.\n\nAfter.\n\n    code"
     assert as_markdown_lists(text) == expected
     assert as_markdown_lists("No list here,\n  an indented line - and a dash.") == "No list here,\n  an indented line - and a dash."
+    assert as_markdown_lists("A formula:\n    x' = f(x, u)\nafter it.") == "A formula:\n\n    x' = f(x, u)\n\nafter it."
 
 
 def examples(page: Path) -> list[str]:

@@ -69,6 +69,7 @@ def filter_outputs(filt: Filter, params: PyTree, natural: dict, batch: Batch, in
 
 
 def _nll(out: PyTree, batch: Batch) -> Float[Array, ""]:
+    """Negative log marginal likelihood: minus the sum over steps of the filter's log-likelihoods, averaged over the B runs."""
     return -jnp.mean(jnp.sum(out.core.log_likelihood, axis=-1))
 
 
@@ -77,11 +78,13 @@ def _innovation(out: PyTree) -> NormalisedInnovation | None:
 
 
 def _nis(out: PyTree, batch: Batch) -> Float[Array, ""]:
+    """NIS calibration log(sum NIS / sum dof)^2 over the batch (zero when the NIS matches its dof); needs a `NormalisedInnovation`."""
     innovation = _innovation(out)
     return jnp.log(jnp.sum(innovation.nis) / jnp.maximum(jnp.sum(innovation.nis_dof), 1.0)) ** 2
 
 
 def _nees(out: PyTree, batch: Batch) -> Float[Array, ""]:
+    """Pose consistency log(ANEES / 3)^2 over the batch's steps with a full-rank pose covariance; needs truth_pose."""
     cov = out.core.pose_cov[..., :3, :3]
     usable = jax.lax.stop_gradient(is_full_rank(cov))  # NEES undefined for a singular covariance
     safe_cov = jnp.where(usable[..., None, None], cov, jnp.eye(3))
@@ -91,6 +94,7 @@ def _nees(out: PyTree, batch: Batch) -> Float[Array, ""]:
 
 
 def _rmse(out: PyTree, batch: Batch) -> Float[Array, ""]:
+    """Position RMSE [m] over the batch's runs and steps; needs truth_pose."""
     err = pose_error(out.core.pose_mean[..., :3], batch.truth_pose)
     return jnp.sqrt(jnp.mean(jnp.sum(err[..., :2] ** 2, axis=-1)))
 
@@ -120,7 +124,7 @@ def _objective(name: str) -> Callable[[Filter, PyTree, dict, Batch, Float[ArrayL
         return objective_values(filt, params, natural, batch, initial_cov, (name,))[name]
 
     objective.__name__ = objective.__qualname__ = name
-    objective.__doc__ = f"The {name} objective (module docstring) of the filter over the batch: a scalar."
+    objective.__doc__ = _REDUCTIONS[name].__doc__
     return objective
 
 
@@ -129,6 +133,7 @@ OBJECTIVES = {"nll": nll, "nis": nis, "nees": nees, "rmse": rmse}
 
 
 def get_objective(name: str) -> Callable[[Filter, PyTree, dict, Batch, Float[ArrayLike, "D D"]], Float[Array, ""]]:
+    """The objective `name` of `OBJECTIVES` (nll, nis, nees, rmse); a ValueError naming them otherwise."""
     if name not in OBJECTIVES:
         raise ValueError(f"unknown objective {name!r}; known: {', '.join(OBJECTIVES)}")
     return OBJECTIVES[name]

@@ -8,6 +8,7 @@ Deterministic given the key.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -46,6 +47,43 @@ def value_and_grad_forward(f: Callable[..., Float[Array, ""]]) -> Callable[..., 
         return values[0], unravel(tangents)
 
     return wrapped
+
+
+class _Loss:
+    """objective(natural values, batch) of the unconstrained trainable values and the frozen
+    natural ones: a static argument of the compiled update, equal for the same objective and
+    parameterisation objects (so that fits with them share one compiled program)."""
+
+    def __init__(self, objective: Callable, parameterisation: Parameterisation) -> None:
+        self.objective, self.parameterisation = objective, parameterisation
+
+    def __call__(self, free: dict, frozen: dict, batch) -> Float[Array, ""]:
+        return self.objective(self.parameterisation.constrain(free, frozen), batch)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Loss) and self.objective is other.objective and self.parameterisation is other.parameterisation
+
+    def __hash__(self) -> int:
+        return hash((id(self.objective), id(self.parameterisation)))
+
+
+@functools.lru_cache(maxsize=None)
+def _adam(learning_rate: float) -> optax.GradientTransformation:
+    """optax.adam(learning_rate), one object per rate (a static argument of the compiled update)."""
+    return optax.adam(learning_rate)
+
+
+@functools.partial(jax.jit, static_argnames=("loss", "opt", "value_and_grad"))
+def _update(free: dict, frozen: dict, opt_state, batch, *, loss: _Loss, opt: optax.GradientTransformation, value_and_grad: Callable):
+    """One optimiser step: (free, opt_state, loss value before the step)."""
+    value, grads = value_and_grad(lambda free, batch: loss(free, frozen, batch))(free, batch)
+    updates, opt_state = opt.update(grads, opt_state, free)
+    return optax.apply_updates(free, updates), opt_state, value
+
+
+@functools.partial(jax.jit, static_argnames="loss")
+def _evaluate(free: dict, frozen: dict, batch, *, loss: _Loss) -> Float[Array, ""]:
+    return loss(free, frozen, batch)
 
 
 def fit(
@@ -93,23 +131,14 @@ def fit(
         raise ValueError(f"holdout {holdout} of {data.runs} runs leaves no training or no held-out runs")
     val_idx, train_idx = np.sort(order[:n_val]), np.sort(order[n_val:])
     batch_runs = len(train_idx) if batch_runs is None else min(batch_runs, len(train_idx))
-    opt = optimizer if optimizer is not None else optax.adam(learning_rate)
+    opt = optimizer if optimizer is not None else _adam(learning_rate)
     opt_state = opt.init(free)
-
-    def loss(free, batch):
-        return objective(parameterisation.constrain(free, frozen), batch)
 
     if mode not in ("auto", "forward", "reverse"):
         raise ValueError(f"mode must be 'auto', 'forward' or 'reverse', got {mode!r}")
+    loss = _Loss(objective, parameterisation)
     value_and_grad = value_and_grad_forward if mode == "forward" else jax.value_and_grad
-
-    @jax.jit
-    def update(free, opt_state, batch):
-        value, grads = value_and_grad(loss)(free, batch)
-        updates, opt_state = opt.update(grads, opt_state, free)
-        return optax.apply_updates(free, updates), opt_state, value
-
-    evaluate = jax.jit(loss)
+    update = functools.partial(_update, loss=loss, opt=opt, value_and_grad=value_and_grad)
     val_batch = make_batch(data, val_idx, k_filter) if n_val else None
     best = (np.inf, free)
     history, val_history, trajectory = [], [], []
@@ -117,7 +146,7 @@ def fit(
     bar = tqdm(range(steps), desc="tune", unit="step", disable=not progress, leave=False)
     for i in bar:
         pick = train_idx if batch_runs == len(train_idx) else np.sort(np.asarray(jax.random.choice(jax.random.fold_in(k_batch, i), train_idx, (batch_runs,), replace=False)))
-        free, opt_state, value = update(free, opt_state, make_batch(data, pick, k_filter))
+        free, opt_state, value = update(free, frozen, opt_state, make_batch(data, pick, k_filter))
         value = float(value)
         if not np.isfinite(value):
             raise FloatingPointError(f"the objective became {value} at step {i}; lower the learning rate")
@@ -125,7 +154,7 @@ def fit(
         trajectory.append(to_floats({k: parameterisation.transforms[k].forward(u) for k, u in free.items()}))
         bar.set_postfix(loss=f"{value:.4g}")
         if val_batch is not None and (i % eval_every == eval_every - 1 or i == steps - 1):
-            v = float(evaluate(free, val_batch))
+            v = float(_evaluate(free, frozen, val_batch, loss=loss))
             val_history.append((i, v))
             if v < best[0]:
                 best, since_best = (v, free), 0

@@ -69,7 +69,6 @@ def filter_outputs(filt: Filter, params: PyTree, natural: dict, batch: Batch, in
 
 
 def _nll(out: PyTree, batch: Batch) -> Float[Array, ""]:
-    """Negative log marginal likelihood: minus the sum over steps of the filter's log-likelihoods, averaged over the B runs."""
     return -jnp.mean(jnp.sum(out.core.log_likelihood, axis=-1))
 
 
@@ -78,13 +77,11 @@ def _innovation(out: PyTree) -> NormalisedInnovation | None:
 
 
 def _nis(out: PyTree, batch: Batch) -> Float[Array, ""]:
-    """NIS calibration log(sum NIS / sum dof)^2 over the batch (zero when the NIS matches its dof); needs a `NormalisedInnovation`."""
     innovation = _innovation(out)
     return jnp.log(jnp.sum(innovation.nis) / jnp.maximum(jnp.sum(innovation.nis_dof), 1.0)) ** 2
 
 
 def _nees(out: PyTree, batch: Batch) -> Float[Array, ""]:
-    """Pose consistency log(ANEES / 3)^2 over the batch's steps with a full-rank pose covariance; needs truth_pose."""
     cov = out.core.pose_cov[..., :3, :3]
     usable = jax.lax.stop_gradient(is_full_rank(cov))  # NEES undefined for a singular covariance
     safe_cov = jnp.where(usable[..., None, None], cov, jnp.eye(3))
@@ -94,7 +91,6 @@ def _nees(out: PyTree, batch: Batch) -> Float[Array, ""]:
 
 
 def _rmse(out: PyTree, batch: Batch) -> Float[Array, ""]:
-    """Position RMSE [m] over the batch's runs and steps; needs truth_pose."""
     err = pose_error(out.core.pose_mean[..., :3], batch.truth_pose)
     return jnp.sqrt(jnp.mean(jnp.sum(err[..., :2] ** 2, axis=-1)))
 
@@ -119,16 +115,26 @@ def objective_values(
     return {name: _REDUCTIONS[name](out, batch) for name in names}
 
 
-def _objective(name: str) -> Callable[[Filter, PyTree, dict, Batch, Float[ArrayLike, "D D"]], Float[Array, ""]]:
-    def objective(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
-        return objective_values(filt, params, natural, batch, initial_cov, (name,))[name]
-
-    objective.__name__ = objective.__qualname__ = name
-    objective.__doc__ = _REDUCTIONS[name].__doc__
-    return objective
+def nll(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
+    """Negative log marginal likelihood: minus the sum over steps of the filter's log-likelihoods, averaged over the B runs."""
+    return objective_values(filt, params, natural, batch, initial_cov, ("nll",))["nll"]
 
 
-nll, nis, nees, rmse = (_objective(name) for name in _REDUCTIONS)
+def nis(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
+    """NIS calibration log(sum NIS / sum dof)^2 over the batch (zero when the NIS matches its dof); needs a `NormalisedInnovation`."""
+    return objective_values(filt, params, natural, batch, initial_cov, ("nis",))["nis"]
+
+
+def nees(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
+    """Pose consistency log(ANEES / 3)^2 over the batch's steps with a full-rank pose covariance; needs truth_pose."""
+    return objective_values(filt, params, natural, batch, initial_cov, ("nees",))["nees"]
+
+
+def rmse(filt: Filter, params: PyTree, natural: dict, batch: Batch, initial_cov: Float[ArrayLike, "D D"]) -> Float[Array, ""]:
+    """Position RMSE [m] over the batch's runs and steps; needs truth_pose."""
+    return objective_values(filt, params, natural, batch, initial_cov, ("rmse",))["rmse"]
+
+
 OBJECTIVES = {"nll": nll, "nis": nis, "nees": nees, "rmse": rmse}
 
 

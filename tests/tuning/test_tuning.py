@@ -10,6 +10,7 @@ from jaxslam.cli import main
 from jaxslam.filters.base import run
 from jaxslam.filters.registry import make_filter
 from jaxslam.sim import get_scenario, simulate
+from jaxslam.tuning.fit import _update
 from jaxslam.tuning import CholeskyLogDiag, Log, Logit, Softplus, fit, get_objective, make_batch, noise_parameterisation, objective_values
 
 
@@ -78,13 +79,17 @@ def test_fit_recovers_the_measurement_noise_and_is_deterministic(problem):
     obj = functools.partial(get_objective("nll"), *built, initial_cov=s.initial_cov)
     init = dict(s.noise(), sigma_r=0.4, sigma_b=0.2)
     kw = dict(key=jax.random.PRNGKey(3), steps=60, learning_rate=0.1, progress=False)
-    res = fit(lambda q, b: obj(q, b), noise_parameterisation(("sigma_r", "sigma_b")), init, data, **kw)
+    parameterisation = noise_parameterisation(("sigma_r", "sigma_b"))
+    res = fit(obj, parameterisation, init, data, **kw)
     assert res.params["sigma_r"] == pytest.approx(0.1, rel=0.15)
     assert res.params["sigma_b"] == pytest.approx(np.deg2rad(1.0), rel=0.15)
     assert res.history[-1] < res.history[0]
     # the same numbers again: a shorter fit twice, and its losses are the first of the long one's
-    short = [fit(lambda q, b: obj(q, b), noise_parameterisation(("sigma_r", "sigma_b")), init, data, **dict(kw, steps=5)) for _ in range(2)]
+    # (fits of the same objective and parameterisation share one compiled update)
+    traces = _update._cache_size()
+    short = [fit(obj, parameterisation, init, data, **dict(kw, steps=5)) for _ in range(2)]
     assert short[0].params == short[1].params and list(short[0].history) == list(res.history[:5])
+    assert _update._cache_size() == traces
 
 
 def test_tune_command_writes_tuned_json(tmp_path):

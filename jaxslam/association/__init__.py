@@ -16,7 +16,7 @@ from jaxslam.association.gating import (
 from jaxslam.association.gibbs import gibbs_assignments
 from jaxslam.association.jcbb import DEFAULT_MAX_NODES, JCBBResult, jcbb
 from jaxslam.association.nn import nearest_neighbour
-from jaxslam.association.phd_costs import phd_assignment_costs
+from jaxslam.association.phd_costs import assignment_cost_matrix, phd_assignment_costs
 from jaxslam.association.ranked import Assignment, RankedAssignments, assignment_cost, linear_assignment, murty
 
 __all__ = [
@@ -29,6 +29,7 @@ __all__ = [
     "REJECT",
     "RankedAssignments",
     "assignment_cost",
+    "assignment_cost_matrix",
     "chi2_gate",
     "difference_residual",
     "gibbs_assignments",

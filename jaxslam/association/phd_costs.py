@@ -64,14 +64,25 @@ def phd_assignment_costs(
 def _phd_assignment_costs(log_likelihood, in_gate, log_weight, detection, clutter, component_mask, measurement_mask):
     dtype = jnp.result_type(log_likelihood, log_weight, detection, clutter, jnp.float32)
     log_likelihood, log_weight, detection, clutter = (jnp.asarray(a, dtype) for a in (log_likelihood, log_weight, detection, clutter))
-    M, K = log_likelihood.shape
+    K = log_likelihood.shape[1]
     detectable = detection > 0.0
     missable = detection < 1.0
     log_detect = jnp.log(jnp.where(detectable, detection, 1.0))
     log_miss = jnp.log(jnp.where(missable, 1.0 - detection, 1.0))
     pair = log_detect[:, None] + log_weight[:, None] - jnp.log(jnp.broadcast_to(clutter, (K,)))[None, :] + log_likelihood
     pair_ok = jnp.asarray(in_gate) & detectable[:, None] & jnp.asarray(measurement_mask)[None, :]
-    detected = jnp.where(pair_ok & component_mask[:, None], -pair, jnp.inf)
-    own_miss = jnp.where(component_mask, jnp.where(missable, -(log_miss + log_weight), jnp.inf), 0.0)
-    missed = jnp.where(jnp.eye(M, dtype=bool), own_miss[:, None], jnp.inf)
+    detect = jnp.where(pair_ok, pair, -jnp.inf)
+    miss = jnp.where(missable, log_miss + log_weight, -jnp.inf)
+    return assignment_cost_matrix(detect, miss, jnp.asarray(component_mask))
+
+
+def assignment_cost_matrix(detect: Float[Array, "M K"], miss: Float[Array, " M"], component_mask: Bool[Array, " M"]) -> Float[Array, "M K+M"]:
+    """The cost matrix -[detect | diag(miss)] (M, K + M) of the log-weights of
+    the detections detect (M, K) and of the misses miss (M,), -inf where
+    forbidden (+inf cost); a masked row (component_mask False) may only take
+    its own miss column, at cost 0."""
+    m = miss.shape[0]
+    detected = jnp.where(component_mask[:, None], -detect, jnp.inf)
+    own_miss = jnp.where(component_mask, -miss, 0.0)
+    missed = jnp.where(jnp.eye(m, dtype=bool), own_miss[:, None], jnp.inf)
     return jnp.concatenate([detected, missed], axis=1)

@@ -11,7 +11,7 @@ from the scan. Per particle and scan:
     covariance before the step (Q_n for a pose that was sampled: predict.m
     l. 68-78 adds Q_n to the zero covariance of the sampled pose, then
     propagates; this equals G Q_u G^T + Q_n up to the terms of (F - I) Q_n).
-(b) `select_candidates`, `pair_terms`, `assignment_costs`: the M heaviest
+(b) `select_candidates`, `pair_terms` and `jaxslam.association.phd_costs.assignment_cost_matrix`: the M heaviest
     components of the particle's (predicted) GM-PHD in view of m- and the
     K measurement slots (cost_matrix.m l. 41-72). Inside the gate
         detect_ij = log P_D,i + log w_i - log c + log N(z_j; h(m-, mu_i), S_ij),
@@ -87,6 +87,7 @@ from jax import lax
 from jax.scipy.special import logsumexp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 
+from jaxslam.association.phd_costs import assignment_cost_matrix
 from jaxslam.filters import gmphd
 from jaxslam.filters.gmphd import GaussianMixture
 from jaxslam.linalg import cholesky, gaussian_logpdf_chol, inverse_2x2, joseph_update, log_det_chol, solve_lower, symmetrize
@@ -304,17 +305,6 @@ def pair_terms(
     inn = jax.vmap(row)(candidates.means, candidates.covs)
     gated = candidates.valid[:, None] & valid[None, :] & (inn.nis <= gate)
     return PairTerms(jnp.where(gated, detect[:, None] + inn.log_lik, -jnp.inf), gated, miss)
-
-
-def assignment_costs(terms: PairTerms) -> Float[Array, "M KM"]:
-    """(M, K + M) the cost matrix of the ranked assignment: -detect in the
-    first K columns, -miss on the diagonal of the last M, +inf forbidden.
-    An invalid row may only take its miss column, at cost 0."""
-    m = terms.miss.shape[0]
-    eye = jnp.eye(m, dtype=bool)
-    detect = jnp.where(terms.gated, -terms.detect, jnp.inf)
-    miss = jnp.where(eye, -terms.miss[:, None], jnp.inf)
-    return jnp.concatenate([detect, miss], axis=1)
 
 
 def kept_assignments(
@@ -536,7 +526,7 @@ def measurement_proposal(
     """
     candidates = select_candidates(sensor, prior.mean, phd, detection_prob, config.components)
     terms = pair_terms(sensor, prior, candidates, z, valid, meas_cov, clutter_intensity, config.gate)
-    costs = lax.stop_gradient(assignment_costs(terms))
+    costs = lax.stop_gradient(assignment_cost_matrix(terms.detect, terms.miss, candidates.valid))
     assignments, _, ok = jax.tree.map(lax.stop_gradient, ranked(costs))
     kept, _ = kept_assignments(costs, assignments, ok, config.hypothesis_ratio)
     hyps = hypotheses(sensor, prior, candidates, z, meas_cov, clutter_intensity, assignments, kept, config)

@@ -3,6 +3,8 @@ trajectories and the number of observation slots a scan needs."""
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,11 +12,13 @@ from jaxtyping import ArrayLike, Float
 from scipy import stats
 
 from jaxslam.models.motion import MotionModel
+from jaxslam.models.sensors import SensorModel
 from jaxslam.types import Scenario
 
 
 def integrate(motion: MotionModel, initial_pose: Float[ArrayLike, " D"], controls: Float[ArrayLike, "T m"], dt: float) -> np.ndarray:
-    """Noise-free trajectory (T, 3): pose after each control (T, m)."""
+    """Noise-free trajectory (T, D) of `motion` from initial_pose (D,): the state after each
+    control (T, m), step dt [s]; a `Scenario`'s truth_pose for a model with D = 3."""
 
     def body(x, u):
         x = motion(x, u, dt)
@@ -31,6 +35,12 @@ def clutter_slots(rate: float, tail: float = 1e-9) -> int:
 
 def slots_needed(scenario: Scenario) -> int:
     """Slots a scan needs for every visible landmark plus the clutter tail."""
-    sensor = scenario.sensor
-    vis = jax.vmap(lambda x: jax.vmap(lambda m: sensor.in_view(x, m))(jnp.asarray(scenario.landmarks)))(jnp.asarray(scenario.truth_pose))
-    return int(np.asarray(vis).sum(1).max()) + clutter_slots(scenario.clutter_rate)
+    visible = _visible_counts(scenario.sensor, jnp.asarray(scenario.truth_pose), jnp.asarray(scenario.landmarks))
+    return int(np.asarray(visible).max()) + clutter_slots(scenario.clutter_rate)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _visible_counts(sensor: SensorModel, poses: Float[ArrayLike, "T 3"], landmarks: Float[ArrayLike, "L 2"]) -> jax.Array:
+    """(T,) the landmarks in view from each pose: one compiled program per sensor and shapes
+    (op by op, the vmapped test would compile each of its operations)."""
+    return jnp.sum(jax.vmap(lambda x: jax.vmap(lambda m: sensor.in_view(x, m))(landmarks))(poses), axis=1)

@@ -1,6 +1,6 @@
 """A Monte-Carlo consistency study of EKF-SLAM: pose ANEES and NIS against chi-square bounds.
 
-Simulates 100 runs of the `bench` scenario (200 steps, 20 landmarks), filters
+Simulates 100 runs of the `bench` scenario (100 steps of 0.1 s, 20 landmarks), filters
 them all at once (vmapped over runs, one compiled program) and tests whether
 the filter's covariances match its errors: the ANEES of a consistent filter
 stays inside the 95 % chi-square bounds for 100 runs at about 3 (the pose has
@@ -23,7 +23,7 @@ out = sys.argv[1] if len(sys.argv) > 1 else "jaxslam_examples/consistency"
 os.makedirs(out, exist_ok=True)
 
 # the scenario: models, landmarks, noise-free controls and the true trajectory
-scenario = get_scenario("bench", steps=200)
+scenario = get_scenario("bench", steps=100)
 # EKF-SLAM for the scenario's models and noise, with a map of 20 landmark slots
 ekf = make_filter("ekf", scenario.motion, scenario.sensor, len(scenario.landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov)
 # 100 runs simulated from one key (run r from fold_in(key, r)) and filtered in one chunk

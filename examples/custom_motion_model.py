@@ -65,8 +65,17 @@ config = ekf.EKFConfig(robot, scenario.sensor, num_landmarks=len(scenario.landma
 filt = ekf.build(config)
 params = ekf.EKFParams(jnp.asarray(scenario.control_cov), jnp.asarray(scenario.meas_cov))
 prior_cov = jnp.asarray(scenario.initial_cov)
-filter_runs = jax.jit(jax.vmap(lambda x0, u, obs: run(filt, params, Gaussian(x0, prior_cov), u, obs)))
-final, outputs = filter_runs(jnp.asarray(data.initial_pose), jnp.asarray(data.controls), jax.tree.map(jnp.asarray, data.observations))
+
+
+@jax.jit
+@jax.vmap
+def filter_runs(x0, controls, observations):
+    """One run's outputs and final map; vmapped over the runs and compiled as one program."""
+    final, outputs = run(filt, params, Gaussian(x0, prior_cov), controls, observations)
+    return outputs, filt.final_map(final)
+
+
+outputs, maps = filter_runs(jnp.asarray(data.initial_pose), jnp.asarray(data.controls), jax.tree.map(jnp.asarray, data.observations))
 
 pose = outputs.core
 accuracy = rmse_overall(pose.pose_mean, data.truth_pose)
@@ -77,10 +86,10 @@ lo, hi = consistency["anees_pose_bounds"]
 print(f"runs {data.runs}, steps {data.steps}, model {robot}")
 print(f"position RMSE {float(accuracy['pos_rmse_m']):.3f} m, heading RMSE {float(accuracy['heading_rmse_deg']):.3f} deg")
 print(f"pose ANEES {consistency['anees_pose']:.3f} (95 % bounds [{lo:.3f}, {hi:.3f}]), NIS per dof {consistency['anis']:.3f}")
-estimate = filt.final_map(jax.tree.map(lambda a: a[0], final))  # run 0's map
+estimate = jax.tree.map(lambda a: np.asarray(a[0]), maps)  # run 0's map
 path = plotting.plot_trajectory_map(
     os.path.join(out, "custom_motion.png"), data.truth_pose[0], np.asarray(pose.pose_mean[0]), scenario.landmarks,
-    np.asarray(estimate.means), np.asarray(estimate.covs), np.asarray(estimate.active), pose_covs=np.asarray(pose.pose_cov[0]),
+    estimate.means, estimate.covs, estimate.active, pose_covs=np.asarray(pose.pose_cov[0]),
     title="EKF-SLAM with a differential-drive model: run 0",
 )  # fmt: skip
 print("wrote", path)

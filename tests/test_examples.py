@@ -78,12 +78,13 @@ def test_rbphd_cluttered(tmp_path, monkeypatch, capsys):
     text = run_example("rbphd_cluttered", tmp_path, monkeypatch, capsys)
     clutter, measurements = numbers(r"clutter points (\d+) of (\d+) measurements", text)
     assert 0.1 < clutter / measurements < 0.5
+    # the map holds most posts seen (the last seen have had few scans to be confirmed) and little clutter
     seen, estimated = numbers(r"posts seen (\d+), estimated (\d+)", text)
-    assert abs(estimated - seen) <= 0.2 * seen
+    assert seen >= 20 and 0.7 * seen <= estimated <= 1.1 * seen
     distance, missed, false = numbers(r"GOSPA ([\d.]+) m \(cut-off 5 m\): (\d+) missed, (\d+) false", text)
-    assert distance < 5.0 and missed + false <= 0.2 * seen
+    assert missed <= 0.3 * seen and false <= 0.1 * seen and distance < 10.0
     (rmse,) = numbers(r"position RMSE ([\d.]+) m", text)
-    assert rmse < 1.0
+    assert rmse < 0.5
     assert_png(tmp_path / "rbphd_map.png")
 
 

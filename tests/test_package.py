@@ -1,4 +1,4 @@
-"""What a user of the package sees before running a filter: its version and a clean lint."""
+"""What a user of the package sees before running a filter: its version and a clean lint (of the package and its examples)."""
 
 import importlib
 import importlib.metadata
@@ -33,5 +33,5 @@ def test_version_without_metadata_says_unknown(monkeypatch):
 
 @pytest.mark.skipif(importlib.util.find_spec("ruff") is None, reason="ruff is not installed (pip install -e '.[test]' brings it)")
 def test_package_passes_ruff():
-    done = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "jaxslam"], cwd=ROOT, capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "jaxslam", "examples"], cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr

@@ -78,8 +78,10 @@ def loss(log_sigmas):
     return nll(ekf.filter, ekf.params, jax.tree.map(jnp.exp, log_sigmas), batch, meta.initial_cov)
 
 
-steps = 40
-optimizer = optax.adam(optax.cosine_decay_schedule(0.2, steps))  # step sizes in log-sigma
+# Adam on the log-sigmas, step sizes decaying from 0.2 over 20 steps, with less momentum than its
+# default (b1 = 0.9), which would overshoot on this smooth loss and take twice the steps
+adam_steps = 20
+optimizer = optax.adam(optax.cosine_decay_schedule(0.2, adam_steps), b1=0.5)
 
 
 @jax.jit
@@ -92,12 +94,12 @@ def update(log_sigmas, state):
 log_sigmas = {k: jnp.log(jnp.asarray(v, float)) for k, v in meta.noise.items()}
 state = optimizer.init(log_sigmas)
 history, trajectory = [], []
-for _ in range(steps):
+for _ in range(adam_steps):
     log_sigmas, state, value = update(log_sigmas, state)
     history.append(float(value))
-    trajectory.append({k: float(jnp.exp(v)) for k, v in log_sigmas.items()})
+    trajectory.append({k: float(np.exp(v)) for k, v in log_sigmas.items()})
 tuned = trajectory[-1]
-print(f"negative log-likelihood per run: {history[0]:.1f} at the guess, {history[-1]:.1f} after {len(history)} Adam steps")
+print(f"negative log-likelihood per run: {history[0]:.1f} at the guess, {history[-1]:.1f} at Adam step {len(history)}")
 for k in true:
     print(f"{k}: true {true[k]:.4f}, guess {guess[k]:.4f}, tuned {tuned[k]:.4f} ({100 * (tuned[k] / true[k] - 1):+.1f} %)")
 print("wrote", plotting.plot_tuning(os.path.join(out, "tuning.png"), history, trajectory, truth=true, title="EKF-SLAM nll, 10 runs of your data"))

@@ -54,7 +54,7 @@ def test_consistency_study(tmp_path, monkeypatch, capsys):
 
 def test_tune_noise(tmp_path, monkeypatch, capsys):
     text = run_example("tune_noise", tmp_path, monkeypatch, capsys)
-    before, after = numbers(r"per run: (-?[\d.]+) at the guess, (-?[\d.]+) after", text)
+    before, after = numbers(r"per run: (-?[\d.]+) at the guess, (-?[\d.]+) at Adam step 20", text)
     assert after < before
     for name in ("sigma_v", "sigma_w", "sigma_r", "sigma_b"):
         true, guess, tuned = numbers(rf"{name}: true ([\d.]+), guess ([\d.]+), tuned ([\d.]+)", text)

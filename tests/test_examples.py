@@ -15,6 +15,8 @@ import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+TESTED = ("consistency_study", "tune_noise", "custom_motion_model", "rbphd_cluttered", "load_mrclam")
+"""The examples, each with its test below."""
 
 
 def run_example(name: str, out: Path, monkeypatch, capsys) -> str:
@@ -96,5 +98,3 @@ def test_load_mrclam(tmp_path, monkeypatch, capsys):
         assert rmse < 0.2 and mapped >= 5 and map_error < 0.5
     assert_png(tmp_path / "mrclam.png")
 
-
-TESTED = ("consistency_study", "tune_noise", "custom_motion_model", "rbphd_cluttered", "load_mrclam")

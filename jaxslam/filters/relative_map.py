@@ -32,6 +32,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from jaxslam.filters.ekf_update import touched_update
@@ -39,8 +40,8 @@ from jaxslam.linalg import symmetrize
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import RangeBearing, RelativePosition, SensorModel
 
-K_ROT = jnp.array([[0.0, -1.0], [1.0, 0.0]])
-"""d C(a) / da = C(a) K_ROT for the rotation C(a)."""
+K_ROT = np.array([[0.0, -1.0], [1.0, 0.0]])
+"""d C(a) / da = C(a) K_ROT for the rotation C(a) (a NumPy constant: importing jaxslam starts no JAX backend)."""
 
 
 def rotation(angle: Float[ArrayLike, ""]) -> Float[Array, "2 2"]:

@@ -22,6 +22,7 @@ import jax
 import numpy as np
 
 from jaxslam.files import write_json, write_npz
+from jaxslam.processes import SINGLE, join
 
 NOISE_OPTIONS = {
     "sigma_v": "first control std (speed) [m/s]",
@@ -49,6 +50,16 @@ def _add_filter_options(p: argparse.ArgumentParser) -> None:
     _add_study_options(p, out_help="output directory, created if missing; finished chunks in DIR/chunks are reused (required)")
     for name, doc in NOISE_OPTIONS.items():
         p.add_argument("--" + name.replace("_", "-"), type=float, default=None, help=f"override the {doc} (default: the data's or scenario's)")
+
+
+def _add_process_options(p: argparse.ArgumentParser) -> None:
+    """--coordinator, --num-processes, --process-id, --distributed, --coordinator-timeout: one study split over processes."""
+    g = p.add_argument_group("several processes", "split the study's chunks over P processes (on one host or many, sharing --out); process 0 writes the summary")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="process 0's host and a free port on it, the same for every process (default: none, one process)")
+    g.add_argument("--num-processes", type=int, default=None, metavar="P", help="number of processes (default 1)")
+    g.add_argument("--process-id", type=int, default=None, metavar="I", help="this process's index, 0..P-1 (default 0)")
+    g.add_argument("--distributed", action="store_true", help="take what is not given of the three from the launcher's environment (SLURM srun, Open MPI mpirun; default: off)")
+    g.add_argument("--coordinator-timeout", type=int, default=300, metavar="SECONDS", help="how long the processes wait for each other to connect, and to finish (default 300)")
 
 
 def filter_options(args: argparse.Namespace, sensing: dict | None = None) -> dict:
@@ -123,22 +134,22 @@ def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_c
     if filt.labelled_map and true_count is None:
         raise ValueError(f"the data has no labelled observations; {args.filter} with known association needs landmark labels (or use --association nn|jcbb --capacity N)")
     os.makedirs(args.out, exist_ok=True)
-    t0 = time.perf_counter()
-    result = mc.run_monte_carlo(
-        filt,
-        params,
-        source,
-        runs,
+    study = dict(
         initial_cov=initial_cov,
         key=jax.random.PRNGKey(getattr(args, "seed", 0) + 1),
         chunk=args.chunk,
-        out_dir=args.out,
         fingerprint={**fingerprint, "filter": args.filter, **{k: str(v) for k, v in options.items()}, "noise": noise, "capacity": num_landmarks},
         progress=not args.no_progress,
         num_landmarks=num_landmarks,
     )
+    group = getattr(args, "group", SINGLE)
+    t0 = time.perf_counter()
+    if group.count > 1 and not _filter_share(group, filt, params, source, runs, args.out, study):
+        return None
+    result = mc.run_monte_carlo(filt, params, source, runs, out_dir=args.out, **study)
     wall = time.perf_counter() - t0
     summary = mc.summarize(result, filter_name=args.filter, scenario=scenario, wall_s=wall)
+    summary["processes"] = group.count
     summary.update(noise=noise, noise_source=noise_source, motion_model=motion.to_dict(), sensor_model=sensor.to_dict())
     estimates = {k: v for k in ("pose_mean", "pose_cov", "nis", "nis_dof", "map_means", "map_active") if (v := getattr(result, k)) is not None}
     written = [os.path.join(args.out, "estimates.npz")]
@@ -156,6 +167,27 @@ def _study(args, *, source, runs, motion, sensor, noise, noise_source, initial_c
     return summary
 
 
+def _filter_share(group, filt, params, source, runs: int, out: str, study: dict) -> bool:
+    """This process's share of the study's chunks, filtered into out/chunks, and every process waited for;
+    True on process 0, which then assembles the study, once every run is on disk."""
+    from jaxslam import mc, processes
+
+    if group.index == 0:
+        mc.prepare_chunk_store(out, study["fingerprint"])
+    processes.barrier(group, "chunk store prepared")
+    share = mc.store_share(filt, params, source, runs, group, out_dir=out, **study)
+    processes.barrier(group, "chunks stored")
+    processes.leave(group)
+    if group.index:
+        print(f"process {group.index} of {group.count}: {share} runs filtered into {os.path.join(out, 'chunks')}; process 0 writes the summary")
+        return False
+    missing = mc.missing_runs(out, study["fingerprint"], runs)
+    if missing:
+        first, end = missing[0]
+        raise ValueError(f"runs {first}..{end - 1} are not in {os.path.join(out, 'chunks')} after every process finished: --out must be one folder that all processes share")
+    return True
+
+
 def _print_summary(s: dict) -> None:
     from jaxslam.analysis.run_metrics import summary_rows
 
@@ -169,7 +201,7 @@ def _print_summary(s: dict) -> None:
             ("steps inside bounds", f"{100 * s['frac_inside_pose']:.1f} %"),
         ]
     rows += summary_rows(s)
-    rows.append(("wall time [s]", f"{s['wall_s']:.2f}"))
+    rows.append(("wall time [s]", f"{s['wall_s']:.2f}" + (f" ({s['processes']} processes)" if s.get("processes", 1) > 1 else "")))
     width = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"  {k:<{width}}  {v}")
@@ -431,6 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="filter a data file; writes estimates.npz (and summary.json with truth)")
     p.add_argument("--data", required=True, help="input .npz file, see the README for the format (required)")
     _add_filter_options(p)
+    _add_process_options(p)
     _add_dtype_option(p)
     p.set_defaults(func=cmd_run)
 
@@ -440,6 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=None, help="steps per run (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0, help="random seed of the simulated runs (default 0)")
     _add_filter_options(p)
+    _add_process_options(p)
     _add_dtype_option(p)
     p.set_defaults(func=cmd_consistency)
 
@@ -556,6 +590,8 @@ def main(argv: list[str] | None = None) -> int:
         args.dtype = _precision(args)
         if hasattr(args, "out_kind"):
             _check_output(args.out, args.out_kind, getattr(args, "force", False))
+        if hasattr(args, "coordinator"):
+            args.group = join(args.coordinator, args.num_processes, args.process_id, detect=args.distributed, timeout_s=args.coordinator_timeout)
         with _precision_and_warnings(args.command, args.dtype):
             args.func(args)
     except (ValueError, OSError) as err:

@@ -5,7 +5,9 @@ interrupted study keeps its finished work and resumes where it stopped.
 Within a chunk the filter is vmapped over runs (one compilation for all
 chunks: a short last chunk is padded). Run r is simulated from
 `fold_in(key, r)` and filtered with `fold_in(filter_key, r)`, so results do
-not depend on the chunk size.
+not depend on the chunk size, nor on how the chunks are split over processes
+(`store_share`: each process filters its share into a shared store, and one
+`run_monte_carlo` then reads the whole study from it).
 """
 
 from __future__ import annotations
@@ -197,15 +199,82 @@ def run_monte_carlo(
     filters already vectorised over particles (RB-PHD-SLAM's mixture
     reduction, JCBB).
     """
+    store = _ChunkStore(out_dir, fingerprint) if out_dir else None
+    parts, truths, lms = _filter_chunks(filt, params, source, runs, _chunk_starts(runs, chunk), initial_cov=initial_cov, key=key, chunk=chunk, store=store, progress=progress, num_landmarks=num_landmarks, sequential=sequential)
+    merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    truth = None if truths[0] is None else np.concatenate(truths)
+    landmarks = None if lms[0] is None else np.concatenate(lms)
+    return StudyResult(**merged, truth_pose=truth, landmarks=landmarks)
+
+
+def store_share(
+    filt: Filter,
+    params: PyTree,
+    source: RunSource,
+    runs: int,
+    share: tuple[int, int],
+    *,
+    initial_cov: Float[ArrayLike, "D D"],
+    out_dir: str,
+    key: PRNGKeyArray | None = None,
+    chunk: int = 50,
+    fingerprint: dict | None = None,
+    progress: bool = True,
+    num_landmarks: int | None = None,
+    sequential: bool = False,
+) -> int:
+    """Filter one process's share of the study `run_monte_carlo` would run with the same arguments, and store it.
+
+    share (I, P): of the study's chunks (runs c*chunk .. (c+1)*chunk - 1),
+    filter those with c % P == I (the runs already stored are kept) into
+    out_dir/chunks; `run_monte_carlo` on one process then reads them all
+    from there. Run r's keys are its own (`fold_in(key, r)`), so the shares
+    together equal one study. Every process must be given the same study:
+    a store that already belongs to another one (another fingerprint or
+    precision) is a ValueError, not replaced; process 0 prepares the store
+    (`prepare_chunk_store`) before the others open it. Returns the number
+    of runs in the share.
+    """
+    index, count = share
+    starts = _chunk_starts(runs, chunk)[index::count]
+    _filter_chunks(filt, params, source, runs, starts, initial_cov=initial_cov, key=key, chunk=chunk, store=_ChunkStore(out_dir, fingerprint, replace=False), progress=progress, num_landmarks=num_landmarks, sequential=sequential)
+    return sum(min(chunk, runs - start) for start in starts)
+
+
+def prepare_chunk_store(out_dir: str, fingerprint: dict | None) -> None:
+    """Make out_dir/chunks the store of the study `fingerprint` (another study's chunk files removed, with a warning)."""
+    _ChunkStore(out_dir, fingerprint)
+
+
+def missing_runs(out_dir: str, fingerprint: dict | None, runs: int) -> list[tuple[int, int]]:
+    """The ranges [first, end) of runs 0..runs-1 that out_dir/chunks does not hold for the study `fingerprint`."""
+    store, gaps, pos = _ChunkStore(out_dir, fingerprint, replace=False), [], 0
+    while pos < runs:
+        stored = [last for first, (last, _) in store.ranges.items() if first <= pos < last]
+        if stored:
+            pos = max(stored)
+        else:
+            end = store.next_start(pos, runs)
+            gaps.append((pos, end))
+            pos = end
+    return gaps
+
+
+def _chunk_starts(runs: int, chunk: int) -> range:
+    """First runs of the study's chunks; one-line ValueErrors for a run count or chunk size below 1."""
     if runs < 1:
         raise ValueError(f"runs must be positive, got {runs}")
     if chunk < 1:
         raise ValueError(f"chunk must be positive, got {chunk}")
+    return range(0, runs, min(chunk, runs))
+
+
+def _filter_chunks(filt: Filter, params, source: RunSource, runs: int, starts, *, initial_cov, key, chunk: int, store, progress: bool, num_landmarks, sequential: bool):
+    """The per-run arrays (a list of parts, in run order), true poses and landmarks (per chunk) of the chunks
+    starting at `starts`: the stored runs read from `store`, the others filtered (and stored)."""
     chunk = min(chunk, runs)
     filter_key = jax.random.PRNGKey(0) if key is None else key
-    store = _ChunkStore(out_dir, fingerprint) if out_dir else None
     parts, truths, lms = [], [], []
-    starts = range(0, runs, chunk)
     for start in tqdm(starts, desc=f"chunks of {chunk} runs", unit="chunk", disable=not progress, leave=False):
         count = min(chunk, runs - start)
         data = source(start, count)
@@ -222,10 +291,7 @@ def run_monte_carlo(
                     store.save(pos, part)
             parts.append(part)
             pos += len(part["overflow"])
-    merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    truth = None if truths[0] is None else np.concatenate(truths)
-    landmarks = None if lms[0] is None else np.concatenate(lms)
-    return StudyResult(**merged, truth_pose=truth, landmarks=landmarks)
+    return parts, truths, lms
 
 
 def _filter_chunk(filt: Filter, params, initial_cov, data: SimData, filter_key, start: int, num_landmarks, sequential: bool):
@@ -263,9 +329,11 @@ class _ChunkStore:
     fingerprint and precision. Stored runs are reused whatever chunk size or
     run count wrote them (results depend on neither); a manifest with another
     fingerprint, precision or format clears the store, and a chunk that cannot
-    be read is deleted (with a warning) so that its runs are recomputed."""
+    be read is deleted (with a warning) so that its runs are recomputed.
+    With replace=False a manifest of another study is a ValueError instead (the
+    processes of one study open the store that its process 0 prepared)."""
 
-    def __init__(self, out_dir: str, fingerprint: dict | None):
+    def __init__(self, out_dir: str, fingerprint: dict | None, replace: bool = True):
         self.dir = os.path.join(out_dir, "chunks")
         os.makedirs(self.dir, exist_ok=True)
         manifest = os.path.join(self.dir, "manifest.json")
@@ -278,6 +346,8 @@ class _ChunkStore:
             except (OSError, ValueError):
                 have = None
             if not isinstance(have, dict) or {k: have.get(k) for k in want} != want:
+                if not replace:
+                    raise ValueError(f"{self.dir} holds the chunks of another study (other options or precision): every process of a study must be given the same options")
                 if names:
                     warnings.warn(f"{self.dir}: replacing the {len(names)} stored chunk file(s) of another study (other options or precision)", stacklevel=3)
                 for name in names:

@@ -591,7 +591,8 @@ def main(argv: list[str] | None = None) -> int:
         if hasattr(args, "out_kind"):
             _check_output(args.out, args.out_kind, getattr(args, "force", False))
         if hasattr(args, "coordinator"):
-            args.group = join(args.coordinator, args.num_processes, args.process_id, detect=args.distributed, timeout_s=args.coordinator_timeout)
+            announce = lambda line: print(f"jaxslam {args.command}: {line}", file=sys.stderr)  # noqa: E731
+            args.group = join(args.coordinator, args.num_processes, args.process_id, detect=args.distributed, timeout_s=args.coordinator_timeout, announce=announce)
         with _precision_and_warnings(args.command, args.dtype):
             args.func(args)
     except (ValueError, OSError) as err:

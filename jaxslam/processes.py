@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import socket
 import time
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 
@@ -65,7 +65,9 @@ def _wait_for_coordinator(host: str, port: int, timeout_s: float) -> None:
             time.sleep(0.2)
 
 
-def join(coordinator: str | None, num_processes: int | None, process_id: int | None, *, detect: bool = False, timeout_s: int = 300) -> ProcessGroup:
+def join(
+    coordinator: str | None, num_processes: int | None, process_id: int | None, *, detect: bool = False, timeout_s: int = 300, announce: Callable[[str], None] | None = None
+) -> ProcessGroup:
     """Join the group of processes of one study (`jax.distributed.initialize`), before any JAX computation.
 
     coordinator "HOST:PORT" (process 0's host; it listens on PORT),
@@ -75,7 +77,8 @@ def join(coordinator: str | None, num_processes: int | None, process_id: int | N
     no coordinator) the study runs alone: `SINGLE`, and nothing is
     started. timeout_s [s]: how long the processes wait for each other
     to connect, and at the end for each other to leave. Inconsistent
-    options are one-line ValueErrors.
+    options are one-line ValueErrors. announce: called with a line saying
+    what this process waits for, once the options are checked.
     """
     if num_processes is not None and num_processes < 1:
         raise ValueError(f"--num-processes must be positive, got {num_processes}")
@@ -90,10 +93,12 @@ def join(coordinator: str | None, num_processes: int | None, process_id: int | N
             return SINGLE
         if coordinator is None or num_processes is None or process_id is None:
             raise ValueError("give --coordinator HOST:PORT, --num-processes P and --process-id I together (or --distributed under a launcher such as SLURM's srun)")
-    if coordinator is not None:
-        host, port = parse_coordinator(coordinator)
-        if process_id:
-            _wait_for_coordinator(host, port, timeout_s)
+    address = parse_coordinator(coordinator) if coordinator is not None else None
+    if announce is not None:
+        who = f"process {process_id} of {num_processes}" if num_processes is not None and process_id is not None else "this process"
+        announce(f"{who} joining the study's processes at {coordinator or 'the coordinator the launcher names'} (waiting up to {timeout_s} s for all of them)")
+    if address is not None and process_id:
+        _wait_for_coordinator(*address, timeout_s)
     try:
         jax.distributed.initialize(
             coordinator_address=coordinator,

@@ -45,7 +45,7 @@ def test_two_processes_write_the_summary_of_one(tmp_path, capsys):
     finally:
         for p in processes:
             p.kill()
-    for p, (out, err) in zip(processes, outputs):
+    for p, (_, err) in zip(processes, outputs):
         assert p.returncode == 0, err
     assert "process 1 of 2: 2 runs filtered into" in outputs[1][0] and "summary.json" not in outputs[1][0]
     assert sorted(os.listdir(shared / "chunks")) == ["chunk_0000000.npz", "chunk_0000002.npz", "manifest.json"]
@@ -77,8 +77,9 @@ def test_inconsistent_process_options_are_one_line_errors(tmp_path, capsys, opti
 def test_an_unreachable_coordinator_is_a_one_line_error_after_the_timeout(tmp_path, capsys):
     options = ["--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2", "--process-id", "1", "--coordinator-timeout", "1"]
     assert main([*STUDY, "--out", str(tmp_path), *options]) == 2
-    err = capsys.readouterr().err
-    assert err.startswith("jaxslam consistency: error: cannot reach the coordinator 127.0.0.1:") and "within 1 s" in err and err.count("\n") == 1
+    joining, error = capsys.readouterr().err.splitlines()
+    assert joining == f"jaxslam consistency: process 1 of 2 joining the study's processes at {options[1]} (waiting up to 1 s for all of them)"
+    assert error.startswith(f"jaxslam consistency: error: cannot reach the coordinator {options[1]} within 1 s (")
 
 
 def test_an_unwritable_out_is_refused_before_joining(tmp_path, capsys):

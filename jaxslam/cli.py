@@ -5,7 +5,9 @@ Every command prints a short summary and the files it wrote; studies write
 chunk by chunk (an interrupted study resumes from its finished chunks when
 run again with the same options). Every file is written atomically
 (`jaxslam.files`). A bad option or --out is a one-line error, exit status 2,
-before any work.
+before any work. `consistency` and `run` split a study over several
+processes with --coordinator, --num-processes and --process-id (or
+--distributed under a launcher such as SLURM's srun; `jaxslam.processes`).
 """
 
 from __future__ import annotations

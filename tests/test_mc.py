@@ -110,6 +110,28 @@ def test_stored_runs_are_reused_across_chunk_sizes_and_run_counts(tmp_path, monk
     assert filtered == [0]
 
 
+def test_shares_of_processes_together_are_the_study(tmp_path, monkeypatch):
+    s = get_scenario("bench", steps=10, num_landmarks=4)
+    built = _built(s)
+    source = mc.scenario_source(s, jax.random.PRNGKey(2))
+    fresh = mc.run_monte_carlo(*built, source, 5, initial_cov=s.initial_cov, chunk=2, progress=False)
+    filtered = _count_filtered(monkeypatch)
+    options = dict(initial_cov=s.initial_cov, chunk=2, out_dir=str(tmp_path), fingerprint={"study": 1}, progress=False)
+    mc.prepare_chunk_store(str(tmp_path), {"study": 1})
+    assert mc.store_share(*built, source, 5, (0, 2), **options) == 3  # chunks 0 and 2 of 3: runs 0, 1, 4
+    assert filtered == [0, 4]
+    assert mc.missing_runs(str(tmp_path), {"study": 1}, 5) == [(2, 4)]
+    with pytest.raises(ValueError, match="holds the chunks of another study"):
+        mc.store_share(*built, source, 5, (1, 2), **{**options, "fingerprint": {"study": 2}})
+    assert mc.store_share(*built, source, 5, (1, 2), **options) == 2
+    assert filtered == [0, 4, 2] and mc.missing_runs(str(tmp_path), {"study": 1}, 5) == []
+    whole = mc.run_monte_carlo(*built, source, 5, **options)
+    assert filtered == [0, 4, 2]  # read from the store, nothing filtered again
+    for name, value in whole._asdict().items():
+        if value is not None:
+            np.testing.assert_array_equal(value, getattr(fresh, name))
+
+
 def _flip_last_byte(path, member: str) -> None:
     """Corrupt the stored bytes of one member of an uncompressed .npz (its zip directory stays intact)."""
     with zipfile.ZipFile(path) as z:

@@ -181,7 +181,7 @@ class Checkpointed:
     def init(self, params, prior, key):
         state = self.inner.init(params, prior, key)
         est = self.inner.final_map(state)
-        s = max(self.slot_of_step) + 1
+        s = self.slot_of_step[-1] + 1  # the last step writes the last checkpoint, S - 1
         return CheckpointedState(state, jnp.zeros((s,) + est.means.shape, est.means.dtype), jnp.zeros((s,) + est.active.shape, bool), jnp.zeros((), jnp.int32))
 
     def step(self, params, state: CheckpointedState, control, observations, key, truth=None):

@@ -84,6 +84,16 @@ nav:
   - Command line: cli.md
   - Monte-Carlo runner: monte-carlo.md
   - Tuning: tuning.md
+  - Results:
+      - results/index.md
+      - EKF-SLAM consistency: results/consistency.md
+      - Convergence theorems: results/theorems.md
+      - Data association: results/association.md
+      - FastSLAM consistency: results/fastslam_consistency.md
+      - Noise tuning: results/tuning.md
+      - RB-PHD-SLAM comparison: results/rbphd_comparison.md
+      - PHD-SLAM 3.0 benchmark: results/phdslam3.md
+      - Speed and scaling: results/bench_scaling.md
   - API reference:
       - api/index.md
       - Types, linear algebra, validation: api/core.md

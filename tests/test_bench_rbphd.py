@@ -8,7 +8,7 @@ import json
 import jax
 import numpy as np
 import pytest
-from particle_draws import run_draws
+from particle_draws import proposal_draws, run_draws
 
 from jaxslam.baselines import numpy_rbphd
 from jaxslam.bench import BENCH_KEYS, add_bench_arguments, bench, format_table, run_bench_command
@@ -35,7 +35,8 @@ def scene():
 
 def both_filters(control_cov, prior_cov, key, draws, **options):
     """(final state, outputs) of RB-PHD-SLAM (the generic `run`) and the `RBPHDResult` of the reference on the scene;
-    options: `RBPHDConfig` fields the reference has (weighting, births, gate, merge_threshold, merge_metric, initial_scan)."""
+    options: `RBPHDConfig` fields the reference has (weighting, births, gate, merge_threshold, merge_metric, initial_scan,
+    proposal, hypotheses, proposal_components, linearisation_passes, pose_noise)."""
     scenario, data = scene()
     config = dataclasses.replace(CONFIG, **options)
     params = rbphd.make_params(control_cov, scenario.meas_cov, PD, RATE, BIRTH, config)
@@ -45,11 +46,13 @@ def both_filters(control_cov, prior_cov, key, draws, **options):
         data.controls[0], data.z[0], data.valid[0], data.initial_pose[0], prior_cov, control_cov, scenario.meas_cov, PD, RATE, BIRTH, *draws,
         motion=scenario.motion, sensor=scenario.sensor, dt=scenario.dt, capacity=CAPACITY, weighting=config.weighting, births=config.births,
         gate=config.gate, merge_threshold=config.merge_threshold, merge_metric=config.merge_metric, initial_scan=config.initial_scan,
+        proposal=config.proposal, hypotheses=config.hypotheses, proposal_components=config.proposal_components,
+        linearisation_passes=config.linearisation_passes, pose_noise=config.pose_noise,
     )  # fmt: skip
     return final, out, ref
 
 
-def assert_same_maps_and_weights(final, out, ref):
+def assert_same_maps_and_weights(final, out, ref, pose_cov_atol=1e-12):
     phd = final.particles.phd
     np.testing.assert_allclose(ref.weights.sum(1), np.sum(phd.weights, 1), rtol=0, atol=1e-9)  # PHD masses
     np.testing.assert_allclose(ref.weights, phd.weights, rtol=0, atol=1e-9)  # component weights, heaviest first
@@ -58,7 +61,7 @@ def assert_same_maps_and_weights(final, out, ref):
     np.testing.assert_allclose(ref.log_likelihood, out.core.log_likelihood, rtol=0, atol=1e-9)  # the particle weights of every step
     np.testing.assert_allclose(ref.log_weights, final.log_weights, rtol=0, atol=1e-9)
     np.testing.assert_allclose(ref.pose_mean, out.core.pose_mean, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(ref.pose_cov, out.core.pose_cov, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ref.pose_cov, out.core.pose_cov, rtol=0, atol=pose_cov_atol)
     np.testing.assert_array_equal(ref.resampled, out.particles.resampled)
 
 
@@ -92,6 +95,19 @@ def test_reference_matches_the_jax_filter_given_the_same_draws(options):
     masses = ref.weights.sum(1)
     assert np.ptp(masses) > 0.05  # the particles hold different maps
     assert_same_maps_and_weights(final, out, ref)
+    np.testing.assert_allclose(ref.poses, final.particles.pose, rtol=0, atol=1e-9)
+
+
+def test_reference_matches_the_jax_filter_with_the_measurement_proposal():
+    # each particle's pose from the mixture of its scan's ranked hypotheses: the same Murty ranking, linearisations,
+    # component choices (the Gumbel draws of jax.random.categorical) and Gaussian draws give the same run
+    scenario, _ = scene()
+    key = jax.random.key(5)
+    options = {"proposal": "measurement", "hypotheses": 4, "proposal_components": 4, "linearisation_passes": 2}
+    draws = proposal_draws(key, STEPS, PARTICLES, options["hypotheses"])
+    final, out, ref = both_filters(400.0 * scenario.control_cov, np.diag([0.1, 0.1, 0.01]), key, draws, **options)
+    assert 0 < int(ref.resampled.sum()) < STEPS
+    assert_same_maps_and_weights(final, out, ref, pose_cov_atol=1e-10)  # the spread of poses equal to 1e-11
     np.testing.assert_allclose(ref.poses, final.particles.pose, rtol=0, atol=1e-9)
 
 

@@ -1,7 +1,8 @@
 """RB-PHD-SLAM in plain NumPy, one run at a time: the reference `jaxslam bench rbphd` times the JAX filter against.
 
 The same filter as `jaxslam.filters.rbphd` with the cluster or the empty-map
-weighting (motion sampling, birth from the previous scan's measurements that
+weighting (motion sampling or the measurement-driven proposal of
+`numpy_rbphd_proposal`, birth from the previous scan's measurements that
 no in-view component gated, or from all of them, at the pose where it was
 taken, GM-PHD update with the pairs gated, prune / greedy merge in the
 candidate's or the cluster head's metric / cap at `capacity`,
@@ -18,7 +19,9 @@ particles share them.
 All randomness comes in pre-drawn, so that given the draws of the JAX filter
 the two give the same estimates:
 - init_noise (N, 3): standard normals of the initial poses mean + chol(cov) eps;
-- step_noise (T, N, m): the control noise u + chol(Q) eps of each particle;
+- step_noise (T, N, m): the control noise u + chol(Q) eps of each particle
+  (with proposal="measurement" a `numpy_rbphd_proposal.ProposalNoise`: the
+  draws of the measurement-driven importance density);
 - resample_uniforms (T,): the uniform U of systematic resampling
   u_k = (k + U) / N, used at the steps where ESS < ess_threshold N.
 Cholesky factors get the jitter of the JAX filter (`numpy_fastslam.sampling_factor`).
@@ -30,14 +33,17 @@ offset; clutter needs a finite max_range).
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, NamedTuple
 
 import numpy as np
 from jaxtyping import Bool, Float
 
+from jaxslam.baselines import numpy_rbphd_proposal
 from jaxslam.baselines.numpy_ekf import motion_step, wrap_angle
 from jaxslam.baselines.numpy_fastslam import _systematic, _weighted_pose, sampling_factor
+from jaxslam.baselines.numpy_rbphd_proposal import ProposalNoise
 from jaxslam.models.motion import MotionModel
 from jaxslam.models.sensors import RangeBearing, SensorModel
 
@@ -45,6 +51,9 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 WEIGHTINGS = ("cluster", "empty_map")
 """The particle weights the reference has (those of `jaxslam.filters.rbphd`; not single_feature)."""
+
+PROPOSALS = ("motion", "measurement")
+"""The pose proposals of `jaxslam.filters.rbphd`, both in the reference."""
 
 
 class Mixture(NamedTuple):
@@ -106,6 +115,11 @@ def _observe_all(
     hm = hm * ok[:, None, None]
     visible = (rng >= sensor.min_range) & (rng <= sensor.max_range) & (np.abs(bearing) <= sensor.fov_half_angle)
     return np.stack([rng, bearing], -1), hm, visible
+
+
+def _in_view(sensor: RangeBearing, means: Float[np.ndarray, "J 2"], pose: Float[np.ndarray, " 3"]) -> Bool[np.ndarray, " J"]:
+    """(J,) bool: the points means (J, 2) in the field of view from pose (3,)."""
+    return _observe_all(sensor, pose, means)[2]
 
 
 def birth(sensor: RangeBearing, pose: Float[np.ndarray, " 3"], z: Float[np.ndarray, "K 2"], meas_cov: Float[np.ndarray, "2 2"], birth_weight: float) -> Mixture:
@@ -221,7 +235,9 @@ def rbphd(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], val
           motion: MotionModel, sensor: SensorModel, dt: float, capacity: int,
           prune_threshold: float = 1e-5, merge_threshold: float = 4.0, ess_threshold: float = 0.75,
           weighting: str = "cluster", births: str = "unassociated", gate: float = -2.0 * math.log(1e-9),
-          merge_metric: str = "candidate", initial_scan: bool = False) -> RBPHDResult:  # fmt: skip
+          merge_metric: str = "candidate", initial_scan: bool = False, proposal: str = "motion", hypotheses: int = 50,
+          proposal_components: int = 10, linearisation_passes: int = 5, pose_noise: tuple[float, ...] = (1e-9, 1e-9, 1e-18),
+          tolerance: float = 1e-3, hypothesis_ratio: float = 1e3) -> RBPHDResult:  # fmt: skip
     """Filter one run: controls (T, m), z (T, K, 2), valid (T, K); noise as in the module docstring.
 
     detection_prob: P_D in the field of view; clutter_rate: mean clutter points
@@ -229,7 +245,11 @@ def rbphd(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], val
     components kept per particle; weighting: "cluster" or "empty_map";
     births: "unassociated" or "all"; gate: squared Mahalanobis gate of the
     pairs; merge_metric: "candidate" or "head"; initial_scan: the first
-    step's control is not applied. Returns an `RBPHDResult`.
+    step's control is not applied; proposal: "motion" or "measurement"
+    (`numpy_rbphd_proposal`; step_noise is then a `ProposalNoise`), with
+    hypotheses J, proposal_components M, linearisation_passes L, pose_noise
+    the diagonal of Q_n, tolerance of the KL stop [nats] and
+    hypothesis_ratio. Returns an `RBPHDResult`.
     """
     if not isinstance(sensor, RangeBearing):
         raise ValueError(f"the NumPy reference has no {type(sensor).__name__} sensor (range_bearing)")
@@ -237,11 +257,18 @@ def rbphd(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], val
         raise ValueError(f"clutter_rate must be a finite number > 0, got {clutter_rate!r}")
     if weighting not in WEIGHTINGS:
         raise ValueError(f"the NumPy reference has the weightings {', '.join(WEIGHTINGS)}, got {weighting!r}")
-    n = len(step_noise[0])
+    if proposal not in PROPOSALS:
+        raise ValueError(f"the NumPy reference has the proposals {', '.join(PROPOSALS)}, got {proposal!r}")
+    if (proposal == "measurement") != isinstance(step_noise, ProposalNoise):
+        raise ValueError(f"proposal={proposal!r} takes step_noise as {'a ProposalNoise' if proposal == 'measurement' else 'an array (T, N, m)'}")
+    n = len(step_noise[0][0]) if proposal == "measurement" else len(step_noise[0])
     q, r = np.asarray(control_cov, float), np.asarray(meas_cov, float)
     kappa = clutter_rate / sensor.measurement_space_volume()
     log_kappa = math.log(kappa)
     chol_q = sampling_factor(q)
+    settings = numpy_rbphd_proposal.ProposalSettings(
+        q, np.diag(np.asarray(pose_noise, float)), r, detection_prob, kappa, gate, hypotheses, proposal_components, linearisation_passes, tolerance, hypothesis_ratio
+    )
     poses = np.asarray(prior_mean, float) + init_noise @ sampling_factor(np.asarray(prior_cov, float)).T
     scan_poses = poses.copy()
     phds = [_empty_mixture() for _ in range(n)]
@@ -252,16 +279,23 @@ def rbphd(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], val
     log_lik, resampled = np.zeros(steps), np.zeros(steps, bool)
     for t in range(steps):
         scan = np.asarray(z[t])[np.asarray(valid[t], bool)]
+        predicted = [Mixture(*(np.concatenate(pair) for pair in zip(phds[i], birth(sensor, scan_poses[i], births_of[i], r, birth_weight)))) for i in range(n)]
+        corrections = np.zeros(n)
         for i in range(n):
-            if t > 0 or not initial_scan:
+            if t == 0 and initial_scan:
+                continue
+            if proposal == "motion":
                 poses[i] = motion_step(motion, poses[i], controls[t] + chol_q @ step_noise[t, i], dt)[0]
+            else:
+                in_view = functools.partial(_in_view, sensor, predicted[i].means)
+                noise = tuple(draws[t, i] for draws in step_noise)
+                poses[i], corrections[i] = numpy_rbphd_proposal.draw_pose(motion, sensor, poses[i], controls[t], dt, predicted[i], in_view, scan, settings, noise)
         if len(scan):
             for i in range(n):
-                born = birth(sensor, scan_poses[i], births_of[i], r, birth_weight)
-                predicted = Mixture(*(np.concatenate(pair) for pair in zip(phds[i], born)))
                 updated, predicted_mass, updated_mass, detected_mass, log_denominators, associated = phd_update(
-                    sensor, poses[i], predicted, scan, r, detection_prob, kappa, gate
+                    sensor, poses[i], predicted[i], scan, r, detection_prob, kappa, gate
                 )
+                log_w[i] += corrections[i]
                 births_of[i] = scan[~associated] if births == "unassociated" else scan
                 if weighting == "cluster":
                     log_w[i] += log_denominators - clutter_rate - detected_mass
@@ -286,10 +320,14 @@ def rbphd(controls: Float[np.ndarray, "T m"], z: Float[np.ndarray, "T K 2"], val
 
 
 def draw_noise(
-    rng: np.random.Generator, steps: int, num_particles: int, control_dim: int = 2
-) -> tuple[Float[np.ndarray, "N 3"], Float[np.ndarray, "T N m"], Float[np.ndarray, " T"]]:
-    """(init_noise (N, 3), step_noise (T, N, m), resample_uniforms (T,)) drawn from `rng`."""
-    return rng.standard_normal((num_particles, 3)), rng.standard_normal((steps, num_particles, control_dim)), rng.random(steps)
+    rng: np.random.Generator, steps: int, num_particles: int, control_dim: int = 2, hypotheses: int | None = None
+) -> tuple[Float[np.ndarray, "N 3"], Float[np.ndarray, "T N m"] | ProposalNoise, Float[np.ndarray, " T"]]:
+    """(init_noise (N, 3), step_noise (T, N, m), resample_uniforms (T,)) drawn from `rng`; with
+    `hypotheses` J, step_noise is the `ProposalNoise` of the measurement-driven proposal."""
+    init = rng.standard_normal((num_particles, 3))
+    if hypotheses is None:
+        return init, rng.standard_normal((steps, num_particles, control_dim)), rng.random(steps)
+    return init, numpy_rbphd_proposal.draw_noise(rng, steps, num_particles, hypotheses), rng.random(steps)
 
 
 def filter_runs(
@@ -316,6 +354,7 @@ def filter_runs(
     rng = np.random.default_rng(seed)
     outs = []
     for i in range(len(controls)):
-        noise = draw_noise(rng, len(controls[i]), num_particles, np.shape(controls)[-1])
+        hypotheses = options.get("hypotheses", 50) if options.get("proposal") == "measurement" else None
+        noise = draw_noise(rng, len(controls[i]), num_particles, np.shape(controls)[-1], hypotheses)
         outs.append(rbphd(controls[i], z[i], valid[i], prior_means[i], prior_cov, control_cov, meas_cov, detection_prob, clutter_rate, birth_weight, *noise, **options))
     return np.stack([o.pose_mean for o in outs]), np.stack([o.pose_cov for o in outs])

@@ -30,7 +30,7 @@ from threadpoolctl import threadpool_limits
 
 from jaxslam.batching import map_runs
 from jaxslam.filters.base import Filter, run
-from jaxslam.filters.registry import FILTERS, family, make_filter, scenario_options
+from jaxslam.filters.registry import FILTERS, family, make_filter, option_for, scenario_options
 from jaxslam.sim import observation_slots, simulate
 from jaxslam.types import Gaussian, Observations, SimData
 
@@ -125,13 +125,16 @@ def bench(
     numpy_runs: int | None = None,
     chunk: int | None = None,
     seed: int = 0,
+    options: dict | None = None,
 ) -> dict:
     """Time filter `name` on R runs of T steps with L landmarks against its NumPy reference (module docstring).
 
     dtype: "f64" or "f32" (the whole filter in that precision; the NumPy
     reference is float64); particles: N of a particle filter (ignored
     otherwise); numpy_runs: runs given to the reference (default: the
-    family's, at most R); chunk: runs vmapped together (default 50).
+    family's, at most R); chunk: runs vmapped together (default 50);
+    options: filter options on top of the bench's (e.g. {"proposal":
+    "measurement"} for rbphd), given to the filter and its reference.
     Returns a dict with the keys of `BENCH_KEYS` (and "particles" for a particle filter).
     """
     setup = family(name).bench
@@ -149,7 +152,7 @@ def bench(
 
     scenario = setup.scenario(steps, landmarks)
     sensing = {"detection_prob": scenario.detection_prob, "clutter_rate": scenario.clutter_rate, "gates": scenario.gates}
-    options = {**scenario_options(name, sensing), **setup.options(particles, landmarks)}
+    options = {**scenario_options(name, sensing), **setup.options(particles, landmarks), **(options or {})}
     filt, params = make_filter(name, scenario.motion, scenario.sensor, setup.capacity(landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, slots=observation_slots(scenario), **options)
     data = _simulate_in_chunks(scenario, runs, jax.random.key(seed))
     compile_s, wall_s = _time_filter(filt, params, scenario, data, DTYPES[dtype], chunk, seed)
@@ -212,13 +215,15 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="f64", help="precision of the filter (default f64)")
     parser.add_argument("--chunk", type=int, default=None, help=f"runs vmapped together (default {DEFAULT_CHUNK})")
     parser.add_argument("--numpy-runs", type=int, default=None, help="runs given to the NumPy reference (default min(R, 10); particle filters: min(R, 2))")
+    parser.add_argument("--proposal", choices=option_for("rbphd", "proposal").choices, default=None, help="rbphd: the pose proposal, motion (default) or measurement (PHD-SLAM 3.0's importance density)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table (default: the table)")
 
 
 def run_bench_command(args: argparse.Namespace) -> dict:
     """Run `jaxslam bench` from parsed arguments; prints a table (or JSON with --json) and returns the result."""
     jax.config.update("jax_enable_x64", True)  # the reference and the f64 filter need it; --dtype sets the filter's precision
-    result = bench(args.filter, args.runs, args.steps, args.landmarks, args.dtype, args.particles, args.numpy_runs, args.chunk)
+    options = None if args.proposal is None else {"proposal": args.proposal}
+    result = bench(args.filter, args.runs, args.steps, args.landmarks, args.dtype, args.particles, args.numpy_runs, args.chunk, options=options)
     print(json.dumps(result) if args.json else format_table(result))
     return result
 

@@ -3,6 +3,7 @@
 import argparse
 import dataclasses
 import functools
+import itertools
 import json
 
 import jax
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 from particle_draws import proposal_draws, run_draws
 
-from jaxslam.baselines import numpy_rbphd
+from jaxslam.baselines import numpy_rbphd, numpy_rbphd_proposal
 from jaxslam.bench import BENCH_KEYS, add_bench_arguments, bench, format_table, run_bench_command
 from jaxslam.cli import main
 from jaxslam.filters import rbphd
@@ -111,7 +112,20 @@ def test_reference_matches_the_jax_filter_with_the_measurement_proposal():
     np.testing.assert_allclose(ref.poses, final.particles.pose, rtol=0, atol=1e-9)
 
 
-def test_reference_rejects_an_unsupported_sensor_and_no_clutter():
+def test_reference_murty_ranks_like_brute_force_enumeration():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        costs = np.where(rng.random((3, 6)) < 0.3, np.inf, rng.normal(size=(3, 6)))
+        totals = sorted(t for cols in itertools.permutations(range(6), 3) if np.isfinite(t := costs[range(3), cols].sum()))
+        ranked = numpy_rbphd_proposal.murty(costs, 12, 2.5)
+        expected = [t for t in totals[:12] if t <= totals[0] + 2.5]
+        np.testing.assert_allclose([cost for cost, _ in ranked], expected, rtol=0, atol=1e-12)
+        for cost, cols in ranked:
+            assert len(set(cols)) == 3 and costs[range(3), cols].sum() == cost
+    assert numpy_rbphd_proposal.murty(np.full((2, 3), np.inf), 4, 1.0) == []
+
+
+def test_reference_rejects_an_unsupported_sensor_no_clutter_and_a_bad_proposal():
     scenario, data = scene()
     args = (data.controls[0], data.z[0], data.valid[0], np.zeros(3), np.zeros((3, 3)), scenario.control_cov, scenario.meas_cov, PD)
     noise = numpy_rbphd.draw_noise(np.random.default_rng(0), STEPS, 2)
@@ -120,6 +134,10 @@ def test_reference_rejects_an_unsupported_sensor_and_no_clutter():
         numpy_rbphd.rbphd(*args, RATE, BIRTH, *noise, sensor=object(), **common)
     with pytest.raises(ValueError, match="clutter_rate"):
         numpy_rbphd.rbphd(*args, 0.0, BIRTH, *noise, sensor=scenario.sensor, **common)
+    with pytest.raises(ValueError, match="proposals"):
+        numpy_rbphd.rbphd(*args, RATE, BIRTH, *noise, sensor=scenario.sensor, proposal="gibbs", **common)
+    with pytest.raises(ValueError, match="ProposalNoise"):
+        numpy_rbphd.rbphd(*args, RATE, BIRTH, *noise, sensor=scenario.sensor, proposal="measurement", **common)
 
 
 def test_bench_rbphd_has_the_keys_of_the_fastslam_bench():
@@ -138,6 +156,15 @@ def test_cli_bench_rbphd_prints_json(capsys):
     assert tuple(printed) == BENCH_KEYS + ("particles",)
     assert (printed["filter"], printed["particles"], printed["runs"], printed["steps"]) == ("rbphd", 4, 2, 20)
     assert printed["us_per_step_run"] > 0 and printed["speedup_vs_numpy"] > 0
+
+
+@pytest.mark.slow  # compiles RB-PHD-SLAM with the measurement proposal for the batched runner (about 30 s)
+def test_bench_rbphd_times_the_measurement_proposal_against_its_reference(capsys):
+    result = run_bench_command(bench_parser().parse_args(["rbphd", "--proposal", "measurement", "--particles", "2", "--runs", "2", "--steps", "6", "--numpy-runs", "1", "--json"]))
+    printed = json.loads(capsys.readouterr().out)
+    assert tuple(result) == tuple(printed) == BENCH_KEYS + ("particles",)
+    assert (printed["filter"], printed["particles"], printed["runs"], printed["steps"]) == ("rbphd", 2, 2, 6)
+    assert printed["numpy_us_per_step_run"] > 0 and printed["speedup_vs_numpy"] > 0 and printed["us_per_step_run"] > 0
 
 
 def bench_parser():

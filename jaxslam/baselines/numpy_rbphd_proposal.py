@@ -259,4 +259,3 @@ def draw_pose(
     if len(scan) == 0:
         return prior_mean + sampling_factor(prior_cov) @ prior_normal, 0.0
     return propose(sensor, prior_mean, prior_cov, predicted, in_view, scan, settings, gumbels, normal)
-

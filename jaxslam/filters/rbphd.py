@@ -711,7 +711,7 @@ OPTIONS = (
 
 
 def _numpy_reference(filt: RBPHD, params: RBPHDParams, data, initial_cov, runs: int, seed: int) -> None:
-    """`jaxslam.baselines.numpy_rbphd` on the first `runs` runs of `data`, noise from NumPy with `seed`."""
+    """`jaxslam.baselines.numpy_rbphd` (with the filter's proposal) on the first `runs` runs of `data`, noise from NumPy with `seed`."""
     c = filt.config
     f64 = lambda a: np.asarray(a, np.float64)  # noqa: E731
     numpy_rbphd.filter_runs(
@@ -720,7 +720,9 @@ def _numpy_reference(filt: RBPHD, params: RBPHDParams, data, initial_cov, runs: 
         detection_prob=float(params.detection_prob), clutter_rate=float(params.clutter_rate), birth_weight=float(params.birth_weight),
         num_particles=c.num_particles, motion=c.motion, sensor=c.sensor, dt=c.dt, capacity=c.capacity, prune_threshold=c.prune_threshold,
         merge_threshold=c.merge_threshold, ess_threshold=c.ess_threshold, weighting=c.weighting, births=c.births, gate=c.gate,
-        merge_metric=c.merge_metric, initial_scan=c.initial_scan, seed=seed,
+        merge_metric=c.merge_metric, initial_scan=c.initial_scan, proposal=c.proposal, hypotheses=c.hypotheses,
+        proposal_components=c.proposal_components, linearisation_passes=c.linearisation_passes, pose_noise=c.pose_noise,
+        tolerance=c.proposal_config.tolerance, hypothesis_ratio=HYPOTHESIS_RATIO, seed=seed,
     )  # fmt: skip
 
 

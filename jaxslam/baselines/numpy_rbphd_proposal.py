@@ -149,9 +149,18 @@ def _kl_divergence(old_mean, old_cov, new_mean, new_cov):
     return 0.5 * (np.trace(new_inv @ old_cov) + d @ new_inv @ d - len(d) + np.linalg.slogdet(new_cov)[1] - np.linalg.slogdet(old_cov)[1])
 
 
-def linearise(sensor, prior_mean, prior_cov, pairs, r, passes, tolerance):
+def linearise(
+    sensor: RangeBearing,
+    prior_mean: Float[np.ndarray, " 3"],
+    prior_cov: Float[np.ndarray, "3 3"],
+    pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    r: Float[np.ndarray, "2 2"],
+    passes: int,
+    tolerance: float,
+) -> tuple[Float[np.ndarray, " 3"], Float[np.ndarray, "3 3"]]:
     """(d) The iterated posterior linearisation (mean (3,), cov (3, 3)) of the pose given the assigned
-    pairs [(landmark mean (2,), cov (2, 2), z (2,))] in the candidates' order."""
+    pairs [(landmark mean (2,), cov (2, 2), z (2,))] in the candidates' order, measurement noise r,
+    at most `passes` passes, stopped on a KL change below `tolerance` [nats]."""
     lin_mean, lin_cov = prior_mean, prior_cov
     done = 0
     while done < passes:
@@ -187,7 +196,7 @@ def propose(
     sensor: RangeBearing,
     prior_mean: Float[np.ndarray, " 3"],
     prior_cov: Float[np.ndarray, "3 3"],
-    predicted,
+    predicted: tuple[Float[np.ndarray, " C"], Float[np.ndarray, "C 2"], Float[np.ndarray, "C 2 2"]],
     in_view: Callable[[np.ndarray], np.ndarray],
     scan: Float[np.ndarray, "K 2"],
     settings: ProposalSettings,
@@ -195,9 +204,10 @@ def propose(
     normal: Float[np.ndarray, " 3"],
 ) -> tuple[Float[np.ndarray, " 3"], float]:
     """(b)-(e) for one particle: the pose (3,) drawn from the importance density of the scan (K, 2)
-    given the prior N(m-, P-) and the predicted map (`numpy_rbphd.Mixture`), and its log-weight correction.
+    given the prior N(m-, P-) and the predicted map (weights (C,), means (C, 2), covs (C, 2, 2), a
+    `numpy_rbphd.Mixture`), and its log-weight correction.
     in_view(pose) (C,) bool: which components of the predicted map the sensor sees from pose (3,)."""
-    w = predicted.weights
+    w, map_means, map_covs = predicted
     visible = in_view(prior_mean)
     eligible = np.flatnonzero((w > 0) & visible & (settings.detection_prob > 0))
     rows = eligible[np.argsort(-w[eligible], kind="stable")][: settings.components]
@@ -207,7 +217,7 @@ def propose(
     log_miss = (math.log1p(-pd) if pd < 1 else -math.inf) + np.log(w[rows])
     costs = np.full((m, k + m), np.inf)
     for i, row in enumerate(rows):
-        log_lik, nis = _pair(sensor, prior_mean, prior_cov, predicted.means[row], predicted.covs[row], r, scan)
+        log_lik, nis = _pair(sensor, prior_mean, prior_cov, map_means[row], map_covs[row], r, scan)
         costs[i, :k] = np.where(nis <= settings.gate, -(log_detect[i] + log_lik), np.inf)
         costs[i, k + i] = -log_miss[i]
 
@@ -219,10 +229,10 @@ def propose(
         detected = cols < k
         if not detected.any():  # the all-missed assignment: the prior stands for it
             continue
-        pairs = [(predicted.means[rows[i]], predicted.covs[rows[i]], scan[cols[i]]) for i in np.flatnonzero(detected)]
+        pairs = [(map_means[rows[i]], map_covs[rows[i]], scan[cols[i]]) for i in np.flatnonzero(detected)]
         means[slot], covs[slot] = linearise(sensor, prior_mean, prior_cov, pairs, r, settings.passes, settings.tolerance)
         log_w[slot] = np.sum(np.where(detected, 0.0, log_miss)) + sum(
-            log_detect[i] + _pair(sensor, means[slot], covs[slot], predicted.means[rows[i]], predicted.covs[rows[i]], r, scan[cols[i]][None])[0][0]
+            log_detect[i] + _pair(sensor, means[slot], covs[slot], map_means[rows[i]], map_covs[rows[i]], r, scan[cols[i]][None])[0][0]
             for i in np.flatnonzero(detected)
         )
     present = np.isfinite(log_w)
@@ -245,7 +255,7 @@ def draw_pose(
     pose: Float[np.ndarray, " 3"],
     control: Float[np.ndarray, " m"],
     dt: float,
-    predicted,
+    predicted: tuple[Float[np.ndarray, " C"], Float[np.ndarray, "C 2"], Float[np.ndarray, "C 2 2"]],
     in_view: Callable[[np.ndarray], np.ndarray],
     scan: Float[np.ndarray, "K 2"],
     settings: ProposalSettings,

@@ -11,7 +11,9 @@ pose mean and covariance. Particle filters get one key per run. The NumPy
 reference the family declares (`jaxslam.baselines`, one run at a time, BLAS
 limited to one thread, which is its fastest setting for these small
 matrices) filters the first `numpy_runs` runs of the same data;
-`speedup_vs_numpy` is the ratio of the per step-and-run times.
+`speedup_vs_numpy` is the ratio of the per step-and-run times. Filter
+options on top of the bench's (`options`; `--proposal` for rbphd) go to the
+filter and its reference alike.
 `peak_rss_mb` is the process's peak resident memory.
 """
 

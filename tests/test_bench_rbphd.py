@@ -167,6 +167,11 @@ def test_bench_rbphd_times_the_measurement_proposal_against_its_reference(capsys
     assert printed["numpy_us_per_step_run"] > 0 and printed["speedup_vs_numpy"] > 0 and printed["us_per_step_run"] > 0
 
 
+def test_cli_bench_refuses_a_proposal_for_a_filter_without_one(capsys):
+    assert main(["bench", "ekf", "--proposal", "measurement", "--runs", "1", "--steps", "2"]) == 2
+    assert "option 'proposal' does not apply to ekf" in capsys.readouterr().err
+
+
 def bench_parser():
     parser = argparse.ArgumentParser()
     add_bench_arguments(parser)

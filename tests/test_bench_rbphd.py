@@ -34,17 +34,18 @@ def scene():
     return SCENARIO, simulate(SCENARIO, 1, jax.random.key(2))
 
 
-def both_filters(control_cov, prior_cov, key, draws, **options):
+def both_filters(control_cov, prior_cov, key, draws, meas_scale=1.0, **options):
     """(final state, outputs) of RB-PHD-SLAM (the generic `run`) and the `RBPHDResult` of the reference on the scene;
     options: `RBPHDConfig` fields the reference has (weighting, births, gate, merge_threshold, merge_metric, initial_scan,
-    proposal, hypotheses, proposal_components, linearisation_passes, pose_noise)."""
+    proposal, hypotheses, proposal_components, linearisation_passes, pose_noise); meas_scale: the filters' R over the simulation's."""
     scenario, data = scene()
     config = dataclasses.replace(CONFIG, **options)
-    params = rbphd.make_params(control_cov, scenario.meas_cov, PD, RATE, BIRTH, config)
+    meas_cov = meas_scale * scenario.meas_cov
+    params = rbphd.make_params(control_cov, meas_cov, PD, RATE, BIRTH, config)
     obs = Observations(*(a[0] for a in data.observations))
     final, out = run_jit(rbphd.build(config), params, Gaussian(data.initial_pose[0], prior_cov), data.controls[0], obs, key)
     ref = numpy_rbphd.rbphd(
-        data.controls[0], data.z[0], data.valid[0], data.initial_pose[0], prior_cov, control_cov, scenario.meas_cov, PD, RATE, BIRTH, *draws,
+        data.controls[0], data.z[0], data.valid[0], data.initial_pose[0], prior_cov, control_cov, meas_cov, PD, RATE, BIRTH, *draws,
         motion=scenario.motion, sensor=scenario.sensor, dt=scenario.dt, capacity=CAPACITY, weighting=config.weighting, births=config.births,
         gate=config.gate, merge_threshold=config.merge_threshold, merge_metric=config.merge_metric, initial_scan=config.initial_scan,
         proposal=config.proposal, hypotheses=config.hypotheses, proposal_components=config.proposal_components,
@@ -53,16 +54,18 @@ def both_filters(control_cov, prior_cov, key, draws, **options):
     return final, out, ref
 
 
-def assert_same_maps_and_weights(final, out, ref, pose_cov_atol=1e-12):
+def assert_same_maps_and_weights(final, out, ref, pose_cov_atol=1e-12, rtol=0.0):
+    """Maps to 1e-9 (covariances 1e-12); per-step likelihoods, weights and pose moments to 1e-9 (covariance
+    `pose_cov_atol`) plus `rtol` of their values."""
     phd = final.particles.phd
     np.testing.assert_allclose(ref.weights.sum(1), np.sum(phd.weights, 1), rtol=0, atol=1e-9)  # PHD masses
     np.testing.assert_allclose(ref.weights, phd.weights, rtol=0, atol=1e-9)  # component weights, heaviest first
     np.testing.assert_allclose(ref.means, phd.means, rtol=0, atol=1e-9)
     np.testing.assert_allclose(ref.covs, phd.covs, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(ref.log_likelihood, out.core.log_likelihood, rtol=0, atol=1e-9)  # the particle weights of every step
-    np.testing.assert_allclose(ref.log_weights, final.log_weights, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(ref.pose_mean, out.core.pose_mean, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(ref.pose_cov, out.core.pose_cov, rtol=0, atol=pose_cov_atol)
+    np.testing.assert_allclose(ref.log_likelihood, out.core.log_likelihood, rtol=rtol, atol=1e-9)  # the particle weights of every step
+    np.testing.assert_allclose(ref.log_weights, final.log_weights, rtol=rtol, atol=1e-9)
+    np.testing.assert_allclose(ref.pose_mean, out.core.pose_mean, rtol=rtol, atol=1e-9)
+    np.testing.assert_allclose(ref.pose_cov, out.core.pose_cov, rtol=rtol, atol=pose_cov_atol)
     np.testing.assert_array_equal(ref.resampled, out.particles.resampled)
 
 
@@ -101,14 +104,16 @@ def test_reference_matches_the_jax_filter_given_the_same_draws(options):
 
 def test_reference_matches_the_jax_filter_with_the_measurement_proposal():
     # each particle's pose from the mixture of its scan's ranked hypotheses: the same Murty ranking, linearisations,
-    # component choices (the Gumbel draws of jax.random.categorical) and Gaussian draws give the same run
+    # component choices (the Gumbel draws of jax.random.categorical) and Gaussian draws give the same run;
+    # the filters' R 30 times the simulation's: most scans have 2 to 4 hypotheses within 1e3 of the best
     scenario, _ = scene()
     key = jax.random.key(5)
     options = {"proposal": "measurement", "hypotheses": 4, "proposal_components": 4, "linearisation_passes": 2}
     draws = proposal_draws(key, STEPS, PARTICLES, options["hypotheses"])
-    final, out, ref = both_filters(400.0 * scenario.control_cov, np.diag([0.1, 0.1, 0.01]), key, draws, **options)
+    final, out, ref = both_filters(400.0 * scenario.control_cov, np.diag([0.1, 0.1, 0.01]), key, draws, meas_scale=30.0, **options)
     assert 0 < int(ref.resampled.sum()) < STEPS
-    assert_same_maps_and_weights(final, out, ref, pose_cov_atol=1e-10)  # the spread of poses equal to 1e-11
+    # the poses equal to 1e-12; the log densities of narrow hypotheses carry their rounding into the weights at 1e-10 relative
+    assert_same_maps_and_weights(final, out, ref, pose_cov_atol=1e-9, rtol=1e-9)
     np.testing.assert_allclose(ref.poses, final.particles.pose, rtol=0, atol=1e-9)
 
 

@@ -22,6 +22,8 @@ import functools
 import json
 import resource
 import time
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -32,7 +34,7 @@ from jaxslam.batching import map_runs
 from jaxslam.filters.base import Filter, run
 from jaxslam.filters.registry import FILTERS, family, make_filter, scenario_options
 from jaxslam.sim import observation_slots, simulate
-from jaxslam.types import Gaussian, Observations, SimData
+from jaxslam.types import Gaussian, Observations, Scenario, SimData
 
 DTYPES = {"f64": np.float64, "f32": np.float32}
 BENCH_KEYS = (
@@ -77,12 +79,14 @@ def filter_runs(
     observations: Observations,
     keys: UInt32[ArrayLike, "R 2"] | None = None,
     chunk: int = DEFAULT_CHUNK,
+    devices: Sequence[jax.Device] | None = None,
 ) -> tuple[Float[Array, "R T D"], Float[Array, "R T D D"]]:
     """The filter on R runs with `map_runs`: priors with means (R, D) and covs
     (D, D) (shared) or (R, D, D), controls (R, T, m), observations with
     leading axes (R, T), keys (R, 2) uint32 raw keys (None: zeros, for a filter
     without keys). params are inputs of the compiled program (changing them
-    does not recompile).
+    does not recompile). devices: where the runs are sharded (default
+    `jax.local_devices()`, see `map_runs`).
 
     Returns (pose_mean (R, T, D), pose_cov (R, T, D, D)).
     """
@@ -91,7 +95,7 @@ def filter_runs(
     prior_covs = priors.cov if np.ndim(priors.cov) == 3 else per_run(priors.cov)
     keys = np.zeros((runs, 2), np.uint32) if keys is None else keys
     batched_params = jax.tree.map(per_run, params)
-    return map_runs(_pose_track_fn(filt), batched_params, Gaussian(priors.mean, prior_covs), controls, observations, keys, chunk=chunk)
+    return map_runs(_pose_track_fn(filt), batched_params, Gaussian(priors.mean, prior_covs), controls, observations, keys, chunk=chunk, devices=devices)
 
 
 def single_threaded_blas() -> threadpool_limits:
@@ -115,6 +119,38 @@ def _check_positive(name: str, value) -> int:
     return int(value)
 
 
+class BenchProblem(NamedTuple):
+    """What `bench` filters: the filter, its params, the scenario and R simulated runs."""
+
+    filt: Filter
+    params: PyTree
+    scenario: Scenario
+    data: SimData
+
+
+def _check_sizes(name: str, runs, steps, landmarks, particles):
+    """(family's BenchSetup, runs, steps, landmarks, particles) checked (a ValueError names the bad one)."""
+    setup = family(name).bench
+    if setup is None:
+        raise ValueError(f"filter {name!r} has no benchmark; benchmarked: {', '.join(BENCHED)}")
+    return (setup,) + tuple(_check_positive(k, v) for k, v in (("runs", runs), ("steps", steps), ("landmarks", landmarks), ("particles", particles)))
+
+
+def _make_problem(name: str, setup, runs: int, steps: int, landmarks: int, particles: int, seed: int) -> BenchProblem:
+    scenario = setup.scenario(steps, landmarks)
+    sensing = {"detection_prob": scenario.detection_prob, "clutter_rate": scenario.clutter_rate, "gates": scenario.gates}
+    options = {**scenario_options(name, sensing), **setup.options(particles, landmarks)}
+    filt, params = make_filter(name, scenario.motion, scenario.sensor, setup.capacity(landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, slots=observation_slots(scenario), **options)
+    return BenchProblem(filt, params, scenario, _simulate_in_chunks(scenario, runs, jax.random.key(seed)))
+
+
+def bench_problem(name: str, runs: int, steps: int, landmarks: int = 20, particles: int = DEFAULT_PARTICLES, seed: int = 0) -> BenchProblem:
+    """The filter `name` as `bench` builds it (particles: N of a particle filter, ignored otherwise) and R runs of T steps
+    of its family's bench scenario with L landmarks, simulated from `seed`."""
+    setup, runs, steps, landmarks, particles = _check_sizes(name, runs, steps, landmarks, particles)
+    return _make_problem(name, setup, runs, steps, landmarks, particles, seed)
+
+
 def bench(
     name: str,
     runs: int,
@@ -134,37 +170,28 @@ def bench(
     family's, at most R); chunk: runs vmapped together (default 50).
     Returns a dict with the keys of `BENCH_KEYS` (and "particles" for a particle filter).
     """
-    setup = family(name).bench
-    if setup is None:
-        raise ValueError(f"filter {name!r} has no benchmark; benchmarked: {', '.join(BENCHED)}")
-    runs, steps, landmarks, particles = (_check_positive(k, v) for k, v in (("runs", runs), ("steps", steps), ("landmarks", landmarks), ("particles", particles)))
-    if dtype not in DTYPES:
-        raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+    setup, runs, steps, landmarks, particles = _check_sizes(name, runs, steps, landmarks, particles)
+    _check_dtype(dtype)
     numpy_runs = min(runs, setup.numpy_runs) if numpy_runs is None else _check_positive("numpy_runs", numpy_runs)
     if numpy_runs > runs:
         raise ValueError(f"numpy_runs ({numpy_runs}) cannot exceed runs ({runs})")
     chunk = DEFAULT_CHUNK if chunk is None else _check_positive("chunk", chunk)
-    if not jax.config.jax_enable_x64:
-        raise ValueError("bench needs float64 enabled (jax.config.update('jax_enable_x64', True)); dtype selects the filter's precision")
+    check_x64()
 
-    scenario = setup.scenario(steps, landmarks)
-    sensing = {"detection_prob": scenario.detection_prob, "clutter_rate": scenario.clutter_rate, "gates": scenario.gates}
-    options = {**scenario_options(name, sensing), **setup.options(particles, landmarks)}
-    filt, params = make_filter(name, scenario.motion, scenario.sensor, setup.capacity(landmarks), scenario.dt, scenario.control_cov, scenario.meas_cov, slots=observation_slots(scenario), **options)
-    data = _simulate_in_chunks(scenario, runs, jax.random.key(seed))
-    compile_s, wall_s = _time_filter(filt, params, scenario, data, DTYPES[dtype], chunk, seed)
+    problem = _make_problem(name, setup, runs, steps, landmarks, particles, seed)
+    timing = time_filter(problem, dtype, chunk, seed)
 
     with single_threaded_blas():
         t0 = time.perf_counter()
-        setup.reference(filt, params, data, scenario.initial_cov, numpy_runs, seed)
+        setup.reference(problem.filt, problem.params, problem.data, problem.scenario.initial_cov, numpy_runs, seed)
         numpy_s = time.perf_counter() - t0
 
-    us = wall_s / (runs * steps) * 1e6
+    us = timing.wall_s / (runs * steps) * 1e6
     numpy_us = numpy_s / (numpy_runs * steps) * 1e6
     result = {
         "filter": name,
-        "compile_s": compile_s,
-        "wall_s": wall_s,
+        "compile_s": timing.compile_s,
+        "wall_s": timing.wall_s,
         "us_per_step_run": us,
         "numpy_us_per_step_run": numpy_us,
         "speedup_vs_numpy": numpy_us / us,
@@ -175,15 +202,39 @@ def bench(
         "devices": len(jax.local_devices()),
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
-    if filt.uses_key:
+    if problem.filt.uses_key:
         result["particles"] = particles
     return result
 
 
-def _time_filter(filt: Filter, params, scenario, data: SimData, real, chunk: int, seed: int):
-    """(compile_s, wall_s) of the filter on all runs of `data` (one key per run from `seed` + 1): the
-    first dispatch (compilation and one chunk), then every run."""
+def _check_dtype(dtype: str) -> None:
+    if dtype not in DTYPES:
+        raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+
+
+def check_x64() -> None:
+    """A ValueError unless float64 is enabled (the simulation, the reference and an f64 filter need it)."""
+    if not jax.config.jax_enable_x64:
+        raise ValueError("bench needs float64 enabled (jax.config.update('jax_enable_x64', True)); dtype selects the filter's precision")
+
+
+class FilterTiming(NamedTuple):
+    """compile_s: the first dispatch (compilation and one chunk) [s]; wall_s: the filtering of every run [s];
+    platforms: the platforms ("cpu", "gpu") of the devices holding the outputs."""
+
+    compile_s: float
+    wall_s: float
+    platforms: tuple[str, ...]
+
+
+def time_filter(problem: BenchProblem, dtype: str = "f64", chunk: int = DEFAULT_CHUNK, seed: int = 0, devices: Sequence[jax.Device] | None = None) -> FilterTiming:
+    """Time the filter of `problem` on all its runs in precision `dtype` (one key per run from `seed` + 1), the runs
+    sharded over `devices` (default `jax.local_devices()`; their data is placed there): the first dispatch, then every run."""
+    _check_dtype(dtype)
+    filt, params, scenario, data = problem
+    real = DTYPES[dtype]
     runs = data.runs
+    devices = tuple(jax.local_devices() if devices is None else devices)
     params = jax.tree.map(lambda a: np.asarray(a, real), params)
     priors = Gaussian(data.initial_pose.astype(real, copy=False), scenario.initial_cov.astype(real))
     controls = data.controls.astype(real, copy=False)
@@ -192,14 +243,15 @@ def _time_filter(filt: Filter, params, scenario, data: SimData, real, chunk: int
 
     def filter_first(count):
         first = lambda a: None if a is None else a[:count]  # noqa: E731
-        return jax.block_until_ready(filter_runs(filt, params, Gaussian(first(priors.mean), priors.cov), first(controls), jax.tree.map(first, observations), first(keys), chunk))
+        return jax.block_until_ready(filter_runs(filt, params, Gaussian(first(priors.mean), priors.cov), first(controls), jax.tree.map(first, observations), first(keys), chunk, devices))
 
     t0 = time.perf_counter()
-    filter_first(min(runs, chunk * len(jax.local_devices())))
+    filter_first(min(runs, chunk * len(devices)))
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    filter_first(runs)
-    return compile_s, time.perf_counter() - t0
+    mean, _ = filter_first(runs)
+    wall_s = time.perf_counter() - t0
+    return FilterTiming(compile_s, wall_s, tuple(sorted({d.platform for d in mean.devices()})))
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:

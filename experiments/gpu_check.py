@@ -15,8 +15,9 @@ the reason, and the script says that no GPU was found.
 
 Default sizes (about 1-2 minutes on a 1-GPU machine with 16 CPU cores):
 800 runs x 100 steps with 20 landmarks for a filter without particles,
-32 runs x 100 steps with 100 particles for a particle filter (800 and 32 are
-multiples of 16 CPU devices); --runs, --particle-runs, --steps, --landmarks
+16 runs x 100 steps with 100 particles for a particle filter (800 and 16 are
+multiples of 16 CPU devices; MH-FastSLAM, about 50 ms of a core per run and
+step at these sizes, takes the longest); --runs, --particle-runs, --steps, --landmarks
 and --particles change them, --quick is a smoke run (4 and 2 runs x 10 steps,
 6 landmarks, 4 particles). The CPU backend gets one device per core
 (--cpu-devices, when the backend has not started yet) and dispatches of 50
@@ -70,7 +71,7 @@ from jaxslam.filters.registry import FAMILIES, family  # noqa: E402
 
 FAMILY_FILTERS = tuple(next(iter(fam.names)) for fam in FAMILIES if fam.bench is not None)
 """The filter timed for each benchmarked family: its first name."""
-FULL = dict(runs=800, particle_runs=32, steps=100, landmarks=20, particles=DEFAULT_PARTICLES)
+FULL = dict(runs=800, particle_runs=16, steps=100, landmarks=20, particles=DEFAULT_PARTICLES)
 QUICK = dict(runs=4, particle_runs=2, steps=10, landmarks=6, particles=4)
 COLUMNS = ("filter", "options", "runs x steps", "CPU ms/step", "CPU us/run-step", "GPU ms/step", "GPU us/run-step", "GPU/CPU")
 

@@ -13,11 +13,14 @@ Both columns use --dtype (default f64; GPUs run float64 far slower than
 float32, so run --dtype f32 too). Without a GPU the GPU column reads n/a with
 the reason, and the script says that no GPU was found.
 
-Default sizes (about 1-2 minutes on a 1-GPU machine with 16 CPU cores):
+Default sizes (chosen to finish in under 5 minutes on a 1-GPU machine with
+16 CPU cores; compiling, some 3-10 s per filter and backend, is most of it):
 800 runs x 100 steps with 20 landmarks for a filter without particles,
 16 runs x 100 steps with 100 particles for a particle filter (800 and 16 are
-multiples of 16 CPU devices; MH-FastSLAM, about 50 ms of a core per run and
-step at these sizes, takes the longest); --runs, --particle-runs, --steps, --landmarks
+multiples of 16 CPU devices; MH-FastSLAM, roughly 0.1 s of a core per run and
+step at these sizes, takes the longest). The first dispatch (`compile_s`)
+filters one dispatch of runs too: for a particle filter at these sizes, all
+of them. --runs, --particle-runs, --steps, --landmarks
 and --particles change them, --quick is a smoke run (4 and 2 runs x 10 steps,
 6 landmarks, 4 particles). The CPU backend gets one device per core
 (--cpu-devices, when the backend has not started yet) and dispatches of 50

@@ -31,7 +31,7 @@ def test_quick_check_has_a_row_per_filter_and_says_when_there_is_no_gpu(gpu_chec
     for row in summary["rows"]:
         assert (row["runs"], row["steps"], row["landmarks"], row["dtype"]) == (3, 20, 6, "f64")
         cpu = row["cpu"]
-        assert cpu["platform"] == "cpu" and cpu["compile_s"] > cpu["wall_s"] > 0
+        assert cpu["platform"] == "cpu" and cpu["compile_s"] > 0 and cpu["wall_s"] > 0  # the first dispatch may come from the compile cache
         np.testing.assert_allclose(cpu["us_per_step_run"], cpu["wall_s"] / 60 * 1e6)
         np.testing.assert_allclose(cpu["ms_per_step"], cpu["wall_s"] / 20 * 1e3)
         if gpus:

@@ -86,10 +86,14 @@ def _count_filtered(monkeypatch) -> list:
     return filtered
 
 
-def test_stored_runs_are_reused_across_chunk_sizes_and_run_counts(tmp_path, monkeypatch):
+def _small_study():
+    """(scenario, (filter, params), run source) of the stored-runs tests: `bench` with 4 landmarks, 10 steps."""
     s = get_scenario("bench", steps=10, num_landmarks=4)
-    built = _built(s)
-    source = mc.scenario_source(s, jax.random.PRNGKey(2))
+    return s, _built(s), mc.scenario_source(s, jax.random.PRNGKey(2))
+
+
+def test_stored_runs_are_reused_across_chunk_sizes_and_run_counts(tmp_path, monkeypatch):
+    s, built, source = _small_study()
     fresh = mc.run_monte_carlo(*built, source, 7, initial_cov=s.initial_cov, chunk=4, progress=False)
     filtered = _count_filtered(monkeypatch)
     study = functools.partial(mc.run_monte_carlo, *built, source, initial_cov=s.initial_cov, out_dir=str(tmp_path), fingerprint={"study": 1}, progress=False)
@@ -111,9 +115,7 @@ def test_stored_runs_are_reused_across_chunk_sizes_and_run_counts(tmp_path, monk
 
 
 def test_shares_of_processes_together_are_the_study(tmp_path, monkeypatch):
-    s = get_scenario("bench", steps=10, num_landmarks=4)
-    built = _built(s)
-    source = mc.scenario_source(s, jax.random.PRNGKey(2))
+    s, built, source = _small_study()
     fresh = mc.run_monte_carlo(*built, source, 5, initial_cov=s.initial_cov, chunk=2, progress=False)
     filtered = _count_filtered(monkeypatch)
     options = dict(initial_cov=s.initial_cov, chunk=2, out_dir=str(tmp_path), fingerprint={"study": 1}, progress=False)

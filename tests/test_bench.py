@@ -136,8 +136,7 @@ def test_single_threaded_blas_sets_one_thread_and_restores_the_setting():
         return [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
 
     before = blas_threads()
-    if not before:
-        pytest.skip("no BLAS library with thread controls in this process")
+    assert before, "threadpoolctl finds no BLAS library in this process (NumPy's wheels ship OpenBLAS)"
     a = np.random.default_rng(0).normal(size=(64, 64))
     with single_threaded_blas():
         assert blas_threads() == [1] * len(before)
